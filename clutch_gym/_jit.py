@@ -1,0 +1,54 @@
+"""Compilation helper: numba ``njit`` with an on-disk cache that cannot go stale.
+
+numba keys a cached function on its own source file only; a compiled plant step that calls
+physics functions from other modules would keep running old code after those change. We
+fingerprint every source file of the package and drop the package's numba cache when the
+fingerprint moves, so an edited physics formula is always the one that runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numba
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def _fingerprint() -> str:
+    digest = hashlib.sha256(numba.__version__.encode())
+    for path in sorted(_PACKAGE.rglob("*.py")):
+        digest.update(path.relative_to(_PACKAGE).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def _guard_cache() -> None:
+    marker = _PACKAGE / "__pycache__" / "numba_fingerprint.txt"
+    current = _fingerprint()
+    try:
+        if marker.read_text() == current:
+            return
+    except OSError:
+        pass
+    try:
+        for cached in _PACKAGE.rglob("__pycache__/*.nb[ic]"):
+            cached.unlink(missing_ok=True)
+        marker.parent.mkdir(exist_ok=True)
+        tmp = marker.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(current)
+        os.replace(tmp, marker)
+    except OSError:
+        # read-only install: numba then caches in its user directory keyed by path
+        pass
+
+
+_guard_cache()
+
+
+def njit(*args, **kwargs):
+    """``numba.njit(cache=True, ...)``; fastmath stays off so results are bit-reproducible."""
+    kwargs.setdefault("cache", True)
+    return numba.njit(*args, **kwargs)

@@ -1,0 +1,545 @@
+"""Every physical and scenario parameter of the clutch simulator, with unit and source.
+
+Parameters are data: frozen dataclasses grouped by component, loaded from and saved to a
+human-editable TOML file, validated with errors that name the field and the bound.
+
+Sources (cited per field as ``source``):
+
+* ``paper``: Pisaturo, Senatore et al., "Influence of the temperature on the dry-clutch
+  engagement control in gear-shift manoeuvres" (``shared/paper.txt``), by equation or section.
+* ``pp §x``: ``shared/reference/physics_params.md``, the team's sourced parameter set; that
+  file gives the original source (Bemporad's Hybrid Toolbox clutch demo, Modelica, ...) or marks
+  the value as an assumption with its reasoning.
+
+The compiled plant cannot take dataclasses, so :func:`pack` flattens a :class:`ClutchParams`
+into one float64 vector whose layout (``clutch_gym.layout``) is derived from the field order
+here: one name, one index, no hand-kept copy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ABSOLUTE_ZERO_C = -273.15
+#: Longest knot table a curve field may hold (engine full-load curve, friction fade table).
+MAX_KNOTS = 12
+
+
+class ParameterError(ValueError):
+    """A parameter value or file is invalid; the message names the field and the bound."""
+
+
+def _p(default, unit: str, source: str, lo=None, hi=None, lo_open=False, knots=False, doc=""):
+    """A dataclass field with unit, source and bounds in its metadata."""
+    meta = dict(unit=unit, source=source, lo=lo, hi=hi, lo_open=lo_open, knots=knots, doc=doc)
+    if isinstance(default, tuple):
+        return field(default=default, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------
+# Components
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Longitudinal vehicle and road load (paper eq. 6-7; pp §2.1)."""
+
+    mass_kg: float = _p(1300.0, "kg", "pp §2.1 (S~, small/mid car; J_v(1st) matches Bemporad)",
+                        lo=0.0, lo_open=True)
+    wheel_radius_m: float = _p(0.30, "m", "pp §2.1 (A, 15-16 inch tyre)", lo=0.0, lo_open=True)
+    wheel_inertia_kg_m2: float = _p(2.7, "kg m^2", "pp §2.1 (S, four wheels and axles)", lo=0.0)
+    rolling_resistance: float = _p(0.013, "-", "pp §2.1 (S~, asphalt 0.01-0.015)", lo=0.0, hi=0.1)
+    drag_area_m2: float = _p(0.68, "m^2", "pp §2.1 (S~, C_d 0.31 x A 2.2 m^2)", lo=0.0)
+    air_density_kg_m3: float = _p(1.2, "kg/m^3", "pp §2.1 (S, Modelica Vehicle default)", lo=0.0)
+    road_grade_rad: float = _p(0.0, "rad", "assumption: flat road; positive is uphill",
+                               lo=-0.3, hi=0.3)
+    gravity_m_s2: float = _p(9.81, "m/s^2", "standard gravity", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class DrivelineParams:
+    """Inertias, ratios and viscous damping of the 2-DOF driveline (paper eq. 5-8; pp §2.1)."""
+
+    engine_inertia_kg_m2: float = _p(0.10, "kg m^2", "pp §2.1 (S, J_e; Bemporad Ie=0.2 lumped)",
+                                     lo=0.0, lo_open=True)
+    flywheel_inertia_kg_m2: float = _p(0.10, "kg m^2", "pp §2.1 (S, J_f)", lo=0.0)
+    clutch_inertia_kg_m2: float = _p(0.01, "kg m^2", "pp §2.1 (A, J_c disc+facings+cushion)",
+                                     lo=0.0, lo_open=True)
+    primary_shaft_inertia_kg_m2: float = _p(0.005, "kg m^2", "pp §2.1 (A, J_a1)", lo=0.0)
+    secondary_inertia_kg_m2: float = _p(0.05, "kg m^2", "pp §2.1 (S~, J_a2, CarSim)", lo=0.0)
+    gear_ratios: tuple[float, float] = _p((3.60, 2.10), "-", "pp §2.1 (S~, 1st / 2nd gearbox)",
+                                          lo=0.0, lo_open=True)
+    final_drive_ratio: float = _p(3.50, "-", "pp §2.1 (A, gives r1 = 12.6, r2 = 7.35)",
+                                  lo=0.0, lo_open=True)
+    engine_damping_Nms_rad: float = _p(0.03, "N m s/rad", "pp §2.1 (S, Bemporad be)", lo=0.0)
+    gearbox_damping_Nms_rad: float = _p(0.03, "N m s/rad", "pp §2.1 (S, Bemporad bv)", lo=0.0)
+    synchronizer_torque_Nm: float = _p(15.0, "N m",
+                                       "assumption: cone torque at the primary shaft that "
+                                       "synchronises 350 -> 204 rad/s in ~0.15 s",
+                                       lo=0.0, lo_open=True)
+    gear_release_torque_Nm: float = _p(5.0, "N m",
+                                       "assumption: clutch torque below which the gear "
+                                       "actuator can pull the dog clutch out", lo=0.0)
+    neutral_time_s: float = _p(0.03, "s", "assumption: selector travel from gear-out to the "
+                               "synchronizer cone touching", lo=0.0)
+
+
+@dataclass(frozen=True)
+class EngineParams:
+    """Engine torque envelope and the controller's torque bounds (paper eq. 11, 13; pp §2.2)."""
+
+    torque_min_Nm: float = _p(-50.0, "N m", "paper §VII-A, T_e^min")
+    torque_max_Nm: float = _p(250.0, "N m", "paper §VII-A, T_e^max")
+    torque_rate_Nm_s: float = _p(10000.0, "N m/s",
+                                 "paper §VII-A '100 N m in one step' at Ts = 0.01 s "
+                                 "(pp §1 item 1: per-step reading is the default)",
+                                 lo=0.0, lo_open=True)
+    full_load_speed_rad_s: tuple = _p((0.0, 100.0, 170.0, 330.0, 500.0, 600.0, 650.0), "rad/s",
+                                      "pp §2.2 (A), plus fuel cut-off at 650 rad/s", knots=True)
+    full_load_torque_Nm: tuple = _p((0.0, 150.0, 250.0, 250.0, 200.0, 150.0, 0.0), "N m",
+                                    "pp §2.2 (A)", knots=True)
+    motoring_torque_Nm: float = _p(10.0, "N m", "pp §2.2 (A): drag -(10 + 0.06 w_e)", lo=0.0)
+    motoring_torque_slope_Nms_rad: float = _p(0.06, "N m s/rad", "pp §2.2 (A)", lo=0.0)
+    idle_speed_rad_s: float = _p(100.0, "rad/s", "pp §2.2 (S~, Bemporad we0 = 95)",
+                                 lo=0.0, lo_open=True)
+    stall_speed_rad_s: float = _p(80.0, "rad/s", "paper eq. 14, no-kill bound w_e^kill", lo=0.0)
+    max_speed_rad_s: float = _p(600.0, "rad/s", "paper eq. 14, w_e^max", lo=0.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class ClutchGeometry:
+    """Friction surfaces and radii (paper eq. 4; pp §2.3)."""
+
+    friction_surfaces: float = _p(2.0, "-", "pp §2.3 (S, single plate)", lo=1.0)
+    outer_radius_m: float = _p(0.114, "m", "pp §2.3 (S~, 228 mm disc)", lo=0.0, lo_open=True)
+    inner_radius_m: float = _p(0.0775, "m", "pp §2.3 (S~, 155 mm)", lo=0.0, lo_open=True)
+    max_torque_Nm: float = _p(315.0, "N m", "paper eq. 12, T_fc^max", lo=0.0, lo_open=True)
+
+    @property
+    def mean_radius_m(self) -> float:
+        """R_m of eq. (4), uniform-wear form (R_o + R_i)/2 (Modelica Clutch; pp §2.3)."""
+        return 0.5 * (self.outer_radius_m + self.inner_radius_m)
+
+    @property
+    def face_area_m2(self) -> float:
+        """Area of one friction face, m^2."""
+        return math.pi * (self.outer_radius_m**2 - self.inner_radius_m**2)
+
+
+@dataclass(frozen=True)
+class FrictionMap:
+    """mu(v_s, p, theta_cm) of paper §IV (pp §2.3, §5).
+
+    mu = scale * f(theta_cm) * mu_a(p) * (1 - (1 - static_ratio) * exp(-v_s / v_c)),
+    mu_a(p) = clip(mu_ref + slope * (p - p_ref), mu_a_min, mu_a_max).
+    """
+
+    nominal: float = _p(0.30, "-", "pp §2.3 (S~): mu_0 of the TCU inversion (paper §VIII)",
+                        lo=0.0, lo_open=True)
+    asymptote_ref: float = _p(0.30, "-", "pp §2.3 (A): asymptotic mu at p_ref", lo=0.0,
+                              lo_open=True)
+    pressure_ref_MPa: float = _p(0.24, "MPa", "paper Fig. 3, lower tribometer pressure", lo=0.0)
+    pressure_slope_per_MPa: float = _p(0.25, "1/MPa", "pp §2.3 (A): 'nearly linear' in p")
+    asymptote_min: float = _p(0.20, "-", "pp §2.3 (A)", lo=0.0)
+    asymptote_max: float = _p(0.45, "-", "pp §2.3 (A)", lo=0.0)
+    static_ratio: float = _p(0.85, "-", "pp §2.3 (A): mu(v_s = 0) / mu asymptote", lo=0.0,
+                             hi=1.0, lo_open=True)
+    sliding_speed_scale_m_s: float = _p(1.5, "m/s", "pp §2.3 (A): v_c of the rise",
+                                        lo=0.0, lo_open=True)
+    fade_temperature_C: tuple = _p((-50.0, 100.0, 250.0, 275.0, 300.0, 325.0, 350.0, 369.0,
+                                    600.0), "C",
+                                   "pp §2.3 (A) after LuK R-233: flat to 100 C, 0.95 at 250 C, "
+                                   "then 0.95 - 6e-5 (theta - 250)^2, floor 0.10", knots=True)
+    fade_factor: tuple = _p((1.0, 1.0, 0.95, 0.9125, 0.80, 0.6125, 0.35, 0.10, 0.10), "-",
+                            "pp §2.3 (A), same table", knots=True)
+    scale: float = _p(1.0, "-", "vehicle-to-vehicle friction spread (1 = nominal)", lo=0.0,
+                      lo_open=True)
+
+
+@dataclass(frozen=True)
+class CushionSpring:
+    """Cushion-spring load-deflection with thermal kiss-point advance (paper §III; pp §2.4).
+
+    x_pp = x_to / lever_ratio; delta = x_pp - clearance(theta_cs);
+    clearance = clearance_ref - expansion * (theta_cs - theta_ref);
+    F = F_max (exp(a delta / delta_max) - 1) / (exp(a) - 1) for 0 <= delta <= delta_max.
+    """
+
+    lever_ratio: float = _p(4.0, "-", "pp §2.4 (A): diaphragm fingers x_to : x_pp",
+                            lo=0.0, lo_open=True)
+    clearance_ref_mm: float = _p(1.2, "mm", "pp §2.4 (A): pressure-plate travel to kiss point "
+                                 "at theta_ref (x_to,kiss = 4.8 mm)", lo=0.0)
+    travel_mm: float = _p(0.8, "mm", "pp §2.4 (A): cushion travel delta_max", lo=0.0,
+                          lo_open=True)
+    progressivity: float = _p(2.5, "-", "pp §2.4 (A): a of the exponential curve",
+                              lo=0.0, lo_open=True)
+    max_force_N: float = _p(5483.0, "N", "derived as pp §2.3: n mu_0 R_m F_max = 315 N m with "
+                            "the uniform-wear R_m = 0.09575 m (pp rounds R_m to 0.096: 5470)",
+                            lo=0.0, lo_open=True)
+    reference_temperature_C: float = _p(80.0, "C", "paper §IX-A: reference pair (80, 80)")
+    expansion_mm_per_K: float = _p(3.0e-4, "mm/K", "pp §2.4 (A): 0.03 mm per 100 K at the "
+                                   "pressure plate", lo=0.0)
+    softening_per_K: float = _p(0.0, "1/K", "pp §2.4 optional steel softening 3e-4 (off)",
+                                lo=0.0)
+
+
+@dataclass(frozen=True)
+class ThermalParams:
+    """Cushion-spring eq. (1)-(3) and the optional facing heat balance (pp §2.3, §2.5, §5)."""
+
+    conductance_facing_cushion_W_K: float = _p(0.1, "W/K", "paper eq. 1, U", lo=0.0)
+    conductance_cushion_air_W_K: float = _p(0.04, "W/K", "paper eq. 1, H", lo=0.0)
+    cushion_heat_capacity_J_K: float = _p(1.0, "J/K", "paper eq. 1, C", lo=0.0, lo_open=True)
+    ambient_C: float = _p(25.0, "C", "pp §2.5 (A): reproduces the (144, 110) pair")
+    facing_heat_capacity_J_K: float = _p(190.0, "J/K", "pp §2.3: 2 facings, c_p 542, "
+                                         "2000 kg/m^3, 4 mm", lo=0.0, lo_open=True)
+    facing_cooling_W_K: float = _p(1.0, "W/K", "assumption: minutes-long cool-down", lo=0.0)
+    facing_heat_share: float = _p(0.5, "-", "pp §5: about half the slip power per side",
+                                  lo=0.0, hi=1.0)
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Throwout-bearing actuator, unit-gain first-order lag (paper §VIII; pp §2.4-2.5)."""
+
+    time_constant_s: float = _p(0.1, "s", "paper §VIII", lo=0.0, lo_open=True)
+    stroke_min_mm: float = _p(0.0, "mm", "pp §2.4 (A): fully open")
+    stroke_max_mm: float = _p(8.0, "mm", "pp §2.4 (A): fully closed")
+
+
+@dataclass(frozen=True)
+class TCUParams:
+    """The TCU's torque model: mu_0 and the cushion curve at its calibration temperature."""
+
+    calibration_temperature_C: float = _p(80.0, "C", "paper §VIII: the TCU ignores temperature "
+                                          "and uses the cold curve")
+
+
+@dataclass(frozen=True)
+class ScenarioParams:
+    """Manoeuvre timing and set-point shapes (paper §IX; pp §4)."""
+
+    control_period_s: float = _p(0.01, "s", "paper §VII, Ts", lo=0.0, lo_open=True)
+    substeps: float = _p(5.0, "-", "2 ms integration steps; lock-up is located inside a substep",
+                         lo=1.0, hi=1000.0)
+    launch_lock_time_s: float = _p(2.4, "s", "pp §4: t_lock of the launch set-points",
+                                   lo=0.0, lo_open=True)
+    launch_lock_speed_rad_s: float = _p(200.0, "rad/s", "pp §4: w_lock", lo=0.0, lo_open=True)
+    upshift_request_s: float = _p(6.0, "s", "paper §IX-A: gear-shift request at 6 s", lo=0.0)
+    upshift_duration_s: float = _p(1.1, "s", "pp §4: T_sh of the upshift set-points",
+                                   lo=0.0, lo_open=True)
+    upshift_start_speed_rad_s: float = _p(350.0, "rad/s", "pp §4: w_e at 6 s of the launch",
+                                          lo=0.0, lo_open=True)
+    engagement_slip_rad_s: float = _p(1.0, "rad/s", "paper §VII: engaged when slip < 1 rad/s",
+                                      lo=0.0, lo_open=True)
+    engaged_hold_s: float = _p(0.5, "s", "assumption: the episode ends this long after the "
+                               "final engagement, so post-lock jerk is judged", lo=0.0)
+
+
+SECTIONS: dict[str, type] = {
+    "vehicle": VehicleParams,
+    "driveline": DrivelineParams,
+    "engine": EngineParams,
+    "geometry": ClutchGeometry,
+    "friction": FrictionMap,
+    "cushion": CushionSpring,
+    "thermal": ThermalParams,
+    "actuator": ActuatorParams,
+    "tcu": TCUParams,
+    "scenario": ScenarioParams,
+}
+
+
+@dataclass(frozen=True)
+class ClutchParams:
+    """The whole parameter set; one frozen dataclass per component."""
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    driveline: DrivelineParams = field(default_factory=DrivelineParams)
+    engine: EngineParams = field(default_factory=EngineParams)
+    geometry: ClutchGeometry = field(default_factory=ClutchGeometry)
+    friction: FrictionMap = field(default_factory=FrictionMap)
+    cushion: CushionSpring = field(default_factory=CushionSpring)
+    thermal: ThermalParams = field(default_factory=ThermalParams)
+    actuator: ActuatorParams = field(default_factory=ActuatorParams)
+    tcu: TCUParams = field(default_factory=TCUParams)
+    scenario: ScenarioParams = field(default_factory=ScenarioParams)
+
+    def __post_init__(self):
+        validate(self)
+
+    def replace(self, **sections: Any) -> ClutchParams:
+        """Copy with some fields changed: ``p.replace(vehicle={"mass_kg": 1500})``."""
+        changes = {}
+        for name, value in sections.items():
+            if name not in SECTIONS:
+                raise ParameterError(f"unknown parameter section {name!r}; "
+                                     f"expected one of {sorted(SECTIONS)}")
+            current = getattr(self, name)
+            if isinstance(value, dict):
+                value = _section_from_dict(name, {**dataclasses.asdict(current), **value})
+            changes[name] = value
+        return dataclasses.replace(self, **changes)
+
+    # ---- derived quantities used in several places -------------------------------------
+    def gear_ratio(self, gear: int) -> float:
+        """Total ratio r of eq. (6) for gear 1 or 2, gearbox times final drive."""
+        if gear not in (1, 2):
+            raise ParameterError(f"gear must be 1 or 2, got {gear!r}")
+        return self.driveline.gear_ratios[gear - 1] * self.driveline.final_drive_ratio
+
+    @property
+    def kiss_point_mm(self) -> float:
+        """Throwout-bearing position of the kiss point at the reference temperature, mm."""
+        return self.cushion.clearance_ref_mm * self.cushion.lever_ratio
+
+    # ---- files --------------------------------------------------------------------------
+    @classmethod
+    def from_toml(cls, path: str | os.PathLike) -> ClutchParams:
+        """Load a parameter file; missing fields keep their defaults."""
+        path = Path(path)
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ParameterError(f"parameter file not found: {path}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"{path}: not valid TOML: {exc}") from None
+        try:
+            return cls.from_dict(data)
+        except ParameterError as exc:
+            raise ParameterError(f"{path}: {exc}") from None
+
+    @classmethod
+    def from_dict(cls, data: dict) -> ClutchParams:
+        unknown = set(data) - set(SECTIONS)
+        if unknown:
+            raise ParameterError(f"unknown parameter section(s) {sorted(unknown)}; "
+                                 f"expected {sorted(SECTIONS)}")
+        sections = {}
+        for name in SECTIONS:
+            sec = data.get(name, {})
+            if not isinstance(sec, dict):
+                raise ParameterError(f"[{name}] must be a table, got {type(sec).__name__}")
+            sections[name] = _section_from_dict(name, sec)
+        return cls(**sections)
+
+    def to_dict(self) -> dict:
+        out = {}
+        for name in SECTIONS:
+            sec = dataclasses.asdict(getattr(self, name))
+            out[name] = {k: list(v) if isinstance(v, tuple) else v for k, v in sec.items()}
+        return out
+
+    def to_toml(self, path: str | os.PathLike) -> None:
+        """Write the full parameter set atomically (temp file + rename)."""
+        import tomli_w
+
+        path = Path(path)
+        text = "# clutch-gym parameter file; units are in the field names or DESIGN.md\n"
+        text += tomli_w.dumps(self.to_dict())
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+
+
+def load_params(params: ClutchParams | str | os.PathLike | None) -> ClutchParams:
+    """Accept a parameter object, a TOML path or None (defaults)."""
+    if params is None:
+        return ClutchParams()
+    if isinstance(params, ClutchParams):
+        return params
+    if isinstance(params, (str, os.PathLike)):
+        return ClutchParams.from_toml(params)
+    raise ParameterError(f"params must be a ClutchParams, a TOML path or None, "
+                         f"got {type(params).__name__}")
+
+
+def _section_from_dict(name: str, values: dict):
+    cls = SECTIONS[name]
+    known = {f.name: f for f in fields(cls)}
+    unknown = set(values) - set(known)
+    if unknown:
+        raise ParameterError(f"unknown field(s) {sorted(unknown)} in [{name}]; "
+                             f"known fields: {sorted(known)}")
+    kwargs = {}
+    for key, value in values.items():
+        f = known[key]
+        if isinstance(f.default, tuple):
+            if not isinstance(value, (list, tuple)):
+                raise ParameterError(f"{name}.{key} must be a list of numbers, got {value!r}")
+            value = tuple(_as_float(name, key, v) for v in value)
+        else:
+            value = _as_float(name, key, value)
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _as_float(section: str, key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ParameterError(f"{section}.{key} must be a number, got {value!r}")
+    return float(value)
+
+
+# --------------------------------------------------------------------------------------
+# Validation
+# --------------------------------------------------------------------------------------
+
+
+def _check(cond: bool, msg: str):
+    if not cond:
+        raise ParameterError(msg)
+
+
+def validate(p: ClutchParams) -> None:
+    """Reject impossible values; the error names ``section.field`` and the bound."""
+    for name in SECTIONS:
+        sec = getattr(p, name)
+        if not isinstance(sec, SECTIONS[name]):
+            raise ParameterError(f"{name} must be a {SECTIONS[name].__name__}, "
+                                 f"got {type(sec).__name__}")
+        for f in fields(sec):
+            value = getattr(sec, f.name)
+            where = f"{name}.{f.name}"
+            values = value if isinstance(value, tuple) else (value,)
+            for v in values:
+                _check(isinstance(v, (int, float)) and math.isfinite(v),
+                       f"{where} must be a finite number, got {value!r}")
+                lo, hi = f.metadata.get("lo"), f.metadata.get("hi")
+                if lo is not None:
+                    if f.metadata.get("lo_open"):
+                        _check(v > lo, f"{where} = {v} must be > {lo} {f.metadata['unit']}")
+                    else:
+                        _check(v >= lo, f"{where} = {v} must be >= {lo} {f.metadata['unit']}")
+                if hi is not None:
+                    _check(v <= hi, f"{where} = {v} must be <= {hi} {f.metadata['unit']}")
+            if f.name.endswith("_C") and not isinstance(value, tuple):
+                _check(value > ABSOLUTE_ZERO_C,
+                       f"{where} = {value} C is below absolute zero ({ABSOLUTE_ZERO_C} C)")
+            if f.metadata.get("knots"):
+                _check(2 <= len(value) <= MAX_KNOTS,
+                       f"{where} must have 2..{MAX_KNOTS} knots, got {len(value)}")
+
+    d, e, g, fr, c, a = p.driveline, p.engine, p.geometry, p.friction, p.cushion, p.actuator
+    _check(len(d.gear_ratios) == 2,
+           f"driveline.gear_ratios must hold (1st, 2nd), got {len(d.gear_ratios)} values")
+    _check(d.gear_ratios[0] > d.gear_ratios[1],
+           f"driveline.gear_ratios: 1st ({d.gear_ratios[0]}) must be > 2nd ({d.gear_ratios[1]})")
+    _check(e.torque_min_Nm < e.torque_max_Nm,
+           f"engine.torque_min_Nm ({e.torque_min_Nm}) must be < engine.torque_max_Nm "
+           f"({e.torque_max_Nm})")
+    _check(e.stall_speed_rad_s < e.idle_speed_rad_s < e.max_speed_rad_s,
+           f"engine speeds must satisfy stall_speed_rad_s ({e.stall_speed_rad_s}) < "
+           f"idle_speed_rad_s ({e.idle_speed_rad_s}) < max_speed_rad_s ({e.max_speed_rad_s})")
+    _check(len(e.full_load_speed_rad_s) == len(e.full_load_torque_Nm),
+           "engine.full_load_speed_rad_s and engine.full_load_torque_Nm must have equal length")
+    _check(all(b > a_ for a_, b in zip(e.full_load_speed_rad_s, e.full_load_speed_rad_s[1:],
+                                       strict=False)),
+           "engine.full_load_speed_rad_s must be strictly increasing")
+    _check(g.inner_radius_m < g.outer_radius_m,
+           f"geometry.inner_radius_m ({g.inner_radius_m}) must be < geometry.outer_radius_m "
+           f"({g.outer_radius_m})")
+    _check(fr.asymptote_min <= fr.asymptote_max,
+           "friction.asymptote_min must be <= friction.asymptote_max")
+    _check(len(fr.fade_temperature_C) == len(fr.fade_factor),
+           "friction.fade_temperature_C and friction.fade_factor must have equal length")
+    _check(all(b > a_ for a_, b in zip(fr.fade_temperature_C, fr.fade_temperature_C[1:],
+                                       strict=False)),
+           "friction.fade_temperature_C must be strictly increasing")
+    _check(all(v > ABSOLUTE_ZERO_C for v in fr.fade_temperature_C),
+           "friction.fade_temperature_C has a knot below absolute zero")
+    _check(all(v >= 0.0 for v in fr.fade_factor), "friction.fade_factor must be >= 0")
+    _check(a.stroke_min_mm < a.stroke_max_mm,
+           f"actuator.stroke_min_mm ({a.stroke_min_mm}) must be < actuator.stroke_max_mm "
+           f"({a.stroke_max_mm})")
+    kiss = c.clearance_ref_mm * c.lever_ratio
+    closed = (c.clearance_ref_mm + c.travel_mm) * c.lever_ratio
+    _check(a.stroke_min_mm <= kiss <= a.stroke_max_mm,
+           f"kiss point cushion.clearance_ref_mm * cushion.lever_ratio = {kiss:.3f} mm lies "
+           f"outside the stroke [actuator.stroke_min_mm, actuator.stroke_max_mm] = "
+           f"[{a.stroke_min_mm}, {a.stroke_max_mm}] mm")
+    _check(closed <= a.stroke_max_mm + 1e-9,
+           f"fully closed position (cushion.clearance_ref_mm + cushion.travel_mm) * "
+           f"cushion.lever_ratio = {closed:.3f} mm exceeds actuator.stroke_max_mm "
+           f"= {a.stroke_max_mm} mm")
+    capacity = g.friction_surfaces * fr.nominal * g.mean_radius_m * c.max_force_N
+    _check(capacity >= g.max_torque_Nm * (1 - 1e-3),
+           f"nominal capacity friction_surfaces * friction.nominal * R_m * cushion.max_force_N "
+           f"= {capacity:.1f} N m is below geometry.max_torque_Nm = {g.max_torque_Nm} N m: the "
+           f"TCU could not realise the torque bound")
+    _check(p.scenario.substeps == int(p.scenario.substeps),
+           f"scenario.substeps must be an integer, got {p.scenario.substeps}")
+
+
+# --------------------------------------------------------------------------------------
+# Packing into the flat vector the compiled plant reads
+# --------------------------------------------------------------------------------------
+
+
+def _layout() -> dict[str, tuple[int, int]]:
+    """name -> (start index, length) for every field, in declaration order."""
+    items, index = {}, 0
+    for sec_name, cls in SECTIONS.items():
+        for f in fields(cls):
+            length = MAX_KNOTS if f.metadata.get("knots") else (
+                len(f.default) if isinstance(f.default, tuple) else 1)
+            items[f"{sec_name}_{f.name}".upper()] = (index, length)
+            index += length
+    # knot counts of the padded tables
+    for key in ("ENGINE_FULL_LOAD", "FRICTION_FADE"):
+        items[f"{key}_KNOTS"] = (index, 1)
+        index += 1
+    # derived values computed once at pack time
+    for key in ("GEOMETRY_MEAN_RADIUS_M", "GEOMETRY_FACE_AREA_M2"):
+        items[key] = (index, 1)
+        index += 1
+    return items
+
+
+LAYOUT = _layout()
+PACKED_SIZE = max(start + n for start, n in LAYOUT.values())
+
+
+def _pad(values: tuple) -> list:
+    return list(values) + [values[-1]] * (MAX_KNOTS - len(values))
+
+
+def pack(p: ClutchParams) -> np.ndarray:
+    """Flatten a parameter set into the float64 vector of ``clutch_gym.layout``."""
+    vec = np.zeros(PACKED_SIZE)
+    for sec_name in SECTIONS:
+        sec = getattr(p, sec_name)
+        for f in fields(sec):
+            start, length = LAYOUT[f"{sec_name}_{f.name}".upper()]
+            value = getattr(sec, f.name)
+            if f.metadata.get("knots"):
+                vec[start:start + length] = _pad(value)
+            elif isinstance(value, tuple):
+                vec[start:start + length] = value
+            else:
+                vec[start] = value
+    vec[LAYOUT["ENGINE_FULL_LOAD_KNOTS"][0]] = len(p.engine.full_load_speed_rad_s)
+    vec[LAYOUT["FRICTION_FADE_KNOTS"][0]] = len(p.friction.fade_temperature_C)
+    vec[LAYOUT["GEOMETRY_MEAN_RADIUS_M"][0]] = p.geometry.mean_radius_m
+    vec[LAYOUT["GEOMETRY_FACE_AREA_M2"][0]] = p.geometry.face_area_m2
+    return vec
+
+
+def describe() -> str:
+    """A table of every parameter with default, unit and source (for docs and the CLI)."""
+    lines = ["| parameter | default | unit | source |", "|---|---|---|---|"]
+    for sec_name, cls in SECTIONS.items():
+        for f in fields(cls):
+            lines.append(f"| {sec_name}.{f.name} | {f.default} | {f.metadata['unit']} | "
+                         f"{f.metadata['source']} |")
+    return "\n".join(lines)

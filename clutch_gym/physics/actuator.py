@@ -1,0 +1,13 @@
+"""Throwout-bearing actuator: unit-gain first-order lag, tau = 0.1 s (paper §VIII)."""
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym._jit import njit
+
+
+@njit
+def actuator_step(x_to_mm, x_to_ref_mm, dt, pv):
+    """Exact step of tau dx/dt = x_ref - x over dt [s]; the stroke ends are hard stops."""
+    x = x_to_ref_mm + (x_to_mm - x_to_ref_mm) * np.exp(-dt / pv[L.ACTUATOR_TIME_CONSTANT_S])
+    return np.minimum(np.maximum(x, pv[L.ACTUATOR_STROKE_MIN_MM]), pv[L.ACTUATOR_STROKE_MAX_MM])

@@ -1,0 +1,40 @@
+"""Engine torque: the command's rate limit (paper eq. 13) and the engine's own envelope.
+
+The paper treats T_e as an ideal input bounded by [-50, 250] N m (eq. 11). The plant adds
+what a real engine cannot do: more than its full-load curve at the current speed, or less
+than its closed-throttle drag (physics_params.md §2.2, assumptions).
+"""
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym._jit import njit
+
+
+@njit
+def full_load_torque(omega_e, pv):
+    """Maximum engine torque [N m] at engine speed omega_e [rad/s]."""
+    n = int(pv[L.ENGINE_FULL_LOAD_KNOTS])
+    return np.interp(omega_e, pv[L.ENGINE_FULL_LOAD_SPEED_RAD_S:L.ENGINE_FULL_LOAD_SPEED_RAD_S + n],
+                     pv[L.ENGINE_FULL_LOAD_TORQUE_NM:L.ENGINE_FULL_LOAD_TORQUE_NM + n])
+
+
+@njit
+def motoring_torque(omega_e, pv):
+    """Closed-throttle (drag) torque [N m], -(T0 + k omega_e), floored at T_e^min."""
+    drag = -(pv[L.ENGINE_MOTORING_TORQUE_NM] + pv[L.ENGINE_MOTORING_TORQUE_SLOPE_NMS_RAD]
+             * np.maximum(omega_e, 0.0))
+    return np.maximum(drag, pv[L.ENGINE_TORQUE_MIN_NM])
+
+
+@njit
+def engine_torque(command_Nm, previous_Nm, omega_e, dt, pv):
+    """Torque the engine delivers over the next period [N m].
+
+    The command is bounded to [T_e^min, T_e^max], moved at most ``torque_rate * dt`` from the
+    previous delivered torque, then held inside [motoring, full load] at omega_e.
+    """
+    step = pv[L.ENGINE_TORQUE_RATE_NM_S] * dt
+    t = np.minimum(np.maximum(command_Nm, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
+    t = np.minimum(np.maximum(t, previous_Nm - step), previous_Nm + step)
+    return np.minimum(np.maximum(t, motoring_torque(omega_e, pv)), full_load_torque(omega_e, pv))

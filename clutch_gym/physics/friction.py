@@ -1,0 +1,39 @@
+"""Friction coefficient of the facings, mu(v_s, p, theta_cm) (paper §IV, Figs. 2-3).
+
+* Sliding speed (Fig. 3): mu rises from ``static_ratio * mu_a`` at v_s = 0 to an asymptote
+  mu_a, ``1 - (1 - static_ratio) exp(-v_s / v_c)``.
+* Contact pressure (Fig. 3): the asymptote is nearly linear in p,
+  ``mu_a = clip(mu_ref + slope (p - p_ref), mu_min, mu_max)``.
+* Facing temperature (Fig. 2, LuK R-233): a knot table, smooth from 100 to 250 C and falling
+  sharply above 250 C as the phenolic resin decomposes.
+"""
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym._jit import njit
+
+
+@njit
+def temperature_factor(theta_cm, pv):
+    """Fade factor f(theta_cm) in [0, 1] from the ``friction.fade_*`` table; theta in C."""
+    n = int(pv[L.FRICTION_FADE_KNOTS])
+    return np.interp(theta_cm, pv[L.FRICTION_FADE_TEMPERATURE_C:L.FRICTION_FADE_TEMPERATURE_C + n],
+                     pv[L.FRICTION_FADE_FACTOR:L.FRICTION_FADE_FACTOR + n])
+
+
+@njit
+def pressure_asymptote(pressure_MPa, pv):
+    """Asymptotic (high sliding speed) mu at contact pressure p [MPa], room temperature."""
+    mu = pv[L.FRICTION_ASYMPTOTE_REF] + pv[L.FRICTION_PRESSURE_SLOPE_PER_MPA] * (
+        pressure_MPa - pv[L.FRICTION_PRESSURE_REF_MPA])
+    return np.minimum(np.maximum(mu, pv[L.FRICTION_ASYMPTOTE_MIN]), pv[L.FRICTION_ASYMPTOTE_MAX])
+
+
+@njit
+def friction_coefficient(sliding_speed_m_s, pressure_MPa, theta_cm, pv):
+    """mu(v_s [m/s], p [MPa], theta_cm [C]); v_s = R_m |omega_sl| (paper §V)."""
+    rise = 1.0 - (1.0 - pv[L.FRICTION_STATIC_RATIO]) * np.exp(
+        -np.abs(sliding_speed_m_s) / pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S])
+    return (pv[L.FRICTION_SCALE] * temperature_factor(theta_cm, pv)
+            * pressure_asymptote(pressure_MPa, pv) * rise)

@@ -1,0 +1,371 @@
+"""The batched clutch plant: N vehicles advanced one control period (0.01 s) per call.
+
+Composes the physics modules into one compiled step. Each vehicle's state is a row of a
+float64 array ``(N, N_STATE)`` whose columns are the constants below; parameters are a row of
+``(N, PACKED_SIZE)`` (vehicles may differ in mass, grade, friction scale, ...). The single
+environment is the N = 1 case of this same code.
+
+Inside a control period the engine torque is held (zero-order hold), the actuator moves
+exactly along its first-order lag, and the driveline is integrated in ``scenario.substeps``
+explicit steps. Events inside a substep (the slip crossing zero, the synchroniser reaching
+the new gear's speed) are located exactly, so lock-up happens at the instant the speeds meet:
+
+* **stick -> slip**: while locked, the clutch must carry T_lock = T_e - b_e w - J_e dw/dt; when
+  |T_lock| exceeds the static capacity (mu at zero slip), the clutch breaks away.
+* **slip -> stick**: when the slip reaches zero and |T_lock| is within the static capacity,
+  the clutch locks; otherwise the slip reverses.
+* **gear change**: with a new gear requested the gear actuator pulls the dog clutch out once
+  the clutch torque is below ``gear_release_torque``; after ``neutral_time`` the synchroniser
+  brakes or drives the primary shaft (J_c + J_a1) with a constant torque until it runs at
+  r_new * w_wheel, then the new gear engages. The vehicle coasts meanwhile.
+
+Every energy flow is accumulated with the same discretisation as the states (torque held over
+the interval times the mean speed), so the energy balance of the model can be checked.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym._jit import njit
+from clutch_gym.params import ClutchParams, load_params, pack
+from clutch_gym.physics.actuator import actuator_step
+from clutch_gym.physics.clutch import torque_capacity
+from clutch_gym.physics.cushion import clamp_force, kiss_point_mm
+from clutch_gym.physics.driveline import (
+    clutch_side_inertia,
+    engine_inertia,
+    primary_side_inertia,
+    road_load_torque,
+    total_ratio,
+    wheel_side_inertia,
+)
+from clutch_gym.physics.engine import engine_torque
+from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
+
+# ---- state columns -------------------------------------------------------------------
+STATE_NAMES = (
+    "omega_e",          # engine + flywheel speed, rad/s
+    "omega_c",          # clutch disc / primary shaft speed, rad/s
+    "omega_w",          # wheel speed, rad/s (= omega_c / r in gear)
+    "x_to",             # throwout-bearing position, mm (0 = open)
+    "x_to_ref",         # actuator reference, mm
+    "T_e",              # delivered engine torque, N m
+    "T_e_cmd",          # engine torque command of the last period, N m
+    "T_fc",             # transmitted clutch torque at the end of the period, N m
+    "gear",             # engaged gear: 0 neutral, 1, 2
+    "target_gear",      # requested gear
+    "locked",           # 1 while the clutch sticks
+    "neutral_time",     # time spent in neutral during the current shift, s
+    "theta_cm",         # facing temperature, C
+    "theta_cs",         # cushion-spring temperature, C
+    "theta_a",          # ambient air temperature, C
+    "time",             # s
+    "accel",            # vehicle acceleration averaged over the last period, m/s^2
+    "lock_events",      # slip -> stick transitions in the last period
+    "lurch",            # |d slip / dt| just before the last lock-up, rad/s^2
+    "gear_out_time",    # time of the last gear-out, s (NaN before)
+    "gear_in_time",     # time of the last gear-in, s (NaN before)
+    "work_engine",      # cumulative engine work, J
+    "work_friction",    # cumulative clutch slip dissipation, J
+    "work_damping",     # cumulative viscous damping dissipation, J
+    "work_road",        # cumulative road-load work, J
+    "work_sync",        # cumulative synchroniser dissipation, J
+)
+for _i, _n in enumerate(STATE_NAMES):
+    globals()[_n.upper()] = _i
+N_STATE = len(STATE_NAMES)
+OMEGA_E: int
+OMEGA_C: int
+OMEGA_W: int
+X_TO: int
+X_TO_REF: int
+T_E: int
+T_E_CMD: int
+T_FC: int
+GEAR: int
+TARGET_GEAR: int
+LOCKED: int
+NEUTRAL_TIME: int
+THETA_CM: int
+THETA_CS: int
+THETA_A: int
+TIME: int
+ACCEL: int
+LOCK_EVENTS: int
+LURCH: int
+GEAR_OUT_TIME: int
+GEAR_IN_TIME: int
+WORK_ENGINE: int
+WORK_FRICTION: int
+WORK_DAMPING: int
+WORK_ROAD: int
+WORK_SYNC: int
+
+_MAX_EVENTS = 8  # events located inside one substep; past that the rest is integrated plainly
+
+
+@njit
+def _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio):
+    """Move the speeds by (d_we, d_wc, d_ww) * tau and book the work of each torque."""
+    we0, wc0, ww0 = s[OMEGA_E], s[OMEGA_C], s[OMEGA_W]
+    s[OMEGA_E] = we0 + d_we * tau
+    s[OMEGA_C] = wc0 + d_wc * tau
+    s[OMEGA_W] = ww0 + d_ww * tau
+    we_mean = 0.5 * (we0 + s[OMEGA_E])
+    wc_mean = 0.5 * (wc0 + s[OMEGA_C])
+    ww_mean = 0.5 * (ww0 + s[OMEGA_W])
+    s[WORK_ENGINE] += t_e * we_mean * tau
+    s[WORK_FRICTION] += t_fc * (we_mean - wc_mean) * tau
+    s[WORK_DAMPING] += (pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we0 * we_mean
+                        + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * wc0 * wc_mean) * tau
+    s[WORK_ROAD] += t_road * ww_mean * tau
+    s[WORK_SYNC] -= t_sync * (wc_mean - sync_ratio * ww_mean) * tau
+
+
+@njit
+def _rates(s, pv, t_e, force, static_capacity):
+    """Decide stick or slip at the current state and return the speed derivatives.
+
+    Returns (d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio); sets ``locked``.
+    """
+    gear = int(s[GEAR])
+    we, wc, ww = s[OMEGA_E], s[OMEGA_C], s[OMEGA_W]
+    j_e = engine_inertia(pv)
+    j_w = wheel_side_inertia(pv)
+    b_g = pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD]
+    t_road = road_load_torque(ww, pv)
+    t_sync = 0.0
+    sync_ratio = 0.0
+    if gear > 0:
+        ratio = total_ratio(gear, pv)
+        j_c = clutch_side_inertia(ratio, pv)
+        t_secondary = -b_g * wc - t_road / ratio
+    else:
+        ratio = 0.0
+        j_c = primary_side_inertia(pv)
+        target = int(s[TARGET_GEAR])
+        if target > 0 and s[NEUTRAL_TIME] >= pv[L.DRIVELINE_NEUTRAL_TIME_S]:
+            sync_ratio = total_ratio(target, pv)
+            t_sync = -np.sign(wc - sync_ratio * ww) * pv[L.DRIVELINE_SYNCHRONIZER_TORQUE_NM]
+        t_secondary = -b_g * wc + t_sync
+    t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
+    slip = we - wc
+    if s[LOCKED] > 0.5 or slip == 0.0:
+        d_w = (t_primary + t_secondary) / (j_e + j_c)
+        t_lock = t_primary - j_e * d_w  # torque the clutch must carry to stay locked
+        if abs(t_lock) <= static_capacity:
+            if s[LOCKED] < 0.5:
+                s[LOCK_EVENTS] += 1.0
+            s[LOCKED] = 1.0
+            d_ww = d_w / ratio if gear > 0 else (-t_road - sync_ratio * t_sync) / j_w
+            return d_w, d_w, d_ww, t_lock, t_road, t_sync, sync_ratio, ratio
+        s[LOCKED] = 0.0
+        direction = np.sign(t_lock)
+    else:
+        direction = np.sign(slip)
+    t_fc = direction * torque_capacity(force, pv[L.GEOMETRY_MEAN_RADIUS_M] * abs(slip),
+                                       s[THETA_CM], pv)
+    d_we = (t_primary - t_fc) / j_e
+    d_wc = (t_secondary + t_fc) / j_c
+    d_ww = d_wc / ratio if gear > 0 else (-t_road - sync_ratio * t_sync) / j_w
+    return d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio
+
+
+@njit
+def _substep(s, pv, t_e, h):
+    """Integrate the driveline over h seconds, locating lock-up and gear-in exactly."""
+    force = clamp_force(s[X_TO], s[THETA_CS], pv)
+    static_capacity = torque_capacity(force, 0.0, s[THETA_CM], pv)
+    remaining = h
+    for it in range(_MAX_EVENTS):
+        if remaining <= 0.0:
+            break
+        d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates(
+            s, pv, t_e, force, static_capacity)
+        tau = remaining
+        event = 0
+        slip = s[OMEGA_E] - s[OMEGA_C]
+        slip_rate = d_we - d_wc
+        if s[LOCKED] < 0.5 and slip * slip_rate < 0.0 and abs(slip) <= abs(slip_rate) * tau:
+            tau = abs(slip / slip_rate)
+            event = 1
+        if t_sync != 0.0:
+            mismatch = s[OMEGA_C] - sync_ratio * s[OMEGA_W]
+            rate = d_wc - sync_ratio * d_ww
+            if mismatch * rate < 0.0 and abs(mismatch) <= abs(rate) * tau:
+                tau = abs(mismatch / rate)
+                event = 2
+        if it == _MAX_EVENTS - 1:
+            tau = remaining
+            event = 0
+        _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio)
+        s[T_FC] = t_fc
+        remaining -= tau
+        if event == 1:
+            # the speeds meet: make the slip exactly zero; the next pass decides stick/slip
+            s[OMEGA_C] = s[OMEGA_E]
+            if ratio > 0.0:
+                s[OMEGA_W] = s[OMEGA_C] / ratio
+            s[LURCH] = abs(slip_rate)
+        elif event == 2:
+            _engage_gear(s, pv)
+
+
+@njit
+def _engage_gear(s, pv):
+    """The synchroniser has matched speeds: the requested gear engages."""
+    s[GEAR] = s[TARGET_GEAR]
+    s[OMEGA_W] = s[OMEGA_C] / total_ratio(int(s[GEAR]), pv)
+    s[NEUTRAL_TIME] = 0.0
+    s[GEAR_IN_TIME] = s[TIME]
+
+
+@njit
+def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
+    """Advance one vehicle (state row ``s``, parameter row ``pv``) by one control period.
+
+    ``engine_torque_cmd`` [N m] is rate limited and held inside the engine envelope;
+    ``x_to_ref`` [mm] is the actuator reference. With ``thermal_dynamics`` the facing
+    temperature follows its heat balance, otherwise it stays as imposed; the cushion spring
+    always follows eq. (3).
+    """
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    n_sub = int(pv[L.SCENARIO_SUBSTEPS])
+    h = dt / n_sub
+    t_e = engine_torque(engine_torque_cmd, s[T_E], s[OMEGA_E], dt, pv)
+    s[T_E_CMD] = engine_torque_cmd
+    s[T_E] = t_e
+    s[X_TO_REF] = x_to_ref
+    s[LOCK_EVENTS] = 0.0
+    ww_start = s[OMEGA_W]
+    friction_start = s[WORK_FRICTION]
+    for k in range(n_sub):
+        s[X_TO] = actuator_step(s[X_TO], x_to_ref, h, pv)
+        _substep(s, pv, t_e, h)
+        s[TIME] += h
+        gear = int(s[GEAR])
+        if gear == 0:
+            s[NEUTRAL_TIME] += h
+        elif int(s[TARGET_GEAR]) != gear and abs(s[T_FC]) <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]:
+            s[GEAR] = 0.0  # dog clutch out: the primary shaft is free, the vehicle coasts
+            s[NEUTRAL_TIME] = 0.0
+            s[GEAR_OUT_TIME] = s[TIME]
+    friction_power = (s[WORK_FRICTION] - friction_start) / dt
+    theta_cm = s[THETA_CM]
+    if thermal_dynamics:
+        s[THETA_CM] = facing_temperature_step(theta_cm, s[THETA_A], friction_power, dt, pv)
+    s[THETA_CS] = cushion_temperature_step(s[THETA_CS], theta_cm, s[THETA_A], dt, pv)
+    s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
+
+
+@njit(parallel=True)
+def step_batch(states, params, engine_torque_cmd, x_to_ref, thermal_dynamics):
+    """Advance every row of ``states`` (N, N_STATE) by one control period, in place."""
+    for i in numba.prange(states.shape[0]):
+        advance_vehicle(states[i], params[i], engine_torque_cmd[i], x_to_ref[i], thermal_dynamics)
+
+
+@njit
+def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a):
+    """Put one vehicle at the start of a manoeuvre.
+
+    Launch (``engaged`` False): engine at ``omega_e`` (idle), vehicle at rest in 1st gear,
+    clutch held at the TCU's kiss point, engine torque balancing its own damping.
+    Engaged: 1st gear locked at ``omega_e``, clutch fully closed.
+    """
+    s[:] = 0.0
+    s[OMEGA_E] = omega_e
+    s[GEAR] = 1.0
+    s[TARGET_GEAR] = 1.0
+    s[THETA_CM] = theta_cm
+    s[THETA_CS] = theta_cs
+    s[THETA_A] = theta_a
+    s[GEAR_OUT_TIME] = np.nan
+    s[GEAR_IN_TIME] = np.nan
+    s[LURCH] = np.nan
+    if engaged:
+        s[OMEGA_C] = omega_e
+        s[OMEGA_W] = omega_e / total_ratio(1, pv)
+        s[X_TO] = pv[L.ACTUATOR_STROKE_MAX_MM]
+        s[LOCKED] = 1.0
+        s[T_E] = pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
+    else:
+        s[X_TO] = kiss_point_mm(pv[L.TCU_CALIBRATION_TEMPERATURE_C], pv)
+        s[T_E] = pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
+    s[X_TO_REF] = s[X_TO]
+    s[T_E_CMD] = s[T_E]
+
+
+def kinetic_energy(states: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """Kinetic energy [J] of each vehicle from its speeds and the physical inertias."""
+    states = np.atleast_2d(states)
+    params = np.atleast_2d(params)
+    out = np.empty(states.shape[0])
+    for i in range(states.shape[0]):
+        pv = params[i]
+        out[i] = 0.5 * (engine_inertia(pv) * states[i, OMEGA_E] ** 2
+                        + primary_side_inertia(pv) * states[i, OMEGA_C] ** 2
+                        + wheel_side_inertia(pv) * states[i, OMEGA_W] ** 2)
+    return out
+
+
+class Plant:
+    """N vehicles stepped together; the Python face of :func:`step_batch`.
+
+    >>> plant = Plant(n=4)
+    >>> plant.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+    >>> plant.step(engine_torque_Nm=np.full(4, 60.0), x_to_ref_mm=np.full(4, 6.0))
+    >>> plant["omega_e"].shape
+    (4,)
+    """
+
+    def __init__(self, n: int = 1, params: ClutchParams | str | None = None,
+                 thermal_dynamics: bool = False):
+        if int(n) < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        self.n = int(n)
+        self.params = load_params(params)
+        self.thermal_dynamics = bool(thermal_dynamics)
+        self.param_rows = np.tile(pack(self.params), (self.n, 1))
+        self.states = np.zeros((self.n, N_STATE))
+
+    def reset(self, engaged: bool = False, omega_e=None, theta_cm=80.0, theta_cs=80.0,
+              theta_a=None) -> None:
+        """Start every vehicle at a launch (idle, at rest) or engaged in 1st gear.
+
+        ``theta_a`` defaults to the ambient that keeps (theta_cm, theta_cs) a steady state of
+        eq. (1) (see :func:`clutch_gym.physics.thermal.implied_ambient_C`).
+        """
+        from clutch_gym.physics.thermal import implied_ambient_C
+
+        n = self.n
+        if omega_e is None:
+            omega_e = (self.params.scenario.upshift_start_speed_rad_s if engaged
+                       else self.params.engine.idle_speed_rad_s)
+        omega_e = np.broadcast_to(np.asarray(omega_e, float), (n,))
+        theta_cm = np.broadcast_to(np.asarray(theta_cm, float), (n,))
+        theta_cs = np.broadcast_to(np.asarray(theta_cs, float), (n,))
+        if theta_a is None:
+            theta_a = np.array([implied_ambient_C(theta_cm[i], theta_cs[i], self.param_rows[i])
+                                for i in range(n)])
+        theta_a = np.broadcast_to(np.asarray(theta_a, float), (n,))
+        for i in range(n):
+            init_vehicle(self.states[i], self.param_rows[i], bool(engaged), omega_e[i],
+                         theta_cm[i], theta_cs[i], theta_a[i])
+
+    def step(self, engine_torque_Nm, x_to_ref_mm) -> None:
+        """Advance all vehicles by one control period."""
+        t_e = np.ascontiguousarray(np.broadcast_to(np.asarray(engine_torque_Nm, float), (self.n,)))
+        x = np.ascontiguousarray(np.broadcast_to(np.asarray(x_to_ref_mm, float), (self.n,)))
+        step_batch(self.states, self.param_rows, t_e, x, self.thermal_dynamics)
+
+    def request_gear(self, gear: int) -> None:
+        """Ask the gearbox for another gear (the shift starts once the clutch opens)."""
+        self.states[:, TARGET_GEAR] = float(gear)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.states[:, STATE_NAMES.index(name)]
+
