@@ -32,7 +32,7 @@ from clutch_gym import layout as L
 from clutch_gym._jit import njit
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.actuator import actuator_step
-from clutch_gym.physics.clutch import torque_capacity
+from clutch_gym.physics.clutch import torque_capacity_faded
 from clutch_gym.physics.cushion import clamp_force, kiss_point_mm
 from clutch_gym.physics.driveline import (
     clutch_side_inertia,
@@ -43,6 +43,7 @@ from clutch_gym.physics.driveline import (
     wheel_side_inertia,
 )
 from clutch_gym.physics.engine import engine_torque
+from clutch_gym.physics.friction import temperature_factor
 from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
 
 # ---- state columns -------------------------------------------------------------------
@@ -126,7 +127,7 @@ def _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio
 
 
 @njit
-def _rates(s, pv, t_e, force, static_capacity):
+def _rates(s, pv, t_e, force, fade, static_capacity):
     """Decide stick or slip at the current state and return the speed derivatives.
 
     Returns (d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio); sets ``locked``.
@@ -166,8 +167,7 @@ def _rates(s, pv, t_e, force, static_capacity):
         direction = np.sign(t_lock)
     else:
         direction = np.sign(slip)
-    t_fc = direction * torque_capacity(force, pv[L.GEOMETRY_MEAN_RADIUS_M] * abs(slip),
-                                       s[THETA_CM], pv)
+    t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
     d_we = (t_primary - t_fc) / j_e
     d_wc = (t_secondary + t_fc) / j_c
     d_ww = d_wc / ratio if gear > 0 else (-t_road - sync_ratio * t_sync) / j_w
@@ -175,16 +175,16 @@ def _rates(s, pv, t_e, force, static_capacity):
 
 
 @njit
-def _substep(s, pv, t_e, h):
+def _substep(s, pv, t_e, fade, h):
     """Integrate the driveline over h seconds, locating lock-up and gear-in exactly."""
     force = clamp_force(s[X_TO], s[THETA_CS], pv)
-    static_capacity = torque_capacity(force, 0.0, s[THETA_CM], pv)
+    static_capacity = torque_capacity_faded(force, 0.0, fade, pv)
     remaining = h
     for it in range(_MAX_EVENTS):
         if remaining <= 0.0:
             break
         d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates(
-            s, pv, t_e, force, static_capacity)
+            s, pv, t_e, force, fade, static_capacity)
         tau = remaining
         event = 0
         slip = s[OMEGA_E] - s[OMEGA_C]
@@ -242,9 +242,10 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     s[LOCK_EVENTS] = 0.0
     ww_start = s[OMEGA_W]
     friction_start = s[WORK_FRICTION]
-    for k in range(n_sub):
+    fade = temperature_factor(s[THETA_CM], pv)  # theta_cm is held over the period
+    for _ in range(n_sub):
         s[X_TO] = actuator_step(s[X_TO], x_to_ref, h, pv)
-        _substep(s, pv, t_e, h)
+        _substep(s, pv, t_e, fade, h)
         s[TIME] += h
         gear = int(s[GEAR])
         if gear == 0:

@@ -3,7 +3,7 @@
 from clutch_gym import layout as L
 from clutch_gym._jit import njit
 from clutch_gym.physics.cushion import clamp_force
-from clutch_gym.physics.friction import friction_coefficient
+from clutch_gym.physics.friction import friction_coefficient_faded, temperature_factor
 
 
 @njit
@@ -13,14 +13,20 @@ def contact_pressure_MPa(force_N, pv):
 
 
 @njit
+def torque_capacity_faded(force_N, slip_rad_s, fade, pv):
+    """:func:`torque_capacity` with the friction fade factor already evaluated."""
+    r_m = pv[L.GEOMETRY_MEAN_RADIUS_M]
+    mu = friction_coefficient_faded(r_m * slip_rad_s, contact_pressure_MPa(force_N, pv), fade, pv)
+    return pv[L.GEOMETRY_FRICTION_SURFACES] * mu * r_m * force_N
+
+
+@njit
 def torque_capacity(force_N, slip_rad_s, theta_cm, pv):
     """Magnitude of the friction torque [N m] at clamp load F [N] and slip speed [rad/s].
 
     At zero slip this is the static capacity that decides stick/slip.
     """
-    r_m = pv[L.GEOMETRY_MEAN_RADIUS_M]
-    mu = friction_coefficient(r_m * slip_rad_s, contact_pressure_MPa(force_N, pv), theta_cm, pv)
-    return pv[L.GEOMETRY_FRICTION_SURFACES] * mu * r_m * force_N
+    return torque_capacity_faded(force_N, slip_rad_s, temperature_factor(theta_cm, pv), pv)
 
 
 @njit

@@ -12,13 +12,14 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym._jit import njit
+from clutch_gym.physics.tables import interp
 
 
 @njit
 def temperature_factor(theta_cm, pv):
     """Fade factor f(theta_cm) in [0, 1] from the ``friction.fade_*`` table; theta in C."""
     n = int(pv[L.FRICTION_FADE_KNOTS])
-    return np.interp(theta_cm, pv[L.FRICTION_FADE_TEMPERATURE_C:L.FRICTION_FADE_TEMPERATURE_C + n],
+    return interp(theta_cm, pv[L.FRICTION_FADE_TEMPERATURE_C:L.FRICTION_FADE_TEMPERATURE_C + n],
                      pv[L.FRICTION_FADE_FACTOR:L.FRICTION_FADE_FACTOR + n])
 
 
@@ -31,9 +32,24 @@ def pressure_asymptote(pressure_MPa, pv):
 
 
 @njit
+def sliding_speed_factor(sliding_speed_m_s, pv):
+    """Rise of mu with sliding speed, from ``static_ratio`` at rest to 1 (Fig. 3)."""
+    return 1.0 - (1.0 - pv[L.FRICTION_STATIC_RATIO]) * np.exp(
+        -np.abs(sliding_speed_m_s) / pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S])
+
+
+@njit
+def friction_coefficient_faded(sliding_speed_m_s, pressure_MPa, fade, pv):
+    """mu with the temperature factor ``fade`` = :func:`temperature_factor` given.
+
+    The plant evaluates the fade once per control period (theta_cm is held over it).
+    """
+    return (pv[L.FRICTION_SCALE] * fade * pressure_asymptote(pressure_MPa, pv)
+            * sliding_speed_factor(sliding_speed_m_s, pv))
+
+
+@njit
 def friction_coefficient(sliding_speed_m_s, pressure_MPa, theta_cm, pv):
     """mu(v_s [m/s], p [MPa], theta_cm [C]); v_s = R_m |omega_sl| (paper §V)."""
-    rise = 1.0 - (1.0 - pv[L.FRICTION_STATIC_RATIO]) * np.exp(
-        -np.abs(sliding_speed_m_s) / pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S])
-    return (pv[L.FRICTION_SCALE] * temperature_factor(theta_cm, pv)
-            * pressure_asymptote(pressure_MPa, pv) * rise)
+    return friction_coefficient_faded(sliding_speed_m_s, pressure_MPa,
+                                      temperature_factor(theta_cm, pv), pv)

@@ -1,0 +1,193 @@
+"""Automated dry-clutch launch and 1st -> 2nd upshift with thermal effects.
+
+## Description
+
+A passenger car with an automated dry clutch (paper: Pisaturo, Senatore et al., "Influence
+of the temperature on the dry-clutch engagement control in gear-shift manoeuvres"). The agent
+commands the engine torque and the clutch; the clutch torque request goes through the TCU's
+temperature-blind inversion and a first-order actuator, while the plant's clutch fades above
+~250 C and kisses earlier when the cushion spring is hot. Temperatures are randomised per
+episode (or fixed to one of the paper's pairs), so a policy must engage well without knowing
+the clutch it drives.
+
+| id                           | manoeuvre                                   | max steps |
+|------------------------------|---------------------------------------------|-----------|
+| `ClutchGym/Launch-v0`        | launch from idle in 1st to lock-up          | 500 (5 s) |
+| `ClutchGym/Upshift-v0`       | engaged in 1st at 350 rad/s; upshift at 0.2 s | 300 (3 s) |
+| `ClutchGym/LaunchUpshift-v0` | the paper's: launch, upshift request at 6 s | 1000 (10 s) |
+
+## Action Space
+
+`Box(-1, 1, (2,), float32)`; values outside [-1, 1] raise ``ValueError`` (never clipped).
+
+| index | meaning | mapping |
+|-------|---------|---------|
+| 0 | engine torque command | [-50, 250] N m (paper eq. 11), then rate limited to 100 N m per step (eq. 13) and held inside the engine's full-load / drag envelope |
+| 1 | clutch | ``action_mode="torque"`` (default): clutch-torque request [0, 315] N m (eq. 12), inverted by the TCU with mu_0 and the cold cushion curve into x_to_ref; ``"position"``: x_to_ref over the stroke [0, 8] mm |
+
+## Observation Space
+
+`Box(float32)` of 14 elements, 16 with ``observe_temperature=True``:
+
+| index | observation | unit |
+|-------|-------------|------|
+| 0 | engine speed omega_e | rad/s |
+| 1 | clutch / primary-shaft speed omega_c | rad/s |
+| 2 | slip omega_e - omega_c | rad/s |
+| 3 | engine speed set-point omega_e^sp | rad/s |
+| 4 | clutch speed set-point omega_c^sp | rad/s |
+| 5 | vehicle speed | m/s |
+| 6 | throwout-bearing position x_to (0 open) | mm |
+| 7 | actuator reference x_to_ref | mm |
+| 8 | delivered engine torque T_e | N m |
+| 9, 10 | previous action (engine, clutch) | - |
+| 11 | engaged gear (0 neutral, 1, 2) | - |
+| 12 | phase: 0 launch slip, 1 engaged, 2 opening, 3 synchronising, 4 closing in 2nd | - |
+| 13 | time in phase | s |
+| 14 | facing temperature theta_cm (only with observe_temperature) | C |
+| 15 | cushion-spring temperature theta_cs (only with observe_temperature) | C |
+
+``sensor_noise`` adds Gaussian noise to the speeds (a number: std in rad/s) or, as a dict
+``{"omega_rad_s", "x_to_mm", "theta_C"}``, to each group.
+
+## Rewards
+
+Per step of dt = 0.01 s, with the weights of :class:`RewardWeights`:
+
+| term | value |
+|------|-------|
+| time | -time_per_s * dt in every phase but "engaged" (launch, opening, synchronising, closing) |
+| jerk | -jerk * j^2 * dt, j the vehicle jerk (change of acceleration per step), m/s^3 |
+| lurch | -lurch * (d slip/dt)^2 at each lock-up, rad/s^2 (Dolcini's no-lurch condition) |
+| friction energy | -friction_energy_per_kJ * energy dissipated in the clutch this step, kJ |
+| constraints | -constraint_per_s * (number of violated constraints except stall) * dt |
+| stall | -stall once, when omega_e < 80 rad/s (terminates) |
+
+## Starting State
+
+Launch: engine at idle (100 rad/s), vehicle at rest in 1st, clutch at the TCU's kiss point.
+Upshift: 1st gear locked at 350 rad/s, clutch closed. Temperatures (``temperatures``): a paper
+pair by name (``"80_80"``, ``"144_110"``, ``"275_213"``, ``"350_250"``), a (theta_cm, theta_cs)
+tuple, or a :class:`~clutch_gym.scenarios.TemperatureRange` (default: theta_cm 80-350 C,
+ambient 0-80 C, theta_cs the steady state of eq. 1). Optional ``vehicle_randomization``
+(mass, grade, friction scale).
+
+## Episode End
+
+* **Termination**: the engine stalls (omega_e < 80 rad/s), or the manoeuvre's final gear has
+  stayed engaged (|slip| < 1 rad/s) for ``scenario.engaged_hold_s`` (0.5 s).
+* **Truncation**: ``max_episode_steps`` of the registration (table above).
+
+## Info
+
+Every step: ``cost`` (number of violated constraints), ``constraints`` (violation magnitude
+per constraint: ``stall`` and ``overspeed`` rad/s below 80 / above 600 rad/s, ``clutch_speed``
+rad/s below 0, ``engine_torque`` N m of command the engine could not deliver, ``clutch_torque``
+N m above 315), ``phase``, ``T_fc_Nm`` (transmitted clutch torque), ``time_s``. At the end of
+an episode also ``metrics``: engagement_time_s (launch, from t = 0 to |slip| < 1 rad/s),
+upshift_time_s (from the gear-out to |slip| < 1 rad/s in 2nd, the paper's convention),
+shift_time_s (from the request), jerk_rms_m_s3, jerk_peak_m_s3, lurch_rad_s2,
+friction_energy_J, stalled, success, max_theta_cm_C, max_theta_cs_C, min/max_omega_e_rad_s,
+constraint_violation_steps, episode_time_s. Times are None when not reached.
+
+## Arguments
+
+``params`` (ClutchParams or TOML path), ``temperatures``, ``action_mode``,
+``observe_temperature``, ``sensor_noise``, ``thermal_dynamics`` (facing temperature heated by
+slip power instead of imposed), ``vehicle_randomization``, ``reward_weights``,
+``render_mode`` (``"rgb_array"``: a plot of the episode so far).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from clutch_gym import plant as P
+from clutch_gym.envs.core import (  # noqa: F401
+    CONSTRAINT_NAMES,
+    M_OMEGA_C_SP,
+    M_OMEGA_E_SP,
+    M_PHASE,
+    M_STEPS,
+    EnvCore,
+    RewardWeights,
+)
+
+
+class ClutchEnv(gym.Env):
+    """One vehicle; see the module docstring for spaces, reward and episode end."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, manoeuvre: str = "launch_upshift", params=None, temperatures="random",
+                 action_mode: str = "torque", observe_temperature: bool = False,
+                 sensor_noise=0.0, thermal_dynamics: bool = False, vehicle_randomization=None,
+                 reward_weights=None, render_mode: str | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
+                             f"None, got {render_mode!r}")
+        self.core = EnvCore(1, manoeuvre, params, temperatures, action_mode,
+                            observe_temperature, sensor_noise, thermal_dynamics,
+                            vehicle_randomization, reward_weights)
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.observation_space = spaces.Box(self.core.obs_low, self.core.obs_high,
+                                            dtype=np.float32)
+        self._index = np.zeros(1, dtype=np.int64)
+        self._history: list | None = None
+
+    @property
+    def params(self):
+        return self.core.params
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.core.reset_indices(self._index, self.np_random)
+        obs = self.core.observations(self.np_random)[0]
+        s = self.core.states[0]
+        info = {"theta_cm_C": float(s[P.THETA_CM]), "theta_cs_C": float(s[P.THETA_CS]),
+                "theta_a_C": float(s[P.THETA_A]), "phase": int(self.core.env[0, M_PHASE]),
+                "time_s": 0.0}
+        if self.render_mode == "rgb_array":
+            self._history = []
+            self._record()
+        return obs, info
+
+    def step(self, action):
+        core = self.core
+        a = np.asarray(action, dtype=np.float64).reshape(1, -1)
+        if a.shape != (1, 2) or not (-1.0 <= a[0, 0] <= 1.0 and -1.0 <= a[0, 1] <= 1.0):
+            core.check_actions(a.reshape(1, -1) if a.size == 2 else a)
+        core.step(a)
+        obs = core.observations(self.np_random)[0]
+        terminated = bool(core.terminated[0])
+        truncated = bool(core.truncated[0])
+        s = core.states[0]
+        info = {"cost": float(core.cost[0]), "constraints": core.constraint_info(0),
+                "phase": int(core.env[0, M_PHASE]), "T_fc_Nm": float(s[P.T_FC]),
+                "time_s": float(s[P.TIME])}
+        limit = self.spec.max_episode_steps if self.spec is not None else None
+        if terminated or truncated or (limit and core.env[0, M_STEPS] >= limit):
+            info["metrics"] = core.metrics(0)  # TimeLimit truncates on this same step
+        if self._history is not None:
+            self._record()
+        return obs, float(core.reward[0]), terminated, truncated, info
+
+    def episode_metrics(self) -> dict:
+        """Metrics of the episode so far (also what ``info["metrics"]`` holds at its end)."""
+        return self.core.metrics(0)
+
+    # ---- rendering ------------------------------------------------------------------------
+    def _record(self):
+        s, m = self.core.states[0], self.core.env[0]
+        self._history.append((s[P.TIME], s[P.OMEGA_E], s[P.OMEGA_C], m[M_OMEGA_E_SP],
+                              m[M_OMEGA_C_SP], s[P.X_TO], s[P.X_TO_REF], s[P.T_E], s[P.T_FC]))
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from clutch_gym.envs.render import episode_figure_rgb
+
+        return episode_figure_rgb(np.array(self._history or []), self.core.states[0])

@@ -1,0 +1,484 @@
+"""Shared core of the single and the vector environment: one compiled step for N vehicles.
+
+The action mapping, the plant step, the phase logic, reward, constraint signals, metrics and
+the observation are computed for all N vehicles in one compiled call, so the single env
+(N = 1) and the vector env are the same code. Everything tabulated in the docstring of
+:mod:`clutch_gym.envs.clutch_env` is implemented here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple, dataclass
+
+import numba
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym import plant as P
+from clutch_gym._jit import njit
+from clutch_gym.params import ClutchParams, load_params, pack
+from clutch_gym.scenarios import (
+    MANOEUVRES,
+    VehicleRandomization,
+    ramp_origin,
+    resolve_temperatures,
+    sample_temperatures,
+    setpoints,
+    upshift_request_time,
+)
+from clutch_gym.tcu import nominal_torque, position_for_torque
+
+# ---- phases ---------------------------------------------------------------------------
+LAUNCH, ENGAGED, OPENING, SYNC, CLOSING = 0, 1, 2, 3, 4
+PHASE_NAMES = ("launch", "engaged", "opening", "synchronising", "closing")
+
+# ---- observation ----------------------------------------------------------------------
+OBS_NAMES = (
+    "omega_e_rad_s", "omega_c_rad_s", "slip_rad_s", "omega_e_sp_rad_s", "omega_c_sp_rad_s",
+    "vehicle_speed_m_s", "x_to_mm", "x_to_ref_mm", "T_e_Nm", "prev_action_engine",
+    "prev_action_clutch", "gear", "phase", "time_in_phase_s", "theta_cm_C", "theta_cs_C",
+)
+OBS_LOW = np.array([-500, -500, -1500, -500, -500, -50, -1, -1, -50, -1, -1, 0, 0, 0,
+                    -273.15, -273.15], dtype=np.float32)
+OBS_HIGH = np.array([1000, 1000, 1500, 1000, 1000, 100, 9, 9, 250, 1, 1, 2, 4, 1000,
+                     2000, 2000], dtype=np.float32)
+N_OBS_BASE = 14  # without the two temperatures
+
+# ---- constraint signals ---------------------------------------------------------------
+CONSTRAINT_NAMES = ("stall", "overspeed", "clutch_speed", "engine_torque", "clutch_torque")
+
+# ---- per-env bookkeeping columns ------------------------------------------------------
+ENV_NAMES = (
+    "prev_action_engine", "prev_action_clutch", "request_time", "requested", "request_omega_e",
+    "request_omega_w", "ramp_origin", "steps", "final_gear", "is_launch", "phase",
+    "phase_start", "launch_engaged_time", "upshift_time", "shift_total_time", "engaged_since",
+    "prev_accel", "jerk_sq_integral", "jerk_time", "jerk_peak", "lurch_max", "min_omega_e",
+    "max_omega_e", "max_theta_cm", "max_theta_cs", "stalled", "violation_steps", "success",
+    "omega_e_sp", "omega_c_sp",
+)
+for _i, _n in enumerate(ENV_NAMES):
+    globals()["M_" + _n.upper()] = _i
+N_ENV = len(ENV_NAMES)
+M_PREV_ACTION_ENGINE: int
+M_PREV_ACTION_CLUTCH: int
+M_REQUEST_TIME: int
+M_REQUESTED: int
+M_REQUEST_OMEGA_E: int
+M_REQUEST_OMEGA_W: int
+M_RAMP_ORIGIN: int
+M_STEPS: int
+M_FINAL_GEAR: int
+M_IS_LAUNCH: int
+M_PHASE: int
+M_PHASE_START: int
+M_LAUNCH_ENGAGED_TIME: int
+M_UPSHIFT_TIME: int
+M_SHIFT_TOTAL_TIME: int
+M_ENGAGED_SINCE: int
+M_PREV_ACCEL: int
+M_JERK_SQ_INTEGRAL: int
+M_JERK_TIME: int
+M_JERK_PEAK: int
+M_LURCH_MAX: int
+M_MIN_OMEGA_E: int
+M_MAX_OMEGA_E: int
+M_MAX_THETA_CM: int
+M_MAX_THETA_CS: int
+M_STALLED: int
+M_VIOLATION_STEPS: int
+M_SUCCESS: int
+M_OMEGA_E_SP: int
+M_OMEGA_C_SP: int
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (each term is documented in ``clutch_env``).
+
+    time_per_s: per second spent before the manoeuvre's final engagement, in a slipping,
+        opening or synchronising phase;
+    jerk: per (m/s^3)^2 s of vehicle jerk;
+    lurch: per (rad/s^2)^2 of slip acceleration at each lock-up;
+    friction_energy_per_kJ: per kJ dissipated in the clutch;
+    stall: once, when the engine stalls (terminates);
+    constraint_per_s: per violated constraint per second (overspeed, clutch speed < 0,
+        engine torque command not deliverable, clutch torque above its bound).
+    """
+
+    time_per_s: float = 1.0
+    jerk: float = 1e-3
+    lurch: float = 1e-4
+    friction_energy_per_kJ: float = 0.1
+    stall: float = 20.0
+    constraint_per_s: float = 1.0
+
+    def __post_init__(self):
+        for name, value in zip(self.__dataclass_fields__, astuple(self), strict=True):
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"RewardWeights.{name} must be finite and >= 0, got {value}")
+
+
+@njit
+def _phase(s, pv):
+    gear = int(s[P.GEAR])
+    if gear == 0:
+        return SYNC
+    if int(s[P.TARGET_GEAR]) != gear:
+        return OPENING
+    if abs(s[P.OMEGA_E] - s[P.OMEGA_C]) < pv[L.SCENARIO_ENGAGEMENT_SLIP_RAD_S]:
+        return ENGAGED
+    return LAUNCH if gear == 1 else CLOSING
+
+
+@njit
+def _observe(s, pv, m, obs):
+    we_sp, wc_sp = setpoints(s[P.TIME], m[M_RAMP_ORIGIN], m[M_REQUEST_TIME] if m[M_REQUESTED]
+                             > 0.5 else np.inf, m[M_REQUEST_OMEGA_E], m[M_REQUEST_OMEGA_W],
+                             0.0, pv)
+    m[M_OMEGA_E_SP] = we_sp
+    m[M_OMEGA_C_SP] = wc_sp
+    obs[0] = s[P.OMEGA_E]
+    obs[1] = s[P.OMEGA_C]
+    obs[2] = s[P.OMEGA_E] - s[P.OMEGA_C]
+    obs[3] = we_sp
+    obs[4] = wc_sp
+    obs[5] = s[P.OMEGA_W] * pv[L.VEHICLE_WHEEL_RADIUS_M]
+    obs[6] = s[P.X_TO]
+    obs[7] = s[P.X_TO_REF]
+    obs[8] = s[P.T_E]
+    obs[9] = m[M_PREV_ACTION_ENGINE]
+    obs[10] = m[M_PREV_ACTION_CLUTCH]
+    obs[11] = s[P.GEAR]
+    obs[12] = m[M_PHASE]
+    obs[13] = s[P.TIME] - m[M_PHASE_START]
+    obs[14] = s[P.THETA_CM]
+    obs[15] = s[P.THETA_CS]
+
+
+@njit
+def _check_request(s, m):
+    if m[M_REQUESTED] < 0.5 and s[P.TIME] >= m[M_REQUEST_TIME] - 1e-9:
+        m[M_REQUESTED] = 1.0
+        s[P.TARGET_GEAR] = 2.0
+        m[M_REQUEST_OMEGA_E] = s[P.OMEGA_E]
+        m[M_REQUEST_OMEGA_W] = s[P.OMEGA_W]
+
+
+@njit
+def env_reset_one(s, pv, m, obs, engaged, omega_e, theta_cm, theta_cs, theta_a, request_time,
+                  origin, final_gear, position_mode):
+    """Initial state of one episode; writes the first observation."""
+    P.init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a)
+    m[:] = 0.0
+    t_lo, t_hi = pv[L.ENGINE_TORQUE_MIN_NM], pv[L.ENGINE_TORQUE_MAX_NM]
+    m[M_PREV_ACTION_ENGINE] = 2.0 * (s[P.T_E] - t_lo) / (t_hi - t_lo) - 1.0
+    if position_mode:
+        x_lo, x_hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
+        m[M_PREV_ACTION_CLUTCH] = 2.0 * (s[P.X_TO_REF] - x_lo) / (x_hi - x_lo) - 1.0
+    else:
+        m[M_PREV_ACTION_CLUTCH] = min(
+            2.0 * nominal_torque(s[P.X_TO_REF], pv) / pv[L.GEOMETRY_MAX_TORQUE_NM] - 1.0, 1.0)
+    m[M_REQUEST_TIME] = request_time
+    m[M_RAMP_ORIGIN] = origin
+    m[M_FINAL_GEAR] = final_gear
+    m[M_IS_LAUNCH] = 0.0 if engaged else 1.0
+    for k in (M_LAUNCH_ENGAGED_TIME, M_UPSHIFT_TIME, M_SHIFT_TOTAL_TIME, M_ENGAGED_SINCE,
+              M_PREV_ACCEL, M_LURCH_MAX):
+        m[k] = np.nan
+    m[M_MIN_OMEGA_E] = omega_e
+    m[M_MAX_OMEGA_E] = omega_e
+    m[M_MAX_THETA_CM] = theta_cm
+    m[M_MAX_THETA_CS] = theta_cs
+    _check_request(s, m)
+    m[M_PHASE] = _phase(s, pv)
+    _observe(s, pv, m, obs)
+
+
+@njit
+def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_steps, obs, cons):
+    """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    t_lo, t_hi = pv[L.ENGINE_TORQUE_MIN_NM], pv[L.ENGINE_TORQUE_MAX_NM]
+    t_e_cmd = t_lo + 0.5 * (a_engine + 1.0) * (t_hi - t_lo)
+    if position_mode:
+        x_lo, x_hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
+        x_ref = x_lo + 0.5 * (a_clutch + 1.0) * (x_hi - x_lo)
+    else:
+        x_ref = position_for_torque(0.5 * (a_clutch + 1.0) * pv[L.GEOMETRY_MAX_TORQUE_NM], pv)
+    friction_start = s[P.WORK_FRICTION]
+    P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal)
+    m[M_PREV_ACTION_ENGINE] = a_engine
+    m[M_PREV_ACTION_CLUTCH] = a_clutch
+    m[M_STEPS] += 1.0
+    t = s[P.TIME]
+    we, wc = s[P.OMEGA_E], s[P.OMEGA_C]
+
+    # phases and engagement times (paper: engaged when |slip| < 1 rad/s)
+    phase = _phase(s, pv)
+    if phase != int(m[M_PHASE]):
+        m[M_PHASE] = phase
+        m[M_PHASE_START] = t
+    gear = int(s[P.GEAR])
+    if phase == ENGAGED:
+        if gear == 1 and m[M_IS_LAUNCH] > 0.5 and np.isnan(m[M_LAUNCH_ENGAGED_TIME]):
+            m[M_LAUNCH_ENGAGED_TIME] = t
+        if gear == 2 and np.isnan(m[M_UPSHIFT_TIME]):
+            m[M_UPSHIFT_TIME] = t - s[P.GEAR_OUT_TIME]
+            m[M_SHIFT_TOTAL_TIME] = t - m[M_REQUEST_TIME]
+    final_engaged = phase == ENGAGED and gear == int(m[M_FINAL_GEAR])
+    if final_engaged:
+        if np.isnan(m[M_ENGAGED_SINCE]):
+            m[M_ENGAGED_SINCE] = t
+    else:
+        m[M_ENGAGED_SINCE] = np.nan
+    success = final_engaged and t - m[M_ENGAGED_SINCE] >= pv[L.SCENARIO_ENGAGED_HOLD_S] - 1e-9
+    _check_request(s, m)  # the request shows in the observation of the step that reaches it
+
+    # comfort: jerk of the vehicle and slip acceleration at lock-up (lurch)
+    jerk = 0.0
+    if not np.isnan(m[M_PREV_ACCEL]):
+        jerk = (s[P.ACCEL] - m[M_PREV_ACCEL]) / dt
+        m[M_JERK_SQ_INTEGRAL] += jerk * jerk * dt
+        m[M_JERK_TIME] += dt
+        m[M_JERK_PEAK] = max(m[M_JERK_PEAK], abs(jerk))
+    m[M_PREV_ACCEL] = s[P.ACCEL]
+    lurch = 0.0
+    if s[P.LOCK_EVENTS] > 0.0:
+        lurch = s[P.LURCH]
+        if np.isnan(m[M_LURCH_MAX]) or lurch > m[M_LURCH_MAX]:
+            m[M_LURCH_MAX] = lurch
+    friction_kJ = (s[P.WORK_FRICTION] - friction_start) * 1e-3
+
+    # constraint signals: violation magnitudes, >= 0
+    cons[0] = max(0.0, pv[L.ENGINE_STALL_SPEED_RAD_S] - we)
+    cons[1] = max(0.0, we - pv[L.ENGINE_MAX_SPEED_RAD_S])
+    cons[2] = max(0.0, -wc)
+    cons[3] = abs(t_e_cmd - s[P.T_E]) if abs(t_e_cmd - s[P.T_E]) > 1e-9 else 0.0
+    cons[4] = max(0.0, abs(s[P.T_FC]) - pv[L.GEOMETRY_MAX_TORQUE_NM])
+    cost = 0.0
+    for k in range(5):
+        if cons[k] > 0.0:
+            cost += 1.0
+    stalled = we < pv[L.ENGINE_STALL_SPEED_RAD_S]
+
+    reward = 0.0
+    if phase != ENGAGED:
+        reward -= w[0] * dt
+    reward -= w[1] * jerk * jerk * dt
+    reward -= w[2] * lurch * lurch
+    reward -= w[3] * friction_kJ
+    reward -= w[5] * (cost - (1.0 if stalled else 0.0)) * dt
+    if stalled:
+        reward -= w[4]
+
+    # episode metrics
+    m[M_MIN_OMEGA_E] = min(m[M_MIN_OMEGA_E], we)
+    m[M_MAX_OMEGA_E] = max(m[M_MAX_OMEGA_E], we)
+    m[M_MAX_THETA_CM] = max(m[M_MAX_THETA_CM], s[P.THETA_CM])
+    m[M_MAX_THETA_CS] = max(m[M_MAX_THETA_CS], s[P.THETA_CS])
+    if cost > 0.0:
+        m[M_VIOLATION_STEPS] += 1.0
+    if stalled:
+        m[M_STALLED] = 1.0
+    if success:
+        m[M_SUCCESS] = 1.0
+    terminated = stalled or success
+    truncated = (not terminated) and max_steps > 0 and m[M_STEPS] >= max_steps
+    _observe(s, pv, m, obs)
+    return reward, terminated, truncated, cost
+
+
+@njit(parallel=True)
+def env_step_batch(states, params, env, actions, active, position_mode, thermal, w, max_steps,
+                   obs, reward, terminated, truncated, cost, cons):
+    """Step every active environment; inactive rows are left untouched."""
+    for i in numba.prange(states.shape[0]):
+        if active[i]:
+            r, te, tr, c = env_step_one(states[i], params[i], env[i], actions[i, 0],
+                                        actions[i, 1], position_mode, thermal, w, max_steps,
+                                        obs[i], cons[i])
+            reward[i] = r
+            terminated[i] = te
+            truncated[i] = tr
+            cost[i] = c
+
+
+METRIC_NAMES = (
+    "engagement_time_s", "upshift_time_s", "shift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
+    "lurch_rad_s2", "friction_energy_J", "stalled", "success", "max_theta_cm_C",
+    "max_theta_cs_C", "min_omega_e_rad_s", "max_omega_e_rad_s", "constraint_violation_steps",
+    "episode_time_s",
+)
+
+
+class EnvCore:
+    """State arrays and the Python side of N environments (used by both env classes)."""
+
+    def __init__(self, num_envs: int, manoeuvre: str, params=None, temperatures="random",
+                 action_mode: str = "torque", observe_temperature: bool = False,
+                 sensor_noise=0.0, thermal_dynamics: bool = False,
+                 vehicle_randomization: VehicleRandomization | dict | None = None,
+                 reward_weights: RewardWeights | dict | None = None, max_episode_steps: int = 0):
+        if manoeuvre not in MANOEUVRES:
+            raise ValueError(f"manoeuvre must be one of {MANOEUVRES}, got {manoeuvre!r}")
+        if action_mode not in ("torque", "position"):
+            raise ValueError(f"action_mode must be 'torque' or 'position', got {action_mode!r}")
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.n = int(num_envs)
+        self.manoeuvre = manoeuvre
+        self.params: ClutchParams = load_params(params)
+        self.temperatures = resolve_temperatures(temperatures)
+        self.position_mode = action_mode == "position"
+        self.action_mode = action_mode
+        self.observe_temperature = bool(observe_temperature)
+        self.thermal_dynamics = bool(thermal_dynamics)
+        self.sensor_noise = _resolve_noise(sensor_noise)
+        if isinstance(vehicle_randomization, dict):
+            vehicle_randomization = VehicleRandomization(**vehicle_randomization)
+        self.vehicle_randomization = vehicle_randomization
+        if reward_weights is None:
+            reward_weights = RewardWeights()
+        elif isinstance(reward_weights, dict):
+            reward_weights = RewardWeights(**reward_weights)
+        self.reward_weights = reward_weights
+        self.weights = np.array(astuple(reward_weights), dtype=np.float64)
+        self.max_episode_steps = int(max_episode_steps)
+
+        self.base_params = pack(self.params)
+        self.param_rows = np.tile(self.base_params, (self.n, 1))
+        self.states = np.zeros((self.n, P.N_STATE))
+        self.env = np.zeros((self.n, N_ENV))
+        self.obs_full = np.zeros((self.n, len(OBS_NAMES)), dtype=np.float32)
+        self.reward = np.zeros(self.n)
+        self.terminated = np.zeros(self.n, dtype=bool)
+        self.truncated = np.zeros(self.n, dtype=bool)
+        self.cost = np.zeros(self.n)
+        self.constraints = np.zeros((self.n, len(CONSTRAINT_NAMES)))
+        self.n_obs = N_OBS_BASE + (2 if self.observe_temperature else 0)
+        self.obs_low = OBS_LOW[:self.n_obs]
+        self.obs_high = OBS_HIGH[:self.n_obs]
+        self._engaged_start = manoeuvre == "upshift"
+        self._request_time = upshift_request_time(manoeuvre, self.params.scenario)
+        self._final_gear = 1 if manoeuvre == "launch" else 2
+        self._omega_start = (self.params.scenario.upshift_start_speed_rad_s
+                             if self._engaged_start else self.params.engine.idle_speed_rad_s)
+        self._all = np.ones(self.n, dtype=bool)
+
+    def reset_indices(self, idx: np.ndarray, rng: np.random.Generator) -> None:
+        """Start new episodes in rows ``idx`` with temperatures/vehicles drawn from ``rng``."""
+        k = len(idx)
+        if k == 0:
+            return
+        self.param_rows[idx] = self.base_params
+        if self.vehicle_randomization is not None:
+            rows = self.param_rows[idx]
+            self.vehicle_randomization.apply(rows, rng)
+            self.param_rows[idx] = rows
+        theta_cm, theta_cs, theta_a = sample_temperatures(self.temperatures, k, rng,
+                                                          self.base_params)
+        for j, i in enumerate(idx):
+            pv = self.param_rows[i]
+            env_reset_one(self.states[i], pv, self.env[i], self.obs_full[i],
+                          self._engaged_start, self._omega_start, theta_cm[j], theta_cs[j],
+                          theta_a[j], self._request_time, ramp_origin(self.manoeuvre, pv),
+                          self._final_gear, self.position_mode)
+
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> None:
+        """Advance the active rows one control period (results in the arrays of ``self``)."""
+        env_step_batch(self.states, self.param_rows, self.env, actions,
+                       self._all if active is None else active, self.position_mode,
+                       self.thermal_dynamics, self.weights, self.max_episode_steps,
+                       self.obs_full, self.reward, self.terminated, self.truncated, self.cost,
+                       self.constraints)
+
+    def observations(self, rng: np.random.Generator) -> np.ndarray:
+        obs = self.obs_full[:, :self.n_obs].copy()
+        if self.sensor_noise is not None:
+            speed_std, x_std, theta_std = self.sensor_noise
+            if speed_std > 0.0:
+                noise = rng.normal(0.0, speed_std, (self.n, 2))
+                obs[:, 0:2] += noise
+                obs[:, 2] += noise[:, 0] - noise[:, 1]
+                obs[:, 5] += rng.normal(0.0, speed_std, self.n) * float(
+                    self.params.vehicle.wheel_radius_m / self.params.gear_ratio(1))
+            if x_std > 0.0:
+                obs[:, 6] += rng.normal(0.0, x_std, self.n)
+            if theta_std > 0.0 and self.observe_temperature:
+                obs[:, 14:16] += rng.normal(0.0, theta_std, (self.n, 2))
+            np.clip(obs, self.obs_low, self.obs_high, out=obs)  # noise only; physics is checked
+        return obs
+
+    def check_actions(self, actions: np.ndarray) -> np.ndarray:
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (self.n, 2):
+            raise ValueError(f"actions must have shape ({self.n}, 2), got {a.shape}")
+        if not (np.all(a >= -1.0) and np.all(a <= 1.0)):
+            bad = np.argwhere(~((a >= -1.0) & (a <= 1.0)))[0]
+            raise ValueError(f"action[{bad[0]}][{bad[1]}] = {a[bad[0], bad[1]]} is outside "
+                             f"[-1, 1] (element 0: engine torque, 1: clutch) or not a number")
+        return np.ascontiguousarray(a)
+
+    def metrics(self, i: int) -> dict:
+        """Episode metrics of row i (engagement times None where not engaged)."""
+        s, m = self.states[i], self.env[i]
+
+        def opt(v):
+            return None if np.isnan(v) else float(v)
+
+        jerk_rms = math.sqrt(m[M_JERK_SQ_INTEGRAL] / m[M_JERK_TIME]) if m[M_JERK_TIME] > 0 \
+            else 0.0
+        return {
+            "engagement_time_s": opt(m[M_LAUNCH_ENGAGED_TIME]),
+            "upshift_time_s": opt(m[M_UPSHIFT_TIME]),
+            "shift_time_s": opt(m[M_SHIFT_TOTAL_TIME]),
+            "jerk_rms_m_s3": jerk_rms,
+            "jerk_peak_m_s3": float(m[M_JERK_PEAK]),
+            "lurch_rad_s2": opt(m[M_LURCH_MAX]),
+            "friction_energy_J": float(s[P.WORK_FRICTION]),
+            "stalled": bool(m[M_STALLED] > 0.5),
+            "success": bool(m[M_SUCCESS] > 0.5),
+            "max_theta_cm_C": float(m[M_MAX_THETA_CM]),
+            "max_theta_cs_C": float(m[M_MAX_THETA_CS]),
+            "min_omega_e_rad_s": float(m[M_MIN_OMEGA_E]),
+            "max_omega_e_rad_s": float(m[M_MAX_OMEGA_E]),
+            "constraint_violation_steps": int(m[M_VIOLATION_STEPS]),
+            "episode_time_s": float(s[P.TIME]),
+        }
+
+    def metrics_arrays(self, mask: np.ndarray) -> dict:
+        """Metrics of every row as arrays (NaN where not engaged); meaningful where ``mask``."""
+        out = {name: np.full(self.n, np.nan) for name in METRIC_NAMES}
+        for i in np.flatnonzero(mask):
+            for name, value in self.metrics(i).items():
+                out[name][i] = np.nan if value is None else float(value)
+        return out
+
+    def constraint_info(self, i: int | None = None) -> dict:
+        if i is None:
+            return {name: self.constraints[:, k].copy() for k, name in enumerate(CONSTRAINT_NAMES)}
+        return {name: float(self.constraints[i, k]) for k, name in enumerate(CONSTRAINT_NAMES)}
+
+
+def _resolve_noise(sensor_noise):
+    """(speed std rad/s, x_to std mm, temperature std C) or None."""
+    if sensor_noise is None:
+        return None
+    if isinstance(sensor_noise, (int, float)):
+        values = (float(sensor_noise), 0.0, 0.0)
+    elif isinstance(sensor_noise, dict):
+        allowed = {"omega_rad_s", "x_to_mm", "theta_C"}
+        unknown = set(sensor_noise) - allowed
+        if unknown:
+            raise ValueError(f"sensor_noise: unknown key(s) {sorted(unknown)}; "
+                             f"allowed {sorted(allowed)}")
+        values = tuple(float(sensor_noise.get(k, 0.0)) for k in ("omega_rad_s", "x_to_mm",
+                                                                  "theta_C"))
+    else:
+        raise ValueError(f"sensor_noise must be a number (speed std, rad/s) or a dict, "
+                         f"got {sensor_noise!r}")
+    for name, v in zip(("omega_rad_s", "x_to_mm", "theta_C"), values, strict=True):
+        if not (math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"sensor_noise.{name} must be finite and >= 0, got {v}")
+    return None if not any(values) else values
