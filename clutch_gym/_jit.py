@@ -51,4 +51,6 @@ _guard_cache()
 def njit(*args, **kwargs):
     """``numba.njit(cache=True, ...)``; fastmath stays off so results are bit-reproducible."""
     kwargs.setdefault("cache", True)
+    kwargs.setdefault("inline", "always")
+    kwargs.setdefault("error_model", "numpy")
     return numba.njit(*args, **kwargs)

@@ -230,8 +230,9 @@ class ScenarioParams:
     """Manoeuvre timing and set-point shapes (paper §IX; pp §4)."""
 
     control_period_s: float = _p(0.01, "s", "paper §VII, Ts", lo=0.0, lo_open=True)
-    substeps: float = _p(5.0, "-", "2 ms integration steps; lock-up is located inside a substep",
-                         lo=1.0, hi=1000.0)
+    substeps: float = _p(4.0, "-", "2.5 ms integration steps; lock-up and gear-in are located "
+                         "exactly inside a substep, and 4 substeps reproduce lock-up times of "
+                         "50 substeps to 1 ms (tests/test_plant.py)", lo=1.0, hi=1000.0)
     launch_lock_time_s: float = _p(2.4, "s", "pp §4: t_lock of the launch set-points",
                                    lo=0.0, lo_open=True)
     launch_lock_speed_rad_s: float = _p(200.0, "rad/s", "pp §4: w_lock", lo=0.0, lo_open=True)

@@ -196,6 +196,17 @@ def env_reset_one(s, pv, m, obs, engaged, omega_e, theta_cm, theta_cs, theta_a, 
 
 
 @njit
+def env_reset_batch(states, params, env, obs, rows, engaged, omega_e, theta_cm, theta_cs,
+                    theta_a, request_time, origin, final_gear, position_mode):
+    """:func:`env_reset_one` for the rows ``rows`` (temperatures and origins per row)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        env_reset_one(states[i], params[i], env[i], obs[i], engaged, omega_e, theta_cm[j],
+                      theta_cs[j], theta_a[j], request_time, origin[j], final_gear,
+                      position_mode)
+
+
+@njit
 def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_steps, obs, cons):
     """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
     dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
@@ -378,12 +389,11 @@ class EnvCore:
             self.param_rows[idx] = rows
         theta_cm, theta_cs, theta_a = sample_temperatures(self.temperatures, k, rng,
                                                           self.base_params)
-        for j, i in enumerate(idx):
-            pv = self.param_rows[i]
-            env_reset_one(self.states[i], pv, self.env[i], self.obs_full[i],
-                          self._engaged_start, self._omega_start, theta_cm[j], theta_cs[j],
-                          theta_a[j], self._request_time, ramp_origin(self.manoeuvre, pv),
-                          self._final_gear, self.position_mode)
+        origin = np.full(k, ramp_origin(self.manoeuvre, self.base_params))
+        env_reset_batch(self.states, self.param_rows, self.env, self.obs_full,
+                        np.asarray(idx, dtype=np.int64), self._engaged_start,
+                        self._omega_start, theta_cm, theta_cs, theta_a, self._request_time,
+                        origin, self._final_gear, self.position_mode)
 
     def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> None:
         """Advance the active rows one control period (results in the arrays of ``self``)."""
@@ -414,45 +424,56 @@ class EnvCore:
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (self.n, 2):
             raise ValueError(f"actions must have shape ({self.n}, 2), got {a.shape}")
-        if not (np.all(a >= -1.0) and np.all(a <= 1.0)):
+        if not np.abs(a).max() <= 1.0:  # NaN fails this too
             bad = np.argwhere(~((a >= -1.0) & (a <= 1.0)))[0]
             raise ValueError(f"action[{bad[0]}][{bad[1]}] = {a[bad[0], bad[1]]} is outside "
                              f"[-1, 1] (element 0: engine torque, 1: clutch) or not a number")
         return np.ascontiguousarray(a)
 
-    def metrics(self, i: int) -> dict:
-        """Episode metrics of row i (engagement times None where not engaged)."""
-        s, m = self.states[i], self.env[i]
-
-        def opt(v):
-            return None if np.isnan(v) else float(v)
-
-        jerk_rms = math.sqrt(m[M_JERK_SQ_INTEGRAL] / m[M_JERK_TIME]) if m[M_JERK_TIME] > 0 \
-            else 0.0
-        return {
-            "engagement_time_s": opt(m[M_LAUNCH_ENGAGED_TIME]),
-            "upshift_time_s": opt(m[M_UPSHIFT_TIME]),
-            "shift_time_s": opt(m[M_SHIFT_TOTAL_TIME]),
+    def metrics_arrays(self, mask: np.ndarray | None = None) -> dict:
+        """Episode metrics of every row as float arrays; NaN where a time was not reached
+        (and, if ``mask`` is given, in rows outside it)."""
+        s, m = self.states, self.env
+        jerk_time = m[:, M_JERK_TIME]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            jerk_rms = np.where(jerk_time > 0, np.sqrt(m[:, M_JERK_SQ_INTEGRAL] / jerk_time), 0.0)
+        out = {
+            "engagement_time_s": m[:, M_LAUNCH_ENGAGED_TIME],
+            "upshift_time_s": m[:, M_UPSHIFT_TIME],
+            "shift_time_s": m[:, M_SHIFT_TOTAL_TIME],
             "jerk_rms_m_s3": jerk_rms,
-            "jerk_peak_m_s3": float(m[M_JERK_PEAK]),
-            "lurch_rad_s2": opt(m[M_LURCH_MAX]),
-            "friction_energy_J": float(s[P.WORK_FRICTION]),
-            "stalled": bool(m[M_STALLED] > 0.5),
-            "success": bool(m[M_SUCCESS] > 0.5),
-            "max_theta_cm_C": float(m[M_MAX_THETA_CM]),
-            "max_theta_cs_C": float(m[M_MAX_THETA_CS]),
-            "min_omega_e_rad_s": float(m[M_MIN_OMEGA_E]),
-            "max_omega_e_rad_s": float(m[M_MAX_OMEGA_E]),
-            "constraint_violation_steps": int(m[M_VIOLATION_STEPS]),
-            "episode_time_s": float(s[P.TIME]),
+            "jerk_peak_m_s3": m[:, M_JERK_PEAK],
+            "lurch_rad_s2": m[:, M_LURCH_MAX],
+            "friction_energy_J": s[:, P.WORK_FRICTION],
+            "stalled": m[:, M_STALLED] > 0.5,
+            "success": m[:, M_SUCCESS] > 0.5,
+            "max_theta_cm_C": m[:, M_MAX_THETA_CM],
+            "max_theta_cs_C": m[:, M_MAX_THETA_CS],
+            "min_omega_e_rad_s": m[:, M_MIN_OMEGA_E],
+            "max_omega_e_rad_s": m[:, M_MAX_OMEGA_E],
+            "constraint_violation_steps": m[:, M_VIOLATION_STEPS].astype(np.int64),
+            "episode_time_s": s[:, P.TIME],
         }
+        out = {k: np.array(v, copy=True) for k, v in out.items()}
+        if mask is not None:
+            for k, v in out.items():
+                if v.dtype.kind == "f":
+                    v[~mask] = np.nan
+        return out
 
-    def metrics_arrays(self, mask: np.ndarray) -> dict:
-        """Metrics of every row as arrays (NaN where not engaged); meaningful where ``mask``."""
-        out = {name: np.full(self.n, np.nan) for name in METRIC_NAMES}
-        for i in np.flatnonzero(mask):
-            for name, value in self.metrics(i).items():
-                out[name][i] = np.nan if value is None else float(value)
+    def metrics(self, i: int) -> dict:
+        """Episode metrics of row i as Python scalars (times None where not reached)."""
+        row = {k: v[i] for k, v in self.metrics_arrays().items()}
+        out = {}
+        for name, value in row.items():
+            if value.dtype == np.bool_:
+                out[name] = bool(value)
+            elif value.dtype.kind == "i":
+                out[name] = int(value)
+            elif np.isnan(value):
+                out[name] = None
+            else:
+                out[name] = float(value)
         return out
 
     def constraint_info(self, i: int | None = None) -> dict:
