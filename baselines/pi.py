@@ -3,8 +3,8 @@
 It reads only the observation (speeds, set-points, phase, gear) and commands the env in
 ``action_mode="torque"``, so it sees the same TCU inversion and actuator as the paper's MPC.
 
-* Engine torque: feed-forward of the torque the set-point needs (clutch torque + J_e dw_e^sp/dt
-  + b_e w_e) plus PI on the engine-speed error.
+* Engine torque: feed-forward of the torque the set-point needs (the clutch torque the TCU
+  map gives at the measured x_to + J_e dw_e^sp/dt + b_e w_e) plus PI on the engine-speed error.
 * Clutch torque while slipping: feed-forward of the torque that accelerates the vehicle along
   w_c^sp plus PI on the slip error (slip - slip set-point).
 * Engaged: the clutch request is held at its maximum so the clutch stays locked, engine PI
@@ -29,6 +29,7 @@ from clutch_gym.physics.driveline import (
     road_load_torque,
     total_ratio,
 )
+from clutch_gym.tcu import nominal_torque
 
 _I = {name: k for k, name in enumerate(OBS_NAMES)}
 
@@ -89,7 +90,9 @@ class PISlipController:
         self._t_fc = t_fc
         err = we_sp - we
         self._engine_int += err * dt
-        load = t_fc if phase != ENGAGED else 0.0
+        # the clutch torque the engine feels now: the TCU's (temperature-blind) map at the
+        # measured throwout position, not the request the actuator is still moving toward
+        load = float(nominal_torque(float(o[_I["x_to_mm"]]), pv))
         if phase == ENGAGED:
             ratio = float(total_ratio(gear, pv))
             j_tot = j_e + float(clutch_side_inertia(ratio, pv))

@@ -75,35 +75,12 @@ STATE_NAMES = (
     "work_road",        # cumulative road-load work, J
     "work_sync",        # cumulative synchroniser dissipation, J
 )
-for _i, _n in enumerate(STATE_NAMES):
-    globals()[_n.upper()] = _i
 N_STATE = len(STATE_NAMES)
-OMEGA_E: int
-OMEGA_C: int
-OMEGA_W: int
-X_TO: int
-X_TO_REF: int
-T_E: int
-T_E_CMD: int
-T_FC: int
-GEAR: int
-TARGET_GEAR: int
-LOCKED: int
-NEUTRAL_TIME: int
-THETA_CM: int
-THETA_CS: int
-THETA_A: int
-TIME: int
-ACCEL: int
-LOCK_EVENTS: int
-LURCH: int
-GEAR_OUT_TIME: int
-GEAR_IN_TIME: int
-WORK_ENGINE: int
-WORK_FRICTION: int
-WORK_DAMPING: int
-WORK_ROAD: int
-WORK_SYNC: int
+(
+    OMEGA_E, OMEGA_C, OMEGA_W, X_TO, X_TO_REF, T_E, T_E_CMD, T_FC, GEAR, TARGET_GEAR, LOCKED,
+    NEUTRAL_TIME, THETA_CM, THETA_CS, THETA_A, TIME, ACCEL, LOCK_EVENTS, LURCH, GEAR_OUT_TIME,
+    GEAR_IN_TIME, WORK_ENGINE, WORK_FRICTION, WORK_DAMPING, WORK_ROAD, WORK_SYNC
+) = range(26)
 
 _MAX_EVENTS = 8  # events located inside one substep; past that the rest is integrated plainly
 

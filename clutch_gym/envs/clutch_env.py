@@ -22,8 +22,13 @@ the clutch it drives.
 
 | index | meaning | mapping |
 |-------|---------|---------|
-| 0 | engine torque command | [-50, 250] N m (paper eq. 11), then rate limited to 100 N m per step (eq. 13) and held inside the engine's full-load / drag envelope |
-| 1 | clutch | ``action_mode="torque"`` (default): clutch-torque request [0, 315] N m (eq. 12), inverted by the TCU with mu_0 and the cold cushion curve into x_to_ref; ``"position"``: x_to_ref over the stroke [0, 8] mm |
+| 0 | engine torque command | [-50, 250] N m (paper eq. 11); rate limited (eq. 13) |
+| 1 | clutch, ``action_mode="torque"`` | torque request [0, 315] N m (eq. 12) -> TCU -> x_to_ref |
+| 1 | clutch, ``action_mode="position"`` | x_to_ref over the stroke [0, 8] mm |
+
+The engine torque moves at most 100 N m per step and stays inside the engine's full-load /
+drag envelope at its current speed. In torque mode the request is inverted by the TCU with
+mu_0 and the cold cushion curve, blind to temperature, like the paper's MPC output.
 
 ## Observation Space
 

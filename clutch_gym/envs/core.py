@@ -57,39 +57,15 @@ ENV_NAMES = (
     "max_omega_e", "max_theta_cm", "max_theta_cs", "stalled", "violation_steps", "success",
     "omega_e_sp", "omega_c_sp",
 )
-for _i, _n in enumerate(ENV_NAMES):
-    globals()["M_" + _n.upper()] = _i
 N_ENV = len(ENV_NAMES)
-M_PREV_ACTION_ENGINE: int
-M_PREV_ACTION_CLUTCH: int
-M_REQUEST_TIME: int
-M_REQUESTED: int
-M_REQUEST_OMEGA_E: int
-M_REQUEST_OMEGA_W: int
-M_RAMP_ORIGIN: int
-M_STEPS: int
-M_FINAL_GEAR: int
-M_IS_LAUNCH: int
-M_PHASE: int
-M_PHASE_START: int
-M_LAUNCH_ENGAGED_TIME: int
-M_UPSHIFT_TIME: int
-M_SHIFT_TOTAL_TIME: int
-M_ENGAGED_SINCE: int
-M_PREV_ACCEL: int
-M_JERK_SQ_INTEGRAL: int
-M_JERK_TIME: int
-M_JERK_PEAK: int
-M_LURCH_MAX: int
-M_MIN_OMEGA_E: int
-M_MAX_OMEGA_E: int
-M_MAX_THETA_CM: int
-M_MAX_THETA_CS: int
-M_STALLED: int
-M_VIOLATION_STEPS: int
-M_SUCCESS: int
-M_OMEGA_E_SP: int
-M_OMEGA_C_SP: int
+(
+    M_PREV_ACTION_ENGINE, M_PREV_ACTION_CLUTCH, M_REQUEST_TIME, M_REQUESTED, M_REQUEST_OMEGA_E,
+    M_REQUEST_OMEGA_W, M_RAMP_ORIGIN, M_STEPS, M_FINAL_GEAR, M_IS_LAUNCH, M_PHASE,
+    M_PHASE_START, M_LAUNCH_ENGAGED_TIME, M_UPSHIFT_TIME, M_SHIFT_TOTAL_TIME, M_ENGAGED_SINCE,
+    M_PREV_ACCEL, M_JERK_SQ_INTEGRAL, M_JERK_TIME, M_JERK_PEAK, M_LURCH_MAX, M_MIN_OMEGA_E,
+    M_MAX_OMEGA_E, M_MAX_THETA_CM, M_MAX_THETA_CS, M_STALLED, M_VIOLATION_STEPS, M_SUCCESS,
+    M_OMEGA_E_SP, M_OMEGA_C_SP
+) = range(30)
 
 
 @dataclass(frozen=True)
@@ -456,7 +432,7 @@ class EnvCore:
         }
         out = {k: np.array(v, copy=True) for k, v in out.items()}
         if mask is not None:
-            for k, v in out.items():
+            for v in out.values():
                 if v.dtype.kind == "f":
                     v[~mask] = np.nan
         return out

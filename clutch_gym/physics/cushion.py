@@ -38,7 +38,8 @@ def cushion_force(delta_mm, theta_cs, pv):
     travel = pv[L.CUSHION_TRAVEL_MM]
     a = pv[L.CUSHION_PROGRESSIVITY]
     d = np.minimum(np.maximum(delta_mm, 0.0), travel)
-    softening = 1.0 - pv[L.CUSHION_SOFTENING_PER_K] * (theta_cs - pv[L.CUSHION_REFERENCE_TEMPERATURE_C])
+    softening = 1.0 - pv[L.CUSHION_SOFTENING_PER_K] * (
+        theta_cs - pv[L.CUSHION_REFERENCE_TEMPERATURE_C])
     return pv[L.CUSHION_MAX_FORCE_N] * np.expm1(a * d / travel) / np.expm1(a) * softening
 
 

@@ -1,0 +1,117 @@
+"""The ``clutch-gym`` command.
+
+    clutch-gym demo --out DIR      launch + upshift at the paper's four temperature pairs
+                                   with the PI baseline; plots and metrics in DIR
+    clutch-gym params --out FILE   write the default parameter file (TOML) to edit
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+
+def _write_json(path: Path, data) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2))
+    os.replace(tmp, path)
+
+
+def _save_figure(fig, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp)
+    os.replace(tmp, path)
+
+
+def demo(out: Path, params=None) -> dict:
+    """Launch + upshift (request at 6 s) at (80,80), (144,110), (275,213), (350,250)."""
+    import gymnasium as gym
+    from matplotlib.figure import Figure
+    from tqdm import tqdm
+
+    import clutch_gym  # noqa: F401
+    from baselines.pi import PISlipController
+    from clutch_gym.scenarios import PAPER_TEMPERATURES
+    from eval.rollout import TRAJECTORY_COLUMNS, run_episode
+
+    out.mkdir(parents=True, exist_ok=True)
+    col = {name: k for k, name in enumerate(TRAJECTORY_COLUMNS)}
+    overview = Figure(figsize=(12, 7), dpi=100)
+    axes = overview.subplots(2, 4, sharex=True, squeeze=False)
+    results = {}
+    for k, (name, (theta_cm, theta_cs)) in enumerate(
+            tqdm(PAPER_TEMPERATURES.items(), desc="demo: paper temperature pairs", unit="run")):
+        env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=name, params=params)
+        traj, info, total = run_episode(env, PISlipController(env.unwrapped.params), seed=0)
+        metrics = info["metrics"]
+        results[name] = {"theta_cm": theta_cm, "theta_cs": theta_cs, "controller": "pi",
+                         "return": total, **metrics}
+        fig = Figure(figsize=(7, 5), dpi=100)
+        for row, ax in enumerate(fig.subplots(2, 1, sharex=True)):
+            _plot_traj(ax, traj, col, speeds=row == 0)
+        fig.suptitle(f"PI baseline, launch + upshift, theta_cm = {theta_cm:.0f} C, "
+                     f"theta_cs = {theta_cs:.0f} C", fontsize=10)
+        fig.tight_layout()
+        _save_figure(fig, out / f"demo_{name}.png")
+        _plot_traj(axes[0, k], traj, col, speeds=True)
+        _plot_traj(axes[1, k], traj, col, speeds=False)
+        axes[0, k].set_title(f"({theta_cm:.0f}, {theta_cs:.0f}) C", fontsize=10)
+    overview.suptitle("PI baseline at the paper's temperature pairs (theta_cm, theta_cs)")
+    overview.tight_layout()
+    _save_figure(overview, out / "demo_overview.png")
+    _write_json(out / "demo_metrics.json", results)
+    return results
+
+
+def _plot_traj(ax, traj, col, speeds: bool) -> None:
+    t = traj[:, col["time"]]
+    if speeds:
+        ax.plot(t, traj[:, col["omega_e"]], "b-", lw=1.2, label="omega_e")
+        ax.plot(t, traj[:, col["omega_c"]], "r-", lw=1.2, label="omega_c")
+        ax.plot(t, traj[:, col["omega_e_sp"]], "b--", lw=0.8, label="omega_e set-point")
+        ax.plot(t, traj[:, col["omega_c_sp"]], "r--", lw=0.8, label="omega_c set-point")
+        ax.set_ylabel("speed [rad/s]")
+    else:
+        ax.plot(t, traj[:, col["x_to"]], "k-", lw=1.2, label="x_to")
+        ax.plot(t, traj[:, col["x_to_ref"]], "g:", lw=0.8, label="x_to_ref")
+        ax.set_ylabel("x_to [mm]")
+        ax.set_xlabel("time [s]")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, loc="best")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="clutch-gym", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p_demo = sub.add_parser("demo", help="launch + upshift at the paper's temperature pairs")
+    p_demo.add_argument("--out", type=Path, default=Path("out/demo"))
+    p_demo.add_argument("--params", help="parameter file (TOML); default parameters if omitted")
+    p_params = sub.add_parser("params", help="write the default parameter file")
+    p_params.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+
+    if args.command == "demo":
+        results = demo(args.out, args.params)
+        print(f"{'pair':>9} {'launch s':>9} {'upshift s':>10} {'jerk rms':>9} "
+              f"{'friction kJ':>12} {'min w_e':>8}")
+        for name, r in results.items():
+            def fmt(v):
+                return f"{v:.2f}" if isinstance(v, float) else "-"
+            print(f"{name:>9} {fmt(r['engagement_time_s']):>9} {fmt(r['upshift_time_s']):>10} "
+                  f"{r['jerk_rms_m_s3']:9.1f} {r['friction_energy_J'] / 1e3:12.2f} "
+                  f"{r['min_omega_e_rad_s']:8.1f}")
+        print(f"plots: {args.out}/demo_overview.png and demo_<pair>.png; "
+              f"metrics: {args.out}/demo_metrics.json")
+    elif args.command == "params":
+        from clutch_gym.params import ClutchParams
+
+        ClutchParams().to_toml(args.out)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
