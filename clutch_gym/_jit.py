@@ -54,3 +54,30 @@ def njit(*args, **kwargs):
     kwargs.setdefault("inline", "always")
     kwargs.setdefault("error_model", "numpy")
     return numba.njit(*args, **kwargs)
+
+
+#: Batches at least this large are stepped on numba's thread pool; smaller ones serially.
+#: Threads pay a hand-off per call and, when the cores are busy (SB3's torch threads, a second
+#: process), a single-row step was seen to slow from 10 us to several ms.
+PARALLEL_MIN_ROWS = 256
+
+
+def njit_batch(func):
+    """Compile a row loop written with ``numba.prange`` twice: serial and parallel.
+
+    Returns a dispatcher ``f(*args)`` that runs the parallel build when the first argument
+    has at least ``PARALLEL_MIN_ROWS`` rows.
+    """
+    serial = njit(func)
+    parallel = njit(parallel=True)(func)
+
+    def dispatch(*args):
+        if args[0].shape[0] >= PARALLEL_MIN_ROWS:
+            return parallel(*args)
+        return serial(*args)
+
+    dispatch.__doc__ = func.__doc__
+    dispatch.__name__ = func.__name__
+    dispatch.serial = serial
+    dispatch.parallel = parallel
+    return dispatch

@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from clutch_gym import layout as L
-from clutch_gym._jit import njit
+from clutch_gym._jit import njit, njit_batch
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.actuator import actuator_step
 from clutch_gym.physics.clutch import torque_capacity_faded
@@ -239,7 +239,7 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
 
 
-@njit(parallel=True)
+@njit_batch
 def step_batch(states, params, engine_torque_cmd, x_to_ref, thermal_dynamics):
     """Advance every row of ``states`` (N, N_STATE) by one control period, in place."""
     for i in numba.prange(states.shape[0]):

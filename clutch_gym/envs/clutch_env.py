@@ -93,7 +93,9 @@ an episode also ``metrics``: engagement_time_s (launch, from t = 0 to |slip| < 1
 upshift_time_s (from the gear-out to |slip| < 1 rad/s in 2nd, the paper's convention),
 shift_time_s (from the request), jerk_rms_m_s3, jerk_peak_m_s3, lurch_rad_s2,
 friction_energy_J, stalled, success, max_theta_cm_C, max_theta_cs_C, min/max_omega_e_rad_s,
-constraint_violation_steps, episode_time_s. Times are None when not reached.
+constraint_violation_steps, episode_time_s. Times are None when not reached. "The end" is
+termination or the registered ``max_episode_steps``; with another limit passed to
+``gymnasium.make``, read ``env.unwrapped.episode_metrics()`` when it truncates.
 
 ## Arguments
 
@@ -108,6 +110,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import registry
 
 from clutch_gym import plant as P
 from clutch_gym.envs.core import (  # noqa: F401
@@ -142,6 +145,7 @@ class ClutchEnv(gym.Env):
                                             dtype=np.float32)
         self._index = np.zeros(1, dtype=np.int64)
         self._history: list | None = None
+        self._limit: int | None = None
 
     @property
     def params(self):
@@ -164,7 +168,7 @@ class ClutchEnv(gym.Env):
         core = self.core
         a = np.asarray(action, dtype=np.float64).reshape(1, -1)
         if a.shape != (1, 2) or not (-1.0 <= a[0, 0] <= 1.0 and -1.0 <= a[0, 1] <= 1.0):
-            core.check_actions(a.reshape(1, -1) if a.size == 2 else a)
+            _raise_bad_action(a)
         core.step(a)
         obs = core.observations(self.np_random)[0]
         terminated = bool(core.terminated[0])
@@ -173,12 +177,19 @@ class ClutchEnv(gym.Env):
         info = {"cost": float(core.cost[0]), "constraints": core.constraint_info(0),
                 "phase": int(core.env[0, M_PHASE]), "T_fc_Nm": float(s[P.T_FC]),
                 "time_s": float(s[P.TIME])}
-        limit = self.spec.max_episode_steps if self.spec is not None else None
-        if terminated or truncated or (limit and core.env[0, M_STEPS] >= limit):
+        if terminated or core.env[0, M_STEPS] == self._registered_limit():
             info["metrics"] = core.metrics(0)  # TimeLimit truncates on this same step
         if self._history is not None:
             self._record()
         return obs, float(core.reward[0]), terminated, truncated, info
+
+    def _registered_limit(self) -> int | None:
+        """max_episode_steps of this env's registration (``gymnasium.make`` gives the inner
+        env a spec without it; the TimeLimit wrapper truncates at that step)."""
+        if self._limit is None:
+            spec = registry.get(self.spec.id) if self.spec is not None else None
+            self._limit = (spec.max_episode_steps or -1) if spec is not None else -1
+        return self._limit
 
     def episode_metrics(self) -> dict:
         """Metrics of the episode so far (also what ``info["metrics"]`` holds at its end)."""
@@ -196,3 +207,13 @@ class ClutchEnv(gym.Env):
         from clutch_gym.envs.render import episode_figure_rgb
 
         return episode_figure_rgb(np.array(self._history or []), self.core.states[0])
+
+
+def _raise_bad_action(a: np.ndarray):
+    if a.size != 2:
+        raise ValueError(f"action must have 2 elements (engine, clutch), got shape "
+                         f"{a.shape[1:] if a.shape[0] == 1 else a.shape}")
+    for k, name in enumerate(("engine torque", "clutch")):
+        v = a.reshape(-1)[k]
+        if not -1.0 <= v <= 1.0:
+            raise ValueError(f"action[{k}] ({name}) = {v} is outside [-1, 1] or not a number")

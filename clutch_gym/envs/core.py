@@ -16,7 +16,7 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym import plant as P
-from clutch_gym._jit import njit
+from clutch_gym._jit import njit, njit_batch
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.scenarios import (
     MANOEUVRES,
@@ -276,7 +276,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     return reward, terminated, truncated, cost
 
 
-@njit(parallel=True)
+@njit_batch
 def env_step_batch(states, params, env, actions, active, position_mode, thermal, w, max_steps,
                    obs, reward, terminated, truncated, cost, cons):
     """Step every active environment; inactive rows are left untouched."""
