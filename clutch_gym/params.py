@@ -183,7 +183,7 @@ class CushionSpring:
                           lo_open=True)
     progressivity: float = _p(2.5, "-", "pp §2.4 (A): a of the exponential curve",
                               lo=0.0, lo_open=True)
-    max_force_N: float = _p(5483.0, "N", "derived as pp §2.3: n mu_0 R_m F_max = 315 N m with "
+    max_force_N: float = _p(5483.1, "N", "derived as pp §2.3: n mu_0 R_m F_max = 315 N m with "
                             "the uniform-wear R_m = 0.09575 m (pp rounds R_m to 0.096: 5470)",
                             lo=0.0, lo_open=True)
     reference_temperature_C: float = _p(80.0, "C", "paper §IX-A: reference pair (80, 80)")
@@ -231,8 +231,10 @@ class ScenarioParams:
 
     control_period_s: float = _p(0.01, "s", "paper §VII, Ts", lo=0.0, lo_open=True)
     substeps: float = _p(4.0, "-", "2.5 ms integration steps; lock-up and gear-in are located "
-                         "exactly inside a substep, and 4 substeps reproduce lock-up times of "
-                         "50 substeps to 1 ms (tests/test_plant.py)", lo=1.0, hi=1000.0)
+                         "exactly inside a substep and the clamp load is taken at the "
+                         "actuator's mid-substep position: 4 substeps put lock-up within "
+                         "~1 ms and friction energy within 0.01 % of 200 substeps "
+                         "(tests/test_plant.py)", lo=1.0, hi=1000.0)
     launch_lock_time_s: float = _p(2.4, "s", "pp §4: t_lock of the launch set-points",
                                    lo=0.0, lo_open=True)
     launch_lock_speed_rad_s: float = _p(200.0, "rad/s", "pp §4: w_lock", lo=0.0, lo_open=True)

@@ -221,8 +221,11 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     friction_start = s[WORK_FRICTION]
     fade = temperature_factor(s[THETA_CM], pv)  # theta_cm is held over the period
     for _ in range(n_sub):
-        s[X_TO] = actuator_step(s[X_TO], x_to_ref, h, pv)
+        # clamp load at the actuator's mid-substep position (midpoint rule: the throwout
+        # bearing moves fastest of all states, and the start-of-step load lags it by h/2)
+        s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
         _substep(s, pv, t_e, fade, h)
+        s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
         s[TIME] += h
         gear = int(s[GEAR])
         if gear == 0:

@@ -275,7 +275,8 @@ def _full_load(w):
 
 
 def _motoring(w):
-    return np.maximum(-(10.0 + 0.06 * np.maximum(w, 0.0)), -50.0)
+    # drag opposes rotation; its constant part fades through zero speed
+    return np.maximum(-(10.0 * np.tanh(w) + 0.06 * w), -50.0)
 
 
 def test_engine_torque_rate_limit_and_envelope(pv):

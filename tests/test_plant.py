@@ -114,9 +114,10 @@ def test_lock_up_converged_in_substeps(default_launch):
     _, rec50 = run_launch(ClutchParams().replace(scenario={"substeps": 50}))
     s4, s50 = rec4[:, 0, :], rec50[:, 0, :]
     assert abs(_lock_index(s4) - _lock_index(s50)) <= 1
-    assert abs(_lock_instant(s4) - _lock_instant(s50)) < 0.01
+    # the default integration (midpoint clamp load, exact lock-up location) is within ~1 ms
+    assert abs(_lock_instant(s4) - _lock_instant(s50)) < 0.002
     wf4, wf50 = s4[-1, plant.WORK_FRICTION], s50[-1, plant.WORK_FRICTION]
-    assert abs(wf4 - wf50) <= 0.01 * wf50
+    assert abs(wf4 - wf50) <= 1e-3 * wf50
 
 
 # ---- batching ---------------------------------------------------------------------------
@@ -236,9 +237,6 @@ def test_random_and_extreme_actions_stay_finite():
     assert (p.states[:, plant.GEAR] >= 0).all() and (p.states[:, plant.GEAR] <= 2).all()
 
 
-@pytest.mark.xfail(reason="package bug: closed-throttle drag -(T0 + k max(w, 0)) keeps pushing "
-                          "a stopped engine backwards (physics/engine.py motoring_torque)",
-                   strict=False)
 def test_engine_with_closed_throttle_does_not_run_backwards():
     p = Plant(n=1)
     p.reset(engaged=False)

@@ -22,9 +22,13 @@ def full_load_torque(omega_e, pv):
 
 @njit
 def motoring_torque(omega_e, pv):
-    """Closed-throttle (drag) torque [N m], -(T0 + k omega_e), floored at T_e^min."""
-    drag = -(pv[L.ENGINE_MOTORING_TORQUE_NM] + pv[L.ENGINE_MOTORING_TORQUE_SLOPE_NMS_RAD]
-             * np.maximum(omega_e, 0.0))
+    """Closed-throttle (drag) torque [N m], -(T0 + k omega_e), floored at T_e^min.
+
+    Drag opposes rotation: its constant part fades through zero speed (over ~1 rad/s) so an
+    engine that has stopped is not driven backwards by its own friction.
+    """
+    drag = -(pv[L.ENGINE_MOTORING_TORQUE_NM] * np.tanh(omega_e)
+             + pv[L.ENGINE_MOTORING_TORQUE_SLOPE_NMS_RAD] * omega_e)
     return np.maximum(drag, pv[L.ENGINE_TORQUE_MIN_NM])
 
 
