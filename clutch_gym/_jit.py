@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import types
 from pathlib import Path
 
 import numba
@@ -69,7 +70,13 @@ def njit_batch(func):
     has at least ``PARALLEL_MIN_ROWS`` rows.
     """
     serial = njit(func)
-    parallel = njit(parallel=True)(func)
+    # a distinct function object: numba names its cache files after the qualified name, and
+    # two builds of one function would otherwise share (and overwrite) one cache entry
+    twin = types.FunctionType(func.__code__, func.__globals__, func.__name__ + "_parallel",
+                              func.__defaults__, func.__closure__)
+    twin.__qualname__ = func.__qualname__ + "_parallel"
+    twin.__doc__ = func.__doc__
+    parallel = njit(parallel=True)(twin)
 
     def dispatch(*args):
         if args[0].shape[0] >= PARALLEL_MIN_ROWS:

@@ -104,7 +104,7 @@ def _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio
 
 
 @njit
-def _rates(s, pv, t_e, force, fade, static_capacity):
+def _rates(s, pv, t_e, force, fade):
     """Decide stick or slip at the current state and return the speed derivatives.
 
     Returns (d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio); sets ``locked``.
@@ -134,7 +134,8 @@ def _rates(s, pv, t_e, force, fade, static_capacity):
     if s[LOCKED] > 0.5 or slip == 0.0:
         d_w = (t_primary + t_secondary) / (j_e + j_c)
         t_lock = t_primary - j_e * d_w  # torque the clutch must carry to stay locked
-        if abs(t_lock) <= static_capacity:
+        # static capacity: mu at zero sliding speed (only needed at stick or at zero slip)
+        if abs(t_lock) <= torque_capacity_faded(force, 0.0, fade, pv):
             if s[LOCKED] < 0.5:
                 s[LOCK_EVENTS] += 1.0
             s[LOCKED] = 1.0
@@ -155,13 +156,12 @@ def _rates(s, pv, t_e, force, fade, static_capacity):
 def _substep(s, pv, t_e, fade, h):
     """Integrate the driveline over h seconds, locating lock-up and gear-in exactly."""
     force = clamp_force(s[X_TO], s[THETA_CS], pv)
-    static_capacity = torque_capacity_faded(force, 0.0, fade, pv)
     remaining = h
     for it in range(_MAX_EVENTS):
         if remaining <= 0.0:
             break
         d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates(
-            s, pv, t_e, force, fade, static_capacity)
+            s, pv, t_e, force, fade)
         tau = remaining
         event = 0
         slip = s[OMEGA_E] - s[OMEGA_C]

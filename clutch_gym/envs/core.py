@@ -407,13 +407,14 @@ class EnvCore:
         return np.ascontiguousarray(a)
 
     def metrics_arrays(self, mask: np.ndarray | None = None) -> dict:
-        """Episode metrics of every row as float arrays; NaN where a time was not reached
-        (and, if ``mask`` is given, in rows outside it)."""
-        s, m = self.states, self.env
+        """Episode metrics as arrays of length N: NaN where a time was not reached and, if
+        ``mask`` is given, in rows outside it (only the masked rows are computed)."""
+        rows = np.arange(self.n) if mask is None else np.flatnonzero(mask)
+        s, m = self.states[rows], self.env[rows]
         jerk_time = m[:, M_JERK_TIME]
         with np.errstate(invalid="ignore", divide="ignore"):
             jerk_rms = np.where(jerk_time > 0, np.sqrt(m[:, M_JERK_SQ_INTEGRAL] / jerk_time), 0.0)
-        out = {
+        values = {
             "engagement_time_s": m[:, M_LAUNCH_ENGAGED_TIME],
             "upshift_time_s": m[:, M_UPSHIFT_TIME],
             "shift_time_s": m[:, M_SHIFT_TOTAL_TIME],
@@ -430,11 +431,14 @@ class EnvCore:
             "constraint_violation_steps": m[:, M_VIOLATION_STEPS].astype(np.int64),
             "episode_time_s": s[:, P.TIME],
         }
-        out = {k: np.array(v, copy=True) for k, v in out.items()}
-        if mask is not None:
-            for v in out.values():
-                if v.dtype.kind == "f":
-                    v[~mask] = np.nan
+        if mask is None:
+            return values
+        out = {}
+        for name, v in values.items():
+            full = np.zeros(self.n, dtype=v.dtype) if v.dtype.kind in "bi" else np.full(
+                self.n, np.nan)
+            full[rows] = v
+            out[name] = full
         return out
 
     def metrics(self, i: int) -> dict:
