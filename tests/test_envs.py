@@ -31,19 +31,6 @@ GENTLE_ACTION = np.array([-0.6, -1.0], dtype=np.float32)
 ZERO_WEIGHTS = {"time_per_s": 0.0, "jerk": 0.0, "lurch": 0.0, "friction_energy_per_kJ": 0.0,
                 "stall": 0.0, "constraint_per_s": 0.0}
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_numba_thread():
-    """The single env is one row of the parallel batch kernel; a parallel region per step
-    only adds thread hand-off (about 70x slower per step on a loaded 2-core machine), so
-    this module runs numba single-threaded. Results do not depend on the thread count."""
-    import numba
-
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    yield
-    numba.set_num_threads(before)
-
-
 _SPACE_WORDS = re.compile(r"observation|action|space", re.IGNORECASE)
 
 

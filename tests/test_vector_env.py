@@ -2,10 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
-
 import gymnasium
-import numba
 import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
@@ -67,16 +64,6 @@ def test_same_seed_same_batches():
     assert len(np.unique(runs[0][0][50][:, 0])) > 1
 
 
-@contextlib.contextmanager
-def numba_threads(n):
-    before = numba.get_num_threads()
-    numba.set_num_threads(n)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
-
-
 def test_rows_equal_single_env_episodes():
     n = 3
     rng = np.random.default_rng(8)
@@ -97,18 +84,17 @@ def test_rows_equal_single_env_episodes():
     steps = len(v_rew)
     assert steps > 20
     assert not np.allclose(v_obs[-1, 0], v_obs[-1, 1])  # different actions, different rows
-    # each row against its own single env (one thread: N = 1 gains nothing from more)
-    with numba_threads(1):
-        for i in range(n):
-            env = ClutchEnv(manoeuvre="launch", temperatures="144_110")
-            obs, _ = env.reset(seed=i)
-            np.testing.assert_allclose(v_obs[0, i], obs, atol=1e-5)
-            for k in range(steps):
-                obs, r, te, tr, _ = env.step(actions[k, i])
-                np.testing.assert_allclose(v_obs[k + 1, i], obs, atol=1e-5,
-                                           err_msg=f"row {i} step {k}")
-                assert abs(v_rew[k, i] - r) <= 1e-9, (i, k, v_rew[k, i], r)
-                assert (bool(v_end[k, i, 0]), bool(v_end[k, i, 1])) == (te, tr), (i, k)
+    # each row against its own single env
+    for i in range(n):
+        env = ClutchEnv(manoeuvre="launch", temperatures="144_110")
+        obs, _ = env.reset(seed=i)
+        np.testing.assert_allclose(v_obs[0, i], obs, atol=1e-5)
+        for k in range(steps):
+            obs, r, te, tr, _ = env.step(actions[k, i])
+            np.testing.assert_allclose(v_obs[k + 1, i], obs, atol=1e-5,
+                                       err_msg=f"row {i} step {k}")
+            assert abs(v_rew[k, i] - r) <= 1e-9, (i, k, v_rew[k, i], r)
+            assert (bool(v_end[k, i, 0]), bool(v_end[k, i, 1])) == (te, tr), (i, k)
 
 
 def _stall_and_gentle(n):
@@ -240,3 +226,27 @@ def test_random_stress_obs_in_bounds():
         phases_seen.update(np.unique(obs[:, 12]).tolist())
     assert ends > 0
     assert {0.0, 1.0, 2.0, 3.0} <= phases_seen  # launch, engaged, opening, synchronising
+
+
+def test_parallel_and_serial_kernels_agree():
+    """Batches of >= PARALLEL_MIN_ROWS run on numba's thread pool; the rows must come out
+    exactly as the serial build computes them."""
+    from clutch_gym._jit import PARALLEL_MIN_ROWS
+    from clutch_gym.envs.core import EnvCore, env_step_batch
+
+    n = PARALLEL_MIN_ROWS + 7
+    rng = np.random.default_rng(11)
+    cores = [EnvCore(n, "launch_upshift", temperatures="random") for _ in range(2)]
+    for core in cores:
+        core.reset_indices(np.arange(n), np.random.default_rng(5))
+    for _ in range(150):
+        a = rng.uniform(-1, 1, (n, 2))
+        for core, kernel in zip(cores, (env_step_batch.serial, env_step_batch.parallel),
+                                strict=True):
+            kernel(core.states, core.param_rows, core.env, a, core._all, core.position_mode,
+                   core.thermal_dynamics, core.weights, core.max_episode_steps, core.obs_full,
+                   core.reward, core.terminated, core.truncated, core.cost, core.constraints)
+        np.testing.assert_array_equal(cores[0].states, cores[1].states)
+        np.testing.assert_array_equal(cores[0].reward, cores[1].reward)
+        np.testing.assert_array_equal(cores[0].obs_full, cores[1].obs_full)
+    assert (cores[0].states[:, 0] != cores[0].states[0, 0]).any()
