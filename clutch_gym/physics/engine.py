@@ -9,15 +9,14 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym._jit import njit
-from clutch_gym.physics.tables import interp
+from clutch_gym.physics.tables import packed_table
 
 
 @njit
 def full_load_torque(omega_e, pv):
     """Maximum engine torque [N m] at engine speed omega_e [rad/s]."""
-    n = int(pv[L.ENGINE_FULL_LOAD_KNOTS])
-    return interp(omega_e, pv[L.ENGINE_FULL_LOAD_SPEED_RAD_S:L.ENGINE_FULL_LOAD_SPEED_RAD_S + n],
-                     pv[L.ENGINE_FULL_LOAD_TORQUE_NM:L.ENGINE_FULL_LOAD_TORQUE_NM + n])
+    return packed_table(omega_e, pv, L.ENGINE_FULL_LOAD_SPEED_RAD_S, L.ENGINE_FULL_LOAD_TORQUE_NM,
+                        L.ENGINE_FULL_LOAD_KNOTS)
 
 
 @njit

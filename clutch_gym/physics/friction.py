@@ -12,15 +12,14 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym._jit import njit
-from clutch_gym.physics.tables import interp
+from clutch_gym.physics.tables import packed_table
 
 
 @njit
 def temperature_factor(theta_cm, pv):
     """Fade factor f(theta_cm) in [0, 1] from the ``friction.fade_*`` table; theta in C."""
-    n = int(pv[L.FRICTION_FADE_KNOTS])
-    return interp(theta_cm, pv[L.FRICTION_FADE_TEMPERATURE_C:L.FRICTION_FADE_TEMPERATURE_C + n],
-                     pv[L.FRICTION_FADE_FACTOR:L.FRICTION_FADE_FACTOR + n])
+    return packed_table(theta_cm, pv, L.FRICTION_FADE_TEMPERATURE_C, L.FRICTION_FADE_FACTOR,
+                        L.FRICTION_FADE_KNOTS)
 
 
 @njit

@@ -10,6 +10,8 @@ import numpy as np
 from numba import types
 from numba.extending import overload
 
+from clutch_gym._jit import njit
+
 
 def interp(x, xs, ys):
     """y(x) on the table (xs, ys); xs increasing; clamped outside [xs[0], xs[-1]]."""
@@ -35,3 +37,12 @@ def _interp_compiled(x, xs, ys):
     def array(x, xs, ys):
         return np.interp(x, xs, ys)
     return array
+
+
+@njit
+def packed_table(x, pv, xs_index, ys_index, count_index):
+    """Look x up in a knot table stored in the packed parameter vector ``pv``: knots at
+    ``pv[xs_index:]`` and ``pv[ys_index:]``, their count at ``pv[count_index]`` (the tables
+    are padded to ``params.MAX_KNOTS``)."""
+    n = int(pv[count_index])
+    return interp(x, pv[xs_index:xs_index + n], pv[ys_index:ys_index + n])
