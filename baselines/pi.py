@@ -37,6 +37,10 @@ _I = {name: k for k, name in enumerate(OBS_NAMES)}
 class PISlipController:
     """PI slip controller with feed-forward; ``act(obs, info) -> action`` in [-1, 1]^2."""
 
+    name = "pi"
+    action_mode = "torque"
+    observe_temperature = False
+
     def __init__(self, params: ClutchParams | str | None = None, engine_gain: float = 2.0,
                  engine_integral: float = 4.0, slip_gain: float = 1.5,
                  slip_integral: float = 3.0):

@@ -235,11 +235,14 @@ class ScenarioParams:
                          "actuator's mid-substep position: 4 substeps put lock-up within "
                          "~1 ms and friction energy within 0.01 % of 200 substeps "
                          "(tests/test_plant.py)", lo=1.0, hi=1000.0)
-    launch_lock_time_s: float = _p(2.4, "s", "pp §4: t_lock of the launch set-points",
+    launch_lock_time_s: float = _p(2.6, "s", "pp §4 shape; t_lock calibrated so the paper MPC "
+                                   "(baselines/mpc.py) launches in the paper's 2.46 s at (80, 80)"
+                                   " (pp §4: the times are set by the references)",
                                    lo=0.0, lo_open=True)
     launch_lock_speed_rad_s: float = _p(200.0, "rad/s", "pp §4: w_lock", lo=0.0, lo_open=True)
     upshift_request_s: float = _p(6.0, "s", "paper §IX-A: gear-shift request at 6 s", lo=0.0)
-    upshift_duration_s: float = _p(1.1, "s", "pp §4: T_sh of the upshift set-points",
+    upshift_duration_s: float = _p(1.25, "s", "pp §4 shape; T_sh calibrated so the paper MPC "
+                                   "upshifts in ~1.13 s at (80, 80) (paper: 1.16 s)",
                                    lo=0.0, lo_open=True)
     upshift_start_speed_rad_s: float = _p(350.0, "rad/s", "pp §4: w_e at 6 s of the launch",
                                           lo=0.0, lo_open=True)
