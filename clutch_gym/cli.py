@@ -1,7 +1,10 @@
 """The ``clutch-gym`` command.
 
     clutch-gym demo --out DIR      launch + upshift at the paper's four temperature pairs
-                                   with the PI baseline; plots and metrics in DIR
+                                   with the paper MPC (or --controller pi); plots and
+                                   metrics in DIR
+    clutch-gym paper --out DIR     the paper's results reproduced: paper_results.json/.md
+                                   and the paper-style figures
     clutch-gym params --out FILE   write the default parameter file (TOML) to edit
 """
 
@@ -26,13 +29,14 @@ def _save_figure(fig, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def demo(out: Path, params=None) -> dict:
+def demo(out: Path, params=None, controller: str = "mpc") -> dict:
     """Launch + upshift (request at 6 s) at (80,80), (144,110), (275,213), (350,250)."""
     import gymnasium as gym
     from matplotlib.figure import Figure
     from tqdm import tqdm
 
     import clutch_gym  # noqa: F401
+    from baselines.mpc import SwitchedMPC
     from baselines.pi import PISlipController
     from clutch_gym.scenarios import PAPER_TEMPERATURES
     from eval.rollout import TRAJECTORY_COLUMNS, run_episode
@@ -44,22 +48,24 @@ def demo(out: Path, params=None) -> dict:
     results = {}
     for k, (name, (theta_cm, theta_cs)) in enumerate(
             tqdm(PAPER_TEMPERATURES.items(), desc="demo: paper temperature pairs", unit="run")):
-        env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=name, params=params)
-        traj, info, total = run_episode(env, PISlipController(env.unwrapped.params), seed=0)
+        ctl = SwitchedMPC(params) if controller == "mpc" else PISlipController(params)
+        env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=name, params=params,
+                       action_mode=ctl.action_mode)
+        traj, info, total = run_episode(env, ctl, seed=0)
         metrics = info["metrics"]
-        results[name] = {"theta_cm": theta_cm, "theta_cs": theta_cs, "controller": "pi",
+        results[name] = {"theta_cm": theta_cm, "theta_cs": theta_cs, "controller": ctl.name,
                          "return": total, **metrics}
         fig = Figure(figsize=(7, 5), dpi=100)
         for row, ax in enumerate(fig.subplots(2, 1, sharex=True)):
             _plot_traj(ax, traj, col, speeds=row == 0)
-        fig.suptitle(f"PI baseline, launch + upshift, theta_cm = {theta_cm:.0f} C, "
+        fig.suptitle(f"{ctl.name}, launch + upshift, theta_cm = {theta_cm:.0f} C, "
                      f"theta_cs = {theta_cs:.0f} C", fontsize=10)
         fig.tight_layout()
         _save_figure(fig, out / f"demo_{name}.png")
         _plot_traj(axes[0, k], traj, col, speeds=True)
         _plot_traj(axes[1, k], traj, col, speeds=False)
         axes[0, k].set_title(f"({theta_cm:.0f}, {theta_cs:.0f}) C", fontsize=10)
-    overview.suptitle("PI baseline at the paper's temperature pairs (theta_cm, theta_cs)")
+    overview.suptitle(f"{ctl.name} at the paper's temperature pairs (theta_cm, theta_cs)")
     overview.tight_layout()
     _save_figure(overview, out / "demo_overview.png")
     _write_json(out / "demo_metrics.json", results)
@@ -89,12 +95,16 @@ def main(argv=None) -> int:
     p_demo = sub.add_parser("demo", help="launch + upshift at the paper's temperature pairs")
     p_demo.add_argument("--out", type=Path, default=Path("out/demo"))
     p_demo.add_argument("--params", help="parameter file (TOML); default parameters if omitted")
+    p_demo.add_argument("--controller", choices=("mpc", "pi"), default="mpc")
+    p_paper = sub.add_parser("paper", help="reproduce the paper's results (JSON, table, figures)")
+    p_paper.add_argument("--out", type=Path, default=Path("out/paper"))
+    p_paper.add_argument("--params", help="parameter file (TOML)")
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
 
     if args.command == "demo":
-        results = demo(args.out, args.params)
+        results = demo(args.out, args.params, args.controller)
         print(f"{'pair':>9} {'launch s':>9} {'upshift s':>10} {'jerk rms':>9} "
               f"{'friction kJ':>12} {'min w_e':>8}")
         for name, r in results.items():
@@ -105,6 +115,14 @@ def main(argv=None) -> int:
                   f"{r['min_omega_e_rad_s']:8.1f}")
         print(f"plots: {args.out}/demo_overview.png and demo_<pair>.png; "
               f"metrics: {args.out}/demo_metrics.json")
+    elif args.command == "paper":
+        from eval.paper import check_targets, reproduce
+
+        rows = reproduce(args.out, args.params)
+        print((args.out / "paper_results.md").read_text())
+        missed = [d for d, met, _ in check_targets(rows) if not met]
+        print(f"wrote {args.out}/paper_results.json, paper_results.md and figures; "
+              f"targets missed: {missed or 'none'}")
     elif args.command == "params":
         from clutch_gym.params import ClutchParams
 

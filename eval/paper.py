@@ -1,0 +1,261 @@
+"""Reproduction of the paper's results (§IX): launch + upshift at its temperature pairs.
+
+Runs the paper MPC and the temperature-aware variant (``baselines.mpc.SwitchedMPC``) through
+``ClutchGym/LaunchUpshift-v0`` (upshift requested at 6 s) at (80, 80), (144, 110), (275, 213)
+and (350, 250) C, and writes into ``DIR``:
+
+* ``paper_results.json``: ``{"runs": [{"controller", "theta_cm", "theta_cs", "launch_engaged",
+  "launch_time_s", "upshift_engaged", "upshift_time_s", "min_omega_e_rad_s", "jerk_peak_m_s3",
+  "constraint_violations", ...}]}``; times as the paper measures them (launch from t = 0,
+  upshift from the end of the opening phase, i.e. the gear-out, to |slip| < 1 rad/s in 2nd),
+  null where not engaged;
+* ``paper_results.md``: the table beside the paper's numbers, with the targets checked;
+* figures in the style of the paper: Fig. 4 (clutch torque vs x_to), Figs. 6/8/11 (engine and
+  clutch speeds with dashed set-points), Figs. 7/9 (x_to vs time), Fig. 10 (vehicle speed and
+  acceleration), and the temperature-aware variant against the paper MPC at (350, 250).
+
+    clutch-gym paper --out DIR
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+#: The paper's numbers (§IX): launch and upshift times in s; None where it reports no
+#: engagement; (144, 110) appears only in Fig. 4.
+PAPER_NUMBERS = {
+    "80_80": {"launch_time_s": 2.46, "upshift_time_s": 1.16},
+    "144_110": {"launch_time_s": "not reported", "upshift_time_s": "not reported"},
+    "275_213": {"launch_time_s": 2.32, "upshift_time_s": 1.11},
+    "350_250": {"launch_time_s": "no engagement", "upshift_time_s": "not reported"},
+}
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _save(fig, path: Path) -> None:
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+def run_paper(params=None, progress: bool = True) -> tuple[list[dict], dict]:
+    """Run both MPC variants at the four pairs; returns (JSON rows, trajectories by key)."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import clutch_gym  # noqa: F401
+    from baselines.mpc import SwitchedMPC
+    from baselines.protocol import compute_time_stats_us
+    from clutch_gym.scenarios import PAPER_TEMPERATURES
+    from eval.rollout import run_episode
+
+    controllers = [SwitchedMPC(params), SwitchedMPC(params, thermal_tcu=True)]
+    jobs = [(c, name) for c in controllers for name in PAPER_TEMPERATURES]
+    rows, trajectories = [], {}
+    for ctl, name in tqdm(jobs, desc="paper reproduction", unit="run", disable=not progress):
+        env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=name, params=params,
+                       action_mode=ctl.action_mode, observe_temperature=ctl.observe_temperature)
+        traj, info, _ = run_episode(env, ctl, seed=0)
+        m = info["metrics"]
+        theta_cm, theta_cs = PAPER_TEMPERATURES[name]
+        timing = compute_time_stats_us(ctl)
+        rows.append({
+            "controller": ctl.name,
+            "theta_cm": theta_cm,
+            "theta_cs": theta_cs,
+            "launch_engaged": m["engagement_time_s"] is not None,
+            "launch_time_s": m["engagement_time_s"],
+            "upshift_engaged": m["upshift_time_s"] is not None,
+            "upshift_time_s": m["upshift_time_s"],
+            "min_omega_e_rad_s": m["min_omega_e_rad_s"],
+            "jerk_peak_m_s3": m["jerk_peak_m_s3"],
+            "constraint_violations": m["constraint_violation_steps"],
+            "jerk_rms_m_s3": m["jerk_rms_m_s3"],
+            "lurch_rad_s2": m["lurch_rad_s2"],
+            "friction_energy_J": m["friction_energy_J"],
+            "stalled": m["stalled"],
+            "compute_median_us": timing["median_us"],
+            "compute_p99_us": timing["p99_us"],
+        })
+        trajectories[(ctl.name, name)] = traj
+    return rows, trajectories
+
+
+def check_targets(rows: list[dict]) -> list[tuple[str, bool, str]]:
+    """The issue's reproduction targets: (description, met, measured)."""
+    by = {(r["controller"], f"{r['theta_cm']:.0f}_{r['theta_cs']:.0f}"): r for r in rows}
+    cold, warm, hot = (by[("mpc_paper", k)] for k in ("80_80", "275_213", "350_250"))
+    out = []
+
+    def within(value, ref, tol):
+        return value is not None and abs(value - ref) <= tol * ref
+
+    lt, ut = cold["launch_time_s"], cold["upshift_time_s"]
+    def s(v):
+        return "not engaged" if v is None else f"{v:.3f} s"
+
+    out.append(("(80,80) launch 2.46 s +-10 %", within(lt, 2.46, 0.10), s(lt)))
+    out.append(("(80,80) upshift 1.16 s +-10 %", within(ut, 1.16, 0.10), s(ut)))
+    out.append(("(275,213) launch faster than (80,80)",
+                warm["launch_time_s"] is not None and lt is not None
+                and warm["launch_time_s"] < lt, f"{s(warm['launch_time_s'])} vs {s(lt)}"))
+    out.append(("(275,213) upshift within +-5 % of (80,80)",
+                ut is not None and within(warm["upshift_time_s"], ut, 0.05),
+                f"{s(warm['upshift_time_s'])} vs {s(ut)}"))
+    out.append(("(350,250) no launch engagement with the paper MPC",
+                not hot["launch_engaged"], f"launch_engaged = {hot['launch_engaged']}"))
+    return out
+
+
+def markdown(rows: list[dict]) -> str:
+    def fmt(v, digits=2):
+        if v is None:
+            return "not engaged"
+        if isinstance(v, str):
+            return v
+        return f"{v:.{digits}f}"
+
+    lines = ["# Paper reproduction: launch + 1st-2nd upshift (request at 6 s)", "",
+             "Times as the paper measures them: launch from t = 0, upshift from the end of the "
+             "opening phase (gear-out) to |slip| < 1 rad/s in 2nd.", "",
+             "| controller | theta_cm C | theta_cs C | launch s | paper launch s | upshift s | "
+             "paper upshift s | min w_e rad/s | jerk peak m/s^3 | violation steps | "
+             "compute median us |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        key = f"{r['theta_cm']:.0f}_{r['theta_cs']:.0f}"
+        paper = PAPER_NUMBERS[key] if r["controller"] == "mpc_paper" else {}
+        lines.append(
+            f"| {r['controller']} | {r['theta_cm']:.0f} | {r['theta_cs']:.0f} | "
+            f"{fmt(r['launch_time_s'])} | {fmt(paper.get('launch_time_s')) if paper else '-'}"
+            f" | {fmt(r['upshift_time_s'])} | "
+            f"{fmt(paper.get('upshift_time_s')) if paper else '-'} | "
+            f"{r['min_omega_e_rad_s']:.1f} | {r['jerk_peak_m_s3']:.1f} | "
+            f"{r['constraint_violations']} | {r['compute_median_us']:.0f} |")
+    lines += ["", "Paper columns: '-' for the temperature-aware variant (beyond the paper); "
+              "(144, 110) appears in the paper only in Fig. 4.", "",
+              "## Targets", "", "| target | met | measured |", "|---|---|---|"]
+    for desc, met, measured in check_targets(rows):
+        lines.append(f"| {desc} | {'yes' if met else 'NO'} | {measured} |")
+    return "\n".join(lines) + "\n"
+
+
+def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
+    """The paper-style figures; returns the written paths."""
+    from matplotlib.figure import Figure
+
+    from clutch_gym.params import load_params, pack
+    from clutch_gym.physics.clutch import clutch_torque
+    from clutch_gym.scenarios import PAPER_TEMPERATURES
+    from clutch_gym.tcu import nominal_torque
+    from eval.rollout import TRAJECTORY_COLUMNS
+
+    col = {n: k for k, n in enumerate(TRAJECTORY_COLUMNS)}
+    pv = pack(load_params(params))
+    written = []
+
+    # Fig. 4: clutch torque characteristic at the temperature pairs
+    fig = Figure(figsize=(6.4, 4.4))
+    ax = fig.subplots()
+    x = np.linspace(4.0, 8.0, 400)
+    slip = 50.0
+    labels = {"80_80": "Torque 1", "144_110": "Torque 2", "275_213": "Torque 3",
+              "350_250": "(350, 250)"}
+    for name, (theta_cm, theta_cs) in PAPER_TEMPERATURES.items():
+        ax.plot(x, clutch_torque(x, theta_cs, theta_cm, slip, pv),
+                label=f"{labels[name]}: theta_cm {theta_cm:.0f} C, theta_cs {theta_cs:.0f} C")
+    ax.plot(x, nominal_torque(x, pv), "k--", lw=1, label="TCU model (mu_0, 80 C curve)")
+    ax.set_xlabel("throwout bearing position x_to [mm]")
+    ax.set_ylabel("clutch torque T_fc [N m]")
+    ax.set_title(f"Fig. 4 style: clutch torque (eq. 4) at slip {slip:.0f} rad/s", fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    written.append(out / "fig4_clutch_torque.png")
+    _save(fig, written[-1])
+
+    def speeds(ax, traj, title):
+        t = traj[:, col["time"]]
+        ax.plot(t, traj[:, col["omega_e"]], "b-", label="omega_e")
+        ax.plot(t, traj[:, col["omega_c"]], "r-", label="omega_c")
+        ax.plot(t, traj[:, col["omega_e_sp"]], "b--", lw=0.8, label="omega_e set-point")
+        ax.plot(t, traj[:, col["omega_c_sp"]], "r--", lw=0.8, label="omega_c set-point")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("angular speed [rad/s]")
+        ax.set_title(title, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+
+    for fig_no, name in ((6, "80_80"), (8, "275_213"), (11, "350_250")):
+        theta_cm, theta_cs = PAPER_TEMPERATURES[name]
+        fig = Figure(figsize=(6.4, 4.4))
+        speeds(fig.subplots(), trajectories[("mpc_paper", name)],
+               f"Fig. {fig_no} style: paper MPC, theta_cm {theta_cm:.0f} C, "
+               f"theta_cs {theta_cs:.0f} C")
+        fig.tight_layout()
+        written.append(out / f"fig{fig_no}_speeds_{name}.png")
+        _save(fig, written[-1])
+
+    for fig_no, name in ((7, "80_80"), (9, "275_213")):
+        theta_cm, theta_cs = PAPER_TEMPERATURES[name]
+        traj = trajectories[("mpc_paper", name)]
+        fig = Figure(figsize=(6.4, 4.0))
+        ax = fig.subplots()
+        ax.plot(traj[:, col["time"]], traj[:, col["x_to"]], "b-", label="x_to")
+        ax.plot(traj[:, col["time"]], traj[:, col["x_to_ref"]], "g:", lw=0.8,
+                label="x_to_ref (TCU)")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("throwout bearing position [mm]")
+        ax.set_title(f"Fig. {fig_no} style: paper MPC, theta_cm {theta_cm:.0f} C, "
+                     f"theta_cs {theta_cs:.0f} C", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        written.append(out / f"fig{fig_no}_xto_{name}.png")
+        _save(fig, written[-1])
+
+    traj = trajectories[("mpc_paper", "275_213")]
+    fig = Figure(figsize=(6.4, 4.0))
+    ax = fig.subplots()
+    t = traj[:, col["time"]]
+    ax.plot(t, traj[:, col["vehicle_speed"]] * 3.6, "b-", label="vehicle speed")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("vehicle speed [km/h]", color="b")
+    ax2 = ax.twinx()
+    ax2.plot(t, traj[:, col["accel"]], "r-", lw=0.9, label="acceleration")
+    ax2.set_ylabel("vehicle acceleration [m/s^2]", color="r")
+    ax.set_title("Fig. 10 style: paper MPC, theta_cm 275 C, theta_cs 213 C", fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    written.append(out / "fig10_vehicle_275_213.png")
+    _save(fig, written[-1])
+
+    fig = Figure(figsize=(10, 4.2))
+    axes = fig.subplots(1, 2, sharey=True)
+    speeds(axes[0], trajectories[("mpc_paper", "350_250")], "paper MPC (TCU blind), (350, 250)")
+    speeds(axes[1], trajectories[("mpc_thermal", "350_250")],
+           "temperature-aware TCU, (350, 250)")
+    fig.tight_layout()
+    written.append(out / "thermal_vs_paper_350_250.png")
+    _save(fig, written[-1])
+    return written
+
+
+def reproduce(out: str | os.PathLike, params=None, progress: bool = True) -> list[dict]:
+    """Run everything and write the JSON, the markdown table and the figures into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, trajectories = run_paper(params, progress)
+    _atomic_write_text(out / "paper_results.json", json.dumps({"runs": rows}, indent=2))
+    _atomic_write_text(out / "paper_results.md", markdown(rows))
+    figures(trajectories, out, params)
+    return rows
