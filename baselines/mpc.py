@@ -191,7 +191,7 @@ class CondensedMPC:
         """First input of the optimal plan, u_prev + du_0 (n_u,)."""
         q, lo, hi = self.qp_vectors(x0, u_prev, reference, w)
         self.solver.update(q=q, l=lo, u=hi)
-        result = self.solver.solve()
+        result = self.solver.solve(raise_error=False)  # status is checked below
         self.last_iterations = result.info.iter
         self.last_status = result.info.status
         if result.x is None or not np.all(np.isfinite(result.x)):
