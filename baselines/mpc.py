@@ -250,6 +250,8 @@ class SwitchedMPC:
     def reset(self, seed: int | None = None) -> None:
         self.compute_times: list[float] = []
         self.active_history: list[str] = []
+        #: OSQP statuses other than "solved" this episode (the solution is still applied)
+        self.inexact_solves: dict[str, int] = {}
         self._u_prev: np.ndarray | None = None
         self._origin: float | None = None
         self._request: tuple[float, float, float] | None = None
@@ -282,6 +284,8 @@ class SwitchedMPC:
             mpc = self.mpc1 if phase == LAUNCH else self.mpc3
             ref = self._references(t, self.overshoot)
             u = mpc.solve(np.array([we, wc]), self._u_prev, ref, t_w)
+        if mpc.last_status != "solved":
+            self.inexact_solves[mpc.last_status] = self.inexact_solves.get(mpc.last_status, 0) + 1
         u = np.clip(u, self.u_min, self.u_max)  # OSQP meets bounds to its tolerance (1e-5)
         self._u_prev = u
         self.active_history.append(name)
