@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: install demo test bench lint clean
+.PHONY: install demo paper test bench lint clean
 
 # torch first, pinned: on these machines the CPU wheel of 2.13.0 is on disk, while an
 # unpinned torch (as stable-baselines3 would pull) downloads a CUDA build of several GB.
@@ -20,11 +20,15 @@ install: $(VENV)/.installed
 demo: install
 	$(PY) -m clutch_gym.cli demo --out $(OUT)/demo
 
+paper: install
+	$(PY) -m clutch_gym.cli paper --out $(OUT)/paper
+
 test: install
 	$(PY) -m pytest
 
 bench: install
 	$(PY) benchmarks/bench_env.py
+	$(PY) benchmarks/bench_mpc.py
 
 lint: install
 	$(PY) -m ruff check .
