@@ -27,6 +27,7 @@ test: install
 	$(PY) -m pytest
 
 bench: install
+	$(PY) -m pip install -q -e ".[dev,bench]"
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_mpc.py
 
