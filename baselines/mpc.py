@@ -38,6 +38,12 @@ torque map at the measured temperatures and commands x_to_ref (``action_mode="po
 
 **Bumpless transfer.** All three share the previous applied input u_{k-1}, so the first move
 of a newly active controller is a rate-bounded step from what the plant already receives.
+
+**Switching.** By gear and by |omega_e - omega_c| < 1 rad/s as the paper says, with the
+engaged phase latched until the next shift request (the paper's sequence MPC1 -> MPC2 ->
+MPC3 -> MPC2). Without the latch, MPC2 (Table II: no input weights) takes over while the
+clutch is still closing, its first torque moves exceed what the partly closed clutch holds,
+the clutch slips again and the controllers chatter at every lock-up.
 """
 
 from __future__ import annotations
@@ -223,6 +229,7 @@ class SwitchedMPC:
         dt = self.params.scenario.control_period_s
         self.dt = dt
         rate = e.torque_rate_Nm_s * dt
+        self.rate = rate
         y_min = np.array([e.stall_speed_rad_s, 0.0])
         y_max = np.array([e.max_speed_rad_s, np.inf])
         self.u_min = np.array([e.torque_min_Nm, 0.0])
@@ -255,6 +262,7 @@ class SwitchedMPC:
         self._u_prev: np.ndarray | None = None
         self._origin: float | None = None
         self._request: tuple[float, float, float] | None = None
+        self._engaged_gear = 0  # gear MPC2 holds; latched until the next shift request
 
     def act(self, observation: np.ndarray, info: dict) -> np.ndarray:
         start = time.perf_counter()
@@ -274,7 +282,12 @@ class SwitchedMPC:
             self._request = (t, we, omega_w)
         t_w = float(road_load_torque(omega_w, pv))
         if phase == ENGAGED and gear > 0:
+            self._engaged_gear = gear
+        elif phase in (OPENING, SYNC) or (phase == CLOSING and self._engaged_gear == 1):
+            self._engaged_gear = 0  # the shift request ends the engaged phase
+        if self._engaged_gear:
             name = "MPC2"
+            gear = self._engaged_gear
             mpc = self.mpc2[gear]
             ref = self._references(t, 0.0)
             u_e = mpc.solve(np.array([we, we]), self._u_prev[:1], ref, t_w)
@@ -286,7 +299,10 @@ class SwitchedMPC:
             u = mpc.solve(np.array([we, wc]), self._u_prev, ref, t_w)
         if mpc.last_status != "solved":
             self.inexact_solves[mpc.last_status] = self.inexact_solves.get(mpc.last_status, 0) + 1
-        u = np.clip(u, self.u_min, self.u_max)  # OSQP meets bounds to its tolerance (1e-5)
+        # OSQP meets the hard bounds to its tolerance (1e-5): project onto them exactly
+        rate = self.rate
+        u[0] = min(max(u[0], self._u_prev[0] - rate), self._u_prev[0] + rate)
+        u = np.clip(u, self.u_min, self.u_max)
         self._u_prev = u
         self.active_history.append(name)
         action = np.empty(2, dtype=np.float32)

@@ -47,6 +47,8 @@ N_OBS_BASE = 14  # without the two temperatures
 
 # ---- constraint signals ---------------------------------------------------------------
 CONSTRAINT_NAMES = ("stall", "overspeed", "clutch_speed", "engine_torque", "clutch_torque")
+#: Undelivered engine torque below this is rounding of the float32 action, N m.
+ENGINE_TORQUE_TOLERANCE_NM = 1e-4
 
 # ---- per-env bookkeeping columns ------------------------------------------------------
 ENV_NAMES = (
@@ -201,6 +203,8 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     t = s[P.TIME]
     we, wc = s[P.OMEGA_E], s[P.OMEGA_C]
 
+    # the request (and its phase) shows in the observation of the step that reaches it
+    _check_request(s, m)
     # phases and engagement times (paper: engaged when |slip| < 1 rad/s)
     phase = _phase(s, pv)
     if phase != int(m[M_PHASE]):
@@ -220,7 +224,6 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     else:
         m[M_ENGAGED_SINCE] = np.nan
     success = final_engaged and t - m[M_ENGAGED_SINCE] >= pv[L.SCENARIO_ENGAGED_HOLD_S] - 1e-9
-    _check_request(s, m)  # the request shows in the observation of the step that reaches it
 
     # comfort: jerk of the vehicle and slip acceleration at lock-up (lurch)
     jerk = 0.0
@@ -241,7 +244,10 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     cons[0] = max(0.0, pv[L.ENGINE_STALL_SPEED_RAD_S] - we)
     cons[1] = max(0.0, we - pv[L.ENGINE_MAX_SPEED_RAD_S])
     cons[2] = max(0.0, -wc)
-    cons[3] = abs(t_e_cmd - s[P.T_E]) if abs(t_e_cmd - s[P.T_E]) > 1e-9 else 0.0
+    # commanded engine torque the engine could not deliver; below 1e-4 N m is the float32
+    # resolution of the action (300 N m span), not a violation
+    undelivered = abs(t_e_cmd - s[P.T_E])
+    cons[3] = undelivered if undelivered > ENGINE_TORQUE_TOLERANCE_NM else 0.0
     cons[4] = max(0.0, abs(s[P.T_FC]) - pv[L.GEOMETRY_MAX_TORQUE_NM])
     cost = 0.0
     for k in range(5):
