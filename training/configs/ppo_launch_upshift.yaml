@@ -1,0 +1,38 @@
+# PPO on the paper's manoeuvre (launch + 1st->2nd upshift at 6 s) with randomised
+# temperatures. rl-baselines3-zoo style: `hyperparams` go to stable_baselines3.PPO;
+# "lin_<x>" is a linear schedule from x to 0; policy_kwargs is a dict or a "dict(...)" string.
+env_id: ClutchGym/LaunchUpshift-v0
+seed: 0
+n_envs: 64
+n_timesteps: 4000000
+policy: MlpPolicy
+normalize:
+  norm_obs: true
+  norm_reward: true
+  clip_obs: 10.0
+  gamma: 0.995
+env_kwargs:
+  action_mode: torque
+  temperatures:
+    theta_cm_C: [80.0, 350.0]
+    theta_a_C: [0.0, 80.0]
+  vehicle_randomization:
+    mass_kg: [1150.0, 1500.0]
+    road_grade_rad: [-0.03, 0.03]
+    friction_scale: [0.9, 1.1]
+hyperparams:
+  n_steps: 128
+  batch_size: 2048
+  n_epochs: 5
+  learning_rate: lin_3e-4
+  gamma: 0.995
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+eval:
+  freq: 200000
+  temperatures: ["80_80", "144_110", "275_213", "350_250"]
+checkpoint_freq: 200000
+torch_threads: 1

@@ -1,0 +1,320 @@
+"""Train stable-baselines3 PPO on a clutch environment from a YAML config.
+
+    clutch-gym train --config training/configs/ppo_launch_upshift.yaml --out runs/ppo
+    clutch-gym train --config ... --out runs/ppo --resume      # continue after a kill
+
+The config follows rl-baselines3-zoo (``n_envs``, ``normalize``, ``policy_kwargs``,
+``lin_<x>`` schedules, ``n_timesteps``, ``env_kwargs``). Training steps the native batched
+vector env through :class:`clutch_gym.envs.sb3.ClutchSB3VecEnv`, normalises with
+``VecNormalize`` (statistics saved beside every model), evaluates the deterministic policy on
+the paper's fixed temperature pairs, checkpoints every ``checkpoint_freq`` timesteps, logs to
+TensorBoard (``OUT/tb``) and shows a progress bar. Same seed and config give the same policy
+on the same machine (torch on one thread, every generator seeded).
+
+Output folder: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
+``best_vecnormalize.pkl`` (best evaluation), ``checkpoints/``, ``evaluations.json``,
+``metadata.json`` (command, config, seed, timesteps, wall time, versions, env-time share).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import copy
+import json
+import os
+import platform
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REQUIRED_KEYS = {"env_id", "n_envs", "n_timesteps", "hyperparams"}
+KNOWN_KEYS = REQUIRED_KEYS | {"seed", "policy", "normalize", "env_kwargs", "eval",
+                              "checkpoint_freq", "torch_threads"}
+
+
+class ConfigError(ValueError):
+    """A training config is invalid; the message names the file and key."""
+
+
+def load_config(path: str | os.PathLike) -> dict:
+    path = Path(path)
+    try:
+        cfg = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {path}") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path}: the config must be a mapping")
+    missing = REQUIRED_KEYS - set(cfg)
+    if missing:
+        raise ConfigError(f"{path}: missing key(s) {sorted(missing)}")
+    unknown = set(cfg) - KNOWN_KEYS
+    if unknown:
+        raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)}; known {sorted(KNOWN_KEYS)}")
+    import clutch_gym
+
+    if cfg["env_id"] not in clutch_gym.ENV_IDS:
+        raise ConfigError(f"{path}: env_id {cfg['env_id']!r} is not one of "
+                          f"{sorted(clutch_gym.ENV_IDS)}")
+    for key in ("n_envs", "n_timesteps"):
+        if not (isinstance(cfg[key], (int, float)) and cfg[key] >= 1):
+            raise ConfigError(f"{path}: {key} must be a positive number, got {cfg[key]!r}")
+    cfg = copy.deepcopy(cfg)
+    cfg["_path"] = str(path)
+    return cfg
+
+
+def _schedule(value):
+    """rl-zoo ``lin_<x>``: linear from x to 0 over training."""
+    if isinstance(value, str) and value.startswith("lin_"):
+        start = float(value[4:])
+        return lambda progress_remaining: progress_remaining * start
+    return value
+
+
+def _hyperparams(cfg: dict) -> dict:
+    hp = dict(cfg["hyperparams"])
+    for key in ("learning_rate", "clip_range"):
+        if key in hp:
+            hp[key] = _schedule(hp[key])
+    pk = hp.get("policy_kwargs")
+    if isinstance(pk, str):
+        m = re.fullmatch(r"\s*dict\((.*)\)\s*", pk, re.S)
+        if not m:
+            raise ConfigError(f"{cfg['_path']}: policy_kwargs must be a mapping or 'dict(...)'")
+        call = ast.parse(f"f({m.group(1)})", mode="eval").body
+        hp["policy_kwargs"] = {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+    return hp
+
+
+def env_kwargs(cfg: dict) -> dict:
+    """Environment keywords of the config, with the manoeuvre of its env id."""
+    import clutch_gym
+
+    kwargs = dict(cfg.get("env_kwargs") or {})
+    kwargs["manoeuvre"] = clutch_gym.ENV_IDS[cfg["env_id"]][0]
+    kwargs.setdefault("max_episode_steps", clutch_gym.ENV_IDS[cfg["env_id"]][1])
+    for key in ("temperatures", "vehicle_randomization"):
+        if isinstance(kwargs.get(key), dict):
+            kwargs[key] = {k: tuple(v) for k, v in kwargs[key].items()}
+    return kwargs
+
+
+def make_training_env(cfg: dict, seed: int):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from clutch_gym.envs.sb3 import ClutchSB3VecEnv
+
+    venv = ClutchSB3VecEnv(num_envs=int(cfg["n_envs"]), **env_kwargs(cfg))
+    venv.seed(seed)
+    norm = cfg.get("normalize") or {}
+    if norm:
+        norm = dict(norm) if isinstance(norm, dict) else {}
+        venv = VecNormalize(venv, **norm)
+    return venv
+
+
+def evaluate_policy_on_pairs(model, vecnorm, cfg: dict, pairs=None, seed: int = 0) -> dict:
+    """Deterministic episodes of ``model`` on the single env at each fixed temperature pair."""
+    import gymnasium as gym
+
+    from training.agent import PPOAgent
+
+    kwargs = env_kwargs(cfg)
+    kwargs.pop("max_episode_steps")
+    kwargs.pop("manoeuvre")
+    kwargs.pop("temperatures", None)
+    kwargs.pop("vehicle_randomization", None)
+    agent = PPOAgent.from_objects(model, vecnorm)
+    out = {}
+    from eval.rollout import run_episode
+
+    for pair in pairs or (cfg.get("eval") or {}).get("temperatures", ["80_80", "350_250"]):
+        env = gym.make(cfg["env_id"], temperatures=pair, **kwargs)
+        _, info, total = run_episode(env, agent, seed=seed)
+        out[pair] = {"return": total, **info.get("metrics", env.unwrapped.episode_metrics())}
+    return out
+
+
+def _versions() -> dict:
+    import gymnasium
+    import numba
+    import stable_baselines3
+    import torch
+
+    import clutch_gym
+
+    return {"python": platform.python_version(), "clutch_gym": clutch_gym.__version__,
+            "stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__,
+            "gymnasium": gymnasium.__version__, "numpy": np.__version__,
+            "numba": numba.__version__, "platform": platform.platform()}
+
+
+def _atomic_json(path: Path, data) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, default=float))
+    os.replace(tmp, path)
+
+
+def _latest_checkpoint(ckpt_dir: Path):
+    best = None
+    for zip_path in ckpt_dir.glob("ppo_*_steps.zip"):
+        m = re.fullmatch(r"ppo_(\d+)_steps", zip_path.stem)
+        if m and (best is None or int(m.group(1)) > best[0]):
+            best = (int(m.group(1)), zip_path)
+    return best
+
+
+def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
+          n_timesteps: int | None = None, progress: bool = True, seed: int | None = None) -> Path:
+    """Train (or resume) and return the output folder."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.utils import set_random_seed
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    cfg = load_config(config)
+    seed = int(cfg.get("seed", 0) if seed is None else seed)
+    total = int(n_timesteps or cfg["n_timesteps"])
+    out = Path(out)
+    ckpt_dir = out / "checkpoints"
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(cfg.get("torch_threads", 1)))
+    set_random_seed(seed)
+    n_envs = int(cfg["n_envs"])
+
+    latest = _latest_checkpoint(ckpt_dir) if resume else None
+    venv = make_training_env(cfg, seed)
+    if latest is not None:
+        steps, zip_path = latest
+        stats = ckpt_dir / f"ppo_vecnormalize_{steps}_steps.pkl"
+        if isinstance(venv, VecNormalize) and stats.exists():
+            venv = VecNormalize.load(str(stats), venv.venv)
+        model = PPO.load(str(zip_path), env=venv, device="cpu")
+        print(f"resuming from {zip_path} at {model.num_timesteps} timesteps")
+    else:
+        model = PPO(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
+                    tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
+    evaluations_path = out / "evaluations.json"
+    evaluations = json.loads(evaluations_path.read_text()) if (
+        resume and evaluations_path.exists()) else []
+    meta_path = out / "metadata.json"
+    previous_wall = json.loads(meta_path.read_text()).get("wall_time_s", 0.0) if (
+        resume and meta_path.exists()) else 0.0
+
+    class Timing(BaseCallback):
+        """Splits wall time into env stepping (inside VecEnv.step) and the rest."""
+
+        def __init__(self):
+            super().__init__()
+            self.env_time = 0.0
+
+        def _on_training_start(self):
+            base = self.training_env
+            inner = base.venv if isinstance(base, VecNormalize) else base
+            original = inner.step_wait
+            cb = self
+
+            def timed():
+                t0 = time.perf_counter()
+                result = original()
+                cb.env_time += time.perf_counter() - t0
+                return result
+
+            inner.step_wait = timed
+
+        def _on_step(self):
+            return True
+
+    class PairsEval(BaseCallback):
+        """Evaluates on the fixed paper pairs; keeps the best model by mean return."""
+
+        def __init__(self, freq: int):
+            super().__init__()
+            self.freq = max(freq // n_envs, 1)
+            self.best = max((e["mean_return"] for e in evaluations), default=-np.inf)
+
+        def _on_step(self):
+            if self.n_calls % self.freq:
+                return True
+            vn = self.model.get_vec_normalize_env()
+            result = evaluate_policy_on_pairs(self.model, vn, cfg)
+            mean_return = float(np.mean([r["return"] for r in result.values()]))
+            success = float(np.mean([r["success"] for r in result.values()]))
+            self.logger.record("eval/mean_return", mean_return)
+            self.logger.record("eval/success_rate", success)
+            for pair, r in result.items():
+                self.logger.record(f"eval/{pair}/jerk_rms", r["jerk_rms_m_s3"])
+                if r["engagement_time_s"] is not None:
+                    self.logger.record(f"eval/{pair}/launch_time", r["engagement_time_s"])
+            evaluations.append({"timesteps": int(self.num_timesteps),
+                                "mean_return": mean_return, "success_rate": success,
+                                "pairs": result})
+            _atomic_json(evaluations_path, evaluations)
+            if mean_return > self.best:
+                self.best = mean_return
+                self.model.save(str(out / "best_model.zip"))
+                if vn is not None:
+                    vn.save(str(out / "best_vecnormalize.pkl"))
+            return True
+
+    timing = Timing()
+    callbacks = [timing, CheckpointCallback(max(int(cfg.get("checkpoint_freq", 100_000)) // n_envs,
+                                                1), str(ckpt_dir), name_prefix="ppo",
+                                            save_vecnormalize=True)]
+    eval_cfg = cfg.get("eval") or {}
+    if eval_cfg.get("freq"):
+        callbacks.append(PairsEval(int(eval_cfg["freq"])))
+    remaining = max(total - model.num_timesteps, 0)
+    start = time.perf_counter()
+    model.learn(remaining, callback=CallbackList(callbacks), progress_bar=progress,
+                reset_num_timesteps=latest is None, tb_log_name="ppo")
+    wall = time.perf_counter() - start
+    model.save(str(out / "model.zip"))
+    vn = model.get_vec_normalize_env()
+    if vn is not None:
+        vn.save(str(out / "vecnormalize.pkl"))
+    meta = {
+        "command": " ".join([os.path.basename(sys.argv[0])] + sys.argv[1:]),
+        "config_file": cfg["_path"],
+        "config": {k: v for k, v in cfg.items() if not k.startswith("_")},
+        "seed": seed,
+        "timesteps": int(model.num_timesteps),
+        "wall_time_s": previous_wall + wall,
+        "wall_time_this_run_s": wall,
+        "env_step_time_s": timing.env_time,
+        "env_time_fraction": timing.env_time / wall if wall > 0 else None,
+        "resumed_from": str(latest[1]) if latest else None,
+        "versions": _versions(),
+    }
+    _atomic_json(meta_path, meta)
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="clutch-gym train", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", required=True)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--timesteps", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    out = train(args.config, args.out, args.resume, args.timesteps, not args.no_progress,
+                args.seed)
+    meta = json.loads((out / "metadata.json").read_text())
+    print(f"trained {meta['timesteps']} timesteps in {meta['wall_time_s']:.0f} s "
+          f"(env stepping {100 * (meta['env_time_fraction'] or 0):.1f} % of wall); "
+          f"model in {out}/model.zip")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
