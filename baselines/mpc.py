@@ -159,14 +159,26 @@ class CondensedMPC:
         self._l = np.zeros(a_con.shape[0])
         self._u = np.zeros(a_con.shape[0])
         self._q = np.zeros(n_z)
-        self.solver = osqp.OSQP()
-        self.solver.setup(sp.csc_matrix(np.triu(h)), self._q, sp.csc_matrix(a_con), self._l,
-                          self._u, eps_abs=eps, eps_rel=eps, warm_starting=True, polishing=False,
-                          verbose=False, max_iter=20000)
         self.a_con = a_con
         self.hessian = h
+        self.eps = eps
+        self.reset()
+
+    def reset(self) -> None:
+        """A fresh OSQP workspace: no warm start or adapted step size from an earlier episode
+        (the same seed then repeats an episode exactly)."""
+        self.solver = osqp.OSQP()
+        # set up with fixed vectors: OSQP's scaling also looks at q, and the step buffers
+        # hold the previous episode's last problem
+        n_con = self.a_con.shape[0]
+        self.solver.setup(sp.csc_matrix(np.triu(self.hessian)), np.zeros(self.n_z),
+                          sp.csc_matrix(self.a_con), np.full(n_con, -np.inf),
+                          np.full(n_con, np.inf), eps_abs=self.eps,
+                          eps_rel=self.eps, warm_starting=True, polishing=False, verbose=False,
+                          max_iter=20000)
         self.last_iterations = 0
         self.last_status = ""
+        self.last_solution = None
 
     def qp_vectors(self, x0, u_prev, reference, w):
         """(q, l, u) of the QP for state x0, previous input u_prev, references (P, 2), load w."""
@@ -255,6 +267,8 @@ class SwitchedMPC:
 
     # ---- protocol ---------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> None:
+        for mpc in (self.mpc1, self.mpc3, *self.mpc2.values()):
+            mpc.reset()
         self.compute_times: list[float] = []
         self.active_history: list[str] = []
         #: OSQP statuses other than "solved" this episode (the solution is still applied)
@@ -289,17 +303,17 @@ class SwitchedMPC:
             name = "MPC2"
             gear = self._engaged_gear
             mpc = self.mpc2[gear]
-            ref = self._references(t, 0.0)
+            ref = self._references(t, 0.0, mpc.p)
             u_e = mpc.solve(np.array([we, we]), self._u_prev[:1], ref, t_w)
             u = np.array([u_e[0], self.u_max[1]])
         else:
             name = "MPC1" if phase == LAUNCH else "MPC3"
             mpc = self.mpc1 if phase == LAUNCH else self.mpc3
-            ref = self._references(t, self.overshoot)
+            ref = self._references(t, self.overshoot, mpc.p)
             u = mpc.solve(np.array([we, wc]), self._u_prev, ref, t_w)
         if mpc.last_status != "solved":
             self.inexact_solves[mpc.last_status] = self.inexact_solves.get(mpc.last_status, 0) + 1
-        # OSQP meets the hard bounds to its tolerance (1e-5): project onto them exactly
+        # OSQP meets the hard bounds only to its (relative) tolerance: project onto them
         rate = self.rate
         u[0] = min(max(u[0], self._u_prev[0] - rate), self._u_prev[0] + rate)
         u = np.clip(u, self.u_min, self.u_max)
@@ -319,9 +333,8 @@ class SwitchedMPC:
         return action
 
     # ---- references over the horizon ---------------------------------------------------
-    def _references(self, t: float, overshoot: float) -> np.ndarray:
-        """(P, 2) set-points at t + dt ... t + P dt from ``scenarios.setpoints``."""
-        p = self.mpc1.p
+    def _references(self, t: float, overshoot: float, p: int) -> np.ndarray:
+        """(p, 2) set-points at t + dt ... t + p dt from ``scenarios.setpoints``."""
         req_t, req_we, req_ww = self._request if self._request else (np.inf, 0.0, 0.0)
         ref = np.empty((p, 2))
         for i in range(p):

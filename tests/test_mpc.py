@@ -266,3 +266,13 @@ def test_protocol(make):
 def test_compute_times_one_per_act_over_episode(cold):
     assert len(cold.compute_times) == cold.n_act
     assert cold.n_act == cold.trajectory.shape[0] - 1
+
+
+def test_same_seed_repeats_with_one_controller():
+    """reset() gives every OSQP workspace a fresh start: no warm start or adapted step size
+    carries over, so one controller repeats an episode exactly."""
+    ctl = SwitchedMPC()
+    env = gymnasium.make(ENV_ID, temperatures="80_80")
+    runs = [run_episode(env, ctl, seed=0) for _ in range(2)]
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    assert runs[0][2] == runs[1][2]
