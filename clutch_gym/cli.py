@@ -5,6 +5,8 @@
                                    metrics in DIR
     clutch-gym paper --out DIR     the paper's results reproduced: paper_results.json/.md
                                    and the paper-style figures
+    clutch-gym train --config YAML --out DIR [--resume]   PPO (stable-baselines3)
+    clutch-gym benchmark --out DIR [--controllers ...]    controllers over temperatures x seeds
     clutch-gym params --out FILE   write the default parameter file (TOML) to edit
 """
 
@@ -90,6 +92,15 @@ def _plot_traj(ax, traj, col, speeds: bool) -> None:
 
 
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "train":
+        from training.train import main as train_main
+
+        return train_main(argv[1:])
+    if argv and argv[0] == "benchmark":
+        from eval.benchmark import main as benchmark_main
+
+        return benchmark_main(argv[1:])
     parser = argparse.ArgumentParser(prog="clutch-gym", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p_demo = sub.add_parser("demo", help="launch + upshift at the paper's temperature pairs")
@@ -99,6 +110,8 @@ def main(argv=None) -> int:
     p_paper = sub.add_parser("paper", help="reproduce the paper's results (JSON, table, figures)")
     p_paper.add_argument("--out", type=Path, default=Path("out/paper"))
     p_paper.add_argument("--params", help="parameter file (TOML)")
+    sub.add_parser("train", help="train PPO from a YAML config (see training/train.py)")
+    sub.add_parser("benchmark", help="benchmark controllers (see eval/benchmark.py)")
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)

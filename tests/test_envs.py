@@ -29,7 +29,7 @@ STALL_ACTION = np.array([-1.0, 1.0], dtype=np.float32)  # -50 N m, clutch fully 
 GENTLE_ACTION = np.array([-0.6, -1.0], dtype=np.float32)
 
 ZERO_WEIGHTS = {"time_per_s": 0.0, "jerk": 0.0, "lurch": 0.0, "friction_energy_per_kJ": 0.0,
-                "stall": 0.0, "constraint_per_s": 0.0}
+                "stall": 0.0, "constraint_per_s": 0.0, "slip_progress_per_rad_s": 0.0}
 
 _SPACE_WORDS = re.compile(r"observation|action|space", re.IGNORECASE)
 

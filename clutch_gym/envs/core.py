@@ -81,7 +81,13 @@ class RewardWeights:
     friction_energy_per_kJ: per kJ dissipated in the clutch;
     stall: once, when the engine stalls (terminates);
     constraint_per_s: per violated constraint per second (overspeed, clutch speed < 0,
-        engine torque command not deliverable, clutch torque above its bound).
+        engine torque command not deliverable, clutch torque above its bound);
+    slip_progress_per_rad_s: potential-based shaping, + weight * (|slip| before the step -
+        |slip| after it): a dense signal toward engagement that sums to weight * (|slip_0| -
+        |slip_end|) over an episode, so it cannot change which policy is best (Ng et al. 1999)
+        beyond the discount;
+    tracking_per_100rad_s: per second and per 100 rad/s of set-point error,
+        (|omega_e - omega_e^sp| + |omega_c - omega_c^sp|) / 100 (the MPC's objective).
     """
 
     time_per_s: float = 1.0
@@ -90,6 +96,8 @@ class RewardWeights:
     friction_energy_per_kJ: float = 0.1
     stall: float = 20.0
     constraint_per_s: float = 1.0
+    slip_progress_per_rad_s: float = 0.05
+    tracking_per_100rad_s: float = 0.0
 
     def __post_init__(self):
         for name, value in zip(self.__dataclass_fields__, astuple(self), strict=True):
@@ -110,10 +118,14 @@ def _phase(s, pv):
 
 
 @njit
+def _setpoints_now(s, pv, m):
+    return setpoints(s[P.TIME], m[M_RAMP_ORIGIN], m[M_REQUEST_TIME] if m[M_REQUESTED] > 0.5
+                     else np.inf, m[M_REQUEST_OMEGA_E], m[M_REQUEST_OMEGA_W], 0.0, pv)
+
+
+@njit
 def _observe(s, pv, m, obs):
-    we_sp, wc_sp = setpoints(s[P.TIME], m[M_RAMP_ORIGIN], m[M_REQUEST_TIME] if m[M_REQUESTED]
-                             > 0.5 else np.inf, m[M_REQUEST_OMEGA_E], m[M_REQUEST_OMEGA_W],
-                             0.0, pv)
+    we_sp, wc_sp = _setpoints_now(s, pv, m)
     m[M_OMEGA_E_SP] = we_sp
     m[M_OMEGA_C_SP] = wc_sp
     obs[0] = s[P.OMEGA_E]
@@ -196,6 +208,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     else:
         x_ref = position_for_torque(0.5 * (a_clutch + 1.0) * pv[L.GEOMETRY_MAX_TORQUE_NM], pv)
     friction_start = s[P.WORK_FRICTION]
+    slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
     P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal)
     m[M_PREV_ACTION_ENGINE] = a_engine
     m[M_PREV_ACTION_CLUTCH] = a_clutch
@@ -262,6 +275,10 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     reward -= w[2] * lurch * lurch
     reward -= w[3] * friction_kJ
     reward -= w[5] * (cost - (1.0 if stalled else 0.0)) * dt
+    reward += w[6] * (slip_start - abs(we - wc))
+    if w[7] > 0.0:
+        we_sp, wc_sp = _setpoints_now(s, pv, m)
+        reward -= w[7] * (abs(we - we_sp) + abs(wc - wc_sp)) * 0.01 * dt
     if stalled:
         reward -= w[4]
 

@@ -1,0 +1,414 @@
+"""Benchmark controllers on the launch + upshift over temperatures x seeds.
+
+    clutch-gym benchmark --out DIR [--controllers mpc_paper,mpc_thermal,pi,ppo=PATH]
+                         [--seeds 5] [--workers 2] [--backend process|serial|ray] [--resume]
+
+Every controller (paper MPC, temperature-aware MPC, the PI baseline, PPO policies by path)
+runs ``ClutchGym/LaunchUpshift-v0`` at each facing temperature of the grid with its paired
+cushion temperature, times seeds; each seed draws the vehicle's mass and road grade and the
+sensor noise. Writes, atomically (a crash never leaves a half-written file):
+
+* ``DIR/benchmark.csv``: one row per controller x scenario x seed (columns ``CSV_COLUMNS``);
+  ``--resume`` keeps the finished rows and runs only the missing ones;
+* ``DIR/benchmark.md``: mean +- std per controller and failure counts, overall and per
+  temperature;
+* ``DIR/metric_<name>.png``: each metric against temperature, one line per controller;
+* ``DIR/trajectories.png``: MPC vs PPO (or the first two controllers) at (80, 80) and
+  (350, 250).
+
+Paired cushion temperatures: the paper's pairs where it gives them, linear interpolation
+between them elsewhere (``paired_theta_cs``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import math
+import os
+import sys
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+THETA_CM_GRID = (80.0, 144.0, 200.0, 250.0, 275.0, 300.0, 325.0, 350.0)
+_PAIRS_CM = np.array([80.0, 144.0, 275.0, 350.0])
+_PAIRS_CS = np.array([80.0, 110.0, 213.0, 250.0])
+
+CSV_COLUMNS = (
+    "controller", "theta_cm", "theta_cs", "seed", "launch_engaged", "launch_time_s",
+    "upshift_engaged", "upshift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3", "lurch_rad_s2",
+    "min_omega_e_rad_s", "stalled", "violations", "friction_energy_J", "max_theta_cm_C",
+    "compute_us_per_step", "violation_magnitude", "compute_p99_us", "success",
+    "mass_kg", "road_grade_rad", "sensor_noise_rad_s",
+)
+#: Columns that measure time on this machine (excluded when comparing runs for identity).
+TIMING_COLUMNS = ("compute_us_per_step", "compute_p99_us")
+KEY_COLUMNS = ("controller", "theta_cm", "theta_cs", "seed")
+
+#: Per-seed randomisation of the vehicle and the sensors.
+MASS_RANGE_KG = (1150.0, 1500.0)
+GRADE_RANGE_RAD = (-0.03, 0.03)
+NOISE_RANGE_RAD_S = (0.0, 0.5)
+
+
+def paired_theta_cs(theta_cm: float) -> float:
+    """Cushion temperature paired with a facing temperature: the paper's pairs, linearly
+    interpolated between them (and extrapolated with the end slopes)."""
+    return float(np.interp(theta_cm, _PAIRS_CM, _PAIRS_CS, left=np.nan, right=np.nan)) if (
+        _PAIRS_CM[0] <= theta_cm <= _PAIRS_CM[-1]) else float(
+        _PAIRS_CS[0] + (theta_cm - _PAIRS_CM[0]) * (_PAIRS_CS[1] - _PAIRS_CS[0])
+        / (_PAIRS_CM[1] - _PAIRS_CM[0]) if theta_cm < _PAIRS_CM[0] else
+        _PAIRS_CS[-1] + (theta_cm - _PAIRS_CM[-1]) * (_PAIRS_CS[-1] - _PAIRS_CS[-2])
+        / (_PAIRS_CM[-1] - _PAIRS_CM[-2]))
+
+
+def seed_conditions(seed: int) -> dict:
+    """Vehicle mass, grade and sensor noise of a seed (the same for every controller)."""
+    rng = np.random.default_rng([20261213, seed])
+    return {"mass_kg": float(rng.uniform(*MASS_RANGE_KG)),
+            "road_grade_rad": float(rng.uniform(*GRADE_RANGE_RAD)),
+            "sensor_noise_rad_s": float(rng.uniform(*NOISE_RANGE_RAD_S))}
+
+
+def make_controller(spec: str):
+    """``mpc_paper``, ``mpc_thermal``, ``pi``, or ``ppo=PATH`` / ``NAME=PATH`` (a PPO policy)."""
+    from baselines.mpc import SwitchedMPC
+    from baselines.pi import PISlipController
+
+    if spec == "mpc_paper":
+        return SwitchedMPC()
+    if spec == "mpc_thermal":
+        return SwitchedMPC(thermal_tcu=True)
+    if spec == "pi":
+        return PISlipController()
+    if "=" in spec:
+        from training.agent import PPOAgent
+
+        name, path = spec.split("=", 1)
+        return PPOAgent.load(path, name=name)
+    raise ValueError(f"unknown controller {spec!r}: use mpc_paper, mpc_thermal, pi or "
+                     f"NAME=PATH_TO_PPO_POLICY")
+
+
+def controller_name(spec: str) -> str:
+    return spec.split("=", 1)[0]
+
+
+def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
+    """One benchmark row (and optionally the trajectory)."""
+    import gymnasium as gym
+
+    import clutch_gym  # noqa: F401
+    from baselines.protocol import compute_time_stats_us
+    from clutch_gym.params import ClutchParams
+    from eval.rollout import TRAJECTORY_COLUMNS, _row
+
+    ctl = make_controller(spec)
+    theta_cs = paired_theta_cs(theta_cm)
+    cond = seed_conditions(seed)
+    params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
+                                             "road_grade_rad": cond["road_grade_rad"]})
+    if hasattr(ctl, "params"):  # model-based controllers know the vehicle they drive
+        ctl.__init__(params, **({"thermal_tcu": True} if getattr(ctl, "thermal_tcu", False)
+                                else {}))
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
+                   params=params, action_mode=ctl.action_mode,
+                   observe_temperature=ctl.observe_temperature,
+                   sensor_noise=cond["sensor_noise_rad_s"])
+    obs, info = env.reset(seed=seed)
+    ctl.reset(seed)
+    core = env.unwrapped.core
+    rows = [_row(core)] if trajectory else None
+    magnitude = 0.0
+    while True:
+        obs, _, terminated, truncated, info = env.step(ctl.act(obs, info))
+        magnitude += sum(v for k, v in info["constraints"].items())
+        if rows is not None:
+            rows.append(_row(core))
+        if terminated or truncated:
+            break
+    m = info["metrics"]
+    timing = compute_time_stats_us(ctl)
+    row = {
+        "controller": controller_name(spec), "theta_cm": theta_cm, "theta_cs": theta_cs,
+        "seed": seed,
+        "launch_engaged": m["engagement_time_s"] is not None,
+        "launch_time_s": m["engagement_time_s"],
+        "upshift_engaged": m["upshift_time_s"] is not None,
+        "upshift_time_s": m["upshift_time_s"],
+        "jerk_rms_m_s3": m["jerk_rms_m_s3"], "jerk_peak_m_s3": m["jerk_peak_m_s3"],
+        "lurch_rad_s2": m["lurch_rad_s2"], "min_omega_e_rad_s": m["min_omega_e_rad_s"],
+        "stalled": m["stalled"], "violations": m["constraint_violation_steps"],
+        "friction_energy_J": m["friction_energy_J"], "max_theta_cm_C": m["max_theta_cm_C"],
+        "compute_us_per_step": timing["median_us"], "violation_magnitude": magnitude,
+        "compute_p99_us": timing["p99_us"], "success": m["success"], **cond,
+    }
+    if trajectory:
+        return row, (TRAJECTORY_COLUMNS, np.array(rows))
+    return row
+
+
+def _key(row: dict) -> tuple:
+    return (str(row["controller"]), float(row["theta_cm"]), float(row["theta_cs"]),
+            int(row["seed"]))
+
+
+def _format(value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """All rows, sorted, written to a temp file and renamed into place."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer.writeheader()
+    for row in sorted(rows, key=_key):
+        writer.writerow({k: _format(row.get(k)) for k in CSV_COLUMNS})
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(buf.getvalue())
+    os.replace(tmp, path)
+
+
+def read_csv(path: Path) -> list[dict]:
+    """Rows of a benchmark CSV with types restored (empty cells -> None)."""
+    rows = []
+    with open(path, newline="") as fh:
+        reader = csv.DictReader(fh)
+        missing = set(CSV_COLUMNS) - set(reader.fieldnames or [])
+        if missing:
+            raise ValueError(f"{path}: missing column(s) {sorted(missing)}")
+        for line, raw in enumerate(reader, start=2):
+            row = {}
+            for k in CSV_COLUMNS:
+                v = raw[k]
+                if k == "controller":
+                    row[k] = v
+                elif v == "":
+                    row[k] = None
+                elif v in ("true", "false"):
+                    row[k] = v == "true"
+                else:
+                    try:
+                        row[k] = int(v) if k in ("seed", "violations") else float(v)
+                    except ValueError:
+                        raise ValueError(f"{path}: row {line}, column {k}: not a number: "
+                                         f"{v!r}") from None
+            rows.append(row)
+    return rows
+
+
+def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GRID,
+             workers: int = 2, backend: str = "process", resume: bool = False,
+             progress: bool = True) -> list[dict]:
+    """Run the missing rows of the grid, writing the CSV after each finished row."""
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path = out / "benchmark.csv"
+    rows = read_csv(csv_path) if resume and csv_path.exists() else []
+    done = {_key(r) for r in rows}
+    jobs = [(spec, float(t), int(s)) for spec in specs for t in theta_cm for s in seeds
+            if (controller_name(spec), float(t), paired_theta_cs(t), int(s)) not in done]
+    bar = tqdm(total=len(jobs), desc="benchmark", unit="run", disable=not progress)
+    if backend == "serial" or workers <= 1:
+        for job in jobs:
+            rows.append(run_one(*job))
+            write_csv(csv_path, rows)
+            bar.update()
+    elif backend == "process":
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            futures = [pool.submit(run_one, *job) for job in jobs]
+            for fut in as_completed(futures):
+                rows.append(fut.result())
+                write_csv(csv_path, rows)
+                bar.update()
+    elif backend == "ray":
+        try:
+            import ray
+        except ImportError:
+            raise RuntimeError("--backend ray needs Ray: pip install 'clutch-gym[ray]'") \
+                from None
+        if not ray.is_initialized():
+            ray.init(ignore_reinit_error=True, include_dashboard=False)
+        remote = ray.remote(run_one)
+        pending = [remote.remote(*job) for job in jobs]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            rows.append(ray.get(ready[0]))
+            write_csv(csv_path, rows)
+            bar.update()
+    else:
+        raise ValueError(f"backend must be serial, process or ray, got {backend!r}")
+    bar.close()
+    if not jobs:
+        write_csv(csv_path, rows)
+    return read_csv(csv_path)
+
+
+SUMMARY_METRICS = ("launch_time_s", "upshift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
+                   "lurch_rad_s2", "min_omega_e_rad_s", "friction_energy_J",
+                   "violations", "compute_us_per_step")
+
+
+def _mean_std(values) -> str:
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if v.size == 0:
+        return "-"
+    return f"{v.mean():.3g} ± {v.std():.2g}"
+
+
+def summary_markdown(rows: list[dict]) -> str:
+    controllers = sorted({r["controller"] for r in rows})
+    temps = sorted({r["theta_cm"] for r in rows})
+    seeds = sorted({r["seed"] for r in rows})
+    lines = ["# Benchmark: launch + 1st-2nd upshift", "",
+             f"{len(rows)} runs: {len(controllers)} controllers x {len(temps)} temperatures x "
+             f"{len(seeds)} seeds (vehicle mass, grade and sensor noise drawn per seed). "
+             "Times over engaged runs only; failures counted separately.", "",
+             "| controller | runs | launch not engaged | upshift not engaged | stalled | "
+             + " | ".join(SUMMARY_METRICS) + " |",
+             "|---|---|---|---|---|" + "---|" * len(SUMMARY_METRICS)]
+    for c in controllers:
+        rs = [r for r in rows if r["controller"] == c]
+        lines.append(
+            f"| {c} | {len(rs)} | {sum(not r['launch_engaged'] for r in rs)} | "
+            f"{sum(not r['upshift_engaged'] for r in rs)} | {sum(bool(r['stalled']) for r in rs)}"
+            " | " + " | ".join(_mean_std(r[k] for r in rs) for k in SUMMARY_METRICS) + " |")
+    lines += ["", "## Per facing temperature (mean over seeds)", "",
+              "| controller | theta_cm C | theta_cs C | launch engaged | launch s | upshift s | "
+              "jerk rms m/s^3 | jerk peak m/s^3 | min w_e rad/s | stalled |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for c in controllers:
+        for t in temps:
+            rs = [r for r in rows if r["controller"] == c and r["theta_cm"] == t]
+            if not rs:
+                continue
+            lines.append(
+                f"| {c} | {t:.0f} | {rs[0]['theta_cs']:.0f} | "
+                f"{sum(r['launch_engaged'] for r in rs)}/{len(rs)} | "
+                f"{_mean_std(r['launch_time_s'] for r in rs)} | "
+                f"{_mean_std(r['upshift_time_s'] for r in rs)} | "
+                f"{_mean_std(r['jerk_rms_m_s3'] for r in rs)} | "
+                f"{_mean_std(r['jerk_peak_m_s3'] for r in rs)} | "
+                f"{_mean_std(r['min_omega_e_rad_s'] for r in rs)} | "
+                f"{sum(bool(r['stalled']) for r in rs)} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_metrics(rows: list[dict], out: Path) -> list[Path]:
+    from matplotlib.figure import Figure
+
+    written = []
+    controllers = sorted({r["controller"] for r in rows})
+    temps = sorted({r["theta_cm"] for r in rows})
+    for metric in SUMMARY_METRICS:
+        fig = Figure(figsize=(6.4, 4.2))
+        ax = fig.subplots()
+        for c in controllers:
+            mean, std = [], []
+            for t in temps:
+                v = np.array([r[metric] for r in rows if r["controller"] == c
+                              and r["theta_cm"] == t and r[metric] is not None], dtype=float)
+                mean.append(v.mean() if v.size else np.nan)
+                std.append(v.std() if v.size else np.nan)
+            ax.errorbar(temps, mean, yerr=std, marker="o", capsize=3, label=c)
+        ax.set_xlabel("facing temperature theta_cm [C] (paired theta_cs)")
+        ax.set_ylabel(metric)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        ax.set_title(f"{metric} (mean +- std over seeds; engaged runs only for times)",
+                     fontsize=9)
+        fig.tight_layout()
+        path = out / f"metric_{metric}.png"
+        tmp = path.with_name(path.stem + ".tmp.png")
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+        written.append(path)
+    return written
+
+
+def plot_trajectories(specs: list[str], out: Path) -> Path | None:
+    """Side by side: the paper MPC and the first PPO policy (else the first two controllers)
+    at (80, 80) and (350, 250), seed 0."""
+    from matplotlib.figure import Figure
+
+    mpc = [s for s in specs if s == "mpc_paper"]
+    ppo = [s for s in specs if "=" in s]
+    chosen = (mpc + ppo)[:2] if mpc and ppo else specs[:2]
+    if not chosen:
+        return None
+    fig = Figure(figsize=(11, 7))
+    axes = fig.subplots(2, 2, sharex=True, squeeze=False)
+    for j, theta_cm in enumerate((80.0, 350.0)):
+        for spec, style in zip(chosen, ("-", "--"), strict=False):
+            _, (cols, traj) = run_one(spec, theta_cm, 0, trajectory=True)
+            col = {n: k for k, n in enumerate(cols)}
+            t = traj[:, col["time"]]
+            name = controller_name(spec)
+            axes[0, j].plot(t, traj[:, col["omega_e"]], "b" + style, label=f"{name} omega_e")
+            axes[0, j].plot(t, traj[:, col["omega_c"]], "r" + style, label=f"{name} omega_c")
+            axes[1, j].plot(t, traj[:, col["x_to"]], "k" + style, label=f"{name} x_to")
+        axes[0, j].set_title(f"theta_cm {theta_cm:.0f} C, theta_cs "
+                             f"{paired_theta_cs(theta_cm):.0f} C", fontsize=10)
+        axes[0, j].set_ylabel("speed [rad/s]")
+        axes[1, j].set_ylabel("x_to [mm]")
+        axes[1, j].set_xlabel("time [s]")
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "trajectories.png"
+    tmp = path.with_name("trajectories.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    os.replace(tmp, path)
+    return path
+
+
+def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="process",
+              resume=False, progress=True, plots=True) -> list[dict]:
+    out = Path(out)
+    rows = run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress)
+    md = out / "benchmark.md"
+    tmp = md.with_name("benchmark.md.tmp")
+    tmp.write_text(summary_markdown(rows))
+    os.replace(tmp, md)
+    if plots:
+        plot_metrics(rows, out)
+        plot_trajectories(specs, out)
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="clutch-gym benchmark",
+                                     description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("out/benchmark"))
+    parser.add_argument("--controllers", default="mpc_paper,mpc_thermal,pi",
+                        help="comma-separated: mpc_paper, mpc_thermal, pi, NAME=PPO_PATH")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--theta-cm", default=",".join(f"{t:g}" for t in THETA_CM_GRID))
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
+    parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--no-plots", action="store_true")
+    args = parser.parse_args(argv)
+    specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
+    for spec in specs:  # fail before running anything
+        make_controller(spec)
+    theta = [float(t) for t in args.theta_cm.split(",")]
+    benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers, args.backend,
+              args.resume, plots=not args.no_plots)
+    print((args.out / "benchmark.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

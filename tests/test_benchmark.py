@@ -1,0 +1,83 @@
+"""The benchmark harness on a tiny grid: columns, summary, resume, pool == serial."""
+
+import csv
+
+import pytest
+
+from eval import benchmark as B
+
+SPECS = ["pi", "mpc_paper"]
+
+
+@pytest.fixture(scope="module")
+def serial_rows(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench_serial")
+    rows = B.benchmark(out, SPECS, [0], theta_cm=(80.0, 350.0), backend="serial",
+                       progress=False, plots=False)
+    return out, rows
+
+
+def test_csv_has_every_column_and_row(serial_rows):
+    out, rows = serial_rows
+    with open(out / "benchmark.csv", newline="") as fh:
+        reader = csv.DictReader(fh)
+        assert tuple(reader.fieldnames) == B.CSV_COLUMNS
+        lines = list(reader)
+    assert len(lines) == len(rows) == 4
+    assert {(r["controller"], r["theta_cm"]) for r in lines} == {
+        ("pi", "80.0"), ("pi", "350.0"), ("mpc_paper", "80.0"), ("mpc_paper", "350.0")}
+    mpc_hot = next(r for r in rows if r["controller"] == "mpc_paper" and r["theta_cm"] == 350)
+    assert mpc_hot["launch_engaged"] is False and mpc_hot["launch_time_s"] is None
+    assert mpc_hot["theta_cs"] == 250.0
+    md = (out / "benchmark.md").read_text()
+    assert "| mpc_paper | 2 |" in md and "| pi | 2 |" in md
+    assert not list(out.glob("*.tmp"))
+
+
+def test_resume_skips_finished_rows(serial_rows, monkeypatch, tmp_path):
+    out, rows = serial_rows
+    calls = []
+    original = B.run_one
+
+    def counting(*args, **kwargs):
+        calls.append(args)
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(B, "run_one", counting)
+    again = B.run_grid(out, SPECS, [0, 1], theta_cm=(80.0, 350.0), backend="serial",
+                       resume=True, progress=False)
+    assert len(calls) == 4 and all(args[2] == 1 for args in calls)  # only seed 1 ran
+    assert len(again) == 8
+
+
+def test_process_pool_matches_serial(serial_rows, tmp_path):
+    _, rows = serial_rows
+    pooled = B.run_grid(tmp_path, SPECS, [0], theta_cm=(80.0, 350.0), backend="process",
+                        workers=2, progress=False)
+
+    def strip(rs):
+        return sorted(({k: v for k, v in r.items() if k not in B.TIMING_COLUMNS} for r in rs),
+                      key=B._key)
+
+    assert strip(pooled) == strip(rows)
+
+
+def test_paired_cushion_temperatures():
+    assert B.paired_theta_cs(80.0) == 80.0 and B.paired_theta_cs(275.0) == 213.0
+    assert 110.0 < B.paired_theta_cs(200.0) < 213.0
+
+
+def test_unknown_controller_is_rejected():
+    with pytest.raises(ValueError, match="unknown controller"):
+        B.make_controller("lqr")
+
+
+def test_ray_backend_runs_a_tiny_grid(tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=1, include_dashboard=False, ignore_reinit_error=True)
+    try:
+        rows = B.run_grid(tmp_path, ["pi"], [0], theta_cm=(80.0,), backend="ray",
+                          progress=False)
+    finally:
+        ray.shutdown()
+    assert len(rows) == 1 and rows[0]["controller"] == "pi"
