@@ -66,7 +66,7 @@ Per step of dt = 0.01 s, with the weights of :class:`RewardWeights`:
 | lurch | -lurch * (d slip/dt)^2 at each lock-up, rad/s^2 (Dolcini's no-lurch condition) |
 | friction energy | -friction_energy_per_kJ * energy dissipated in the clutch this step, kJ |
 | constraints | -constraint_per_s * (number of violated constraints except stall) * dt |
-| slip progress | +slip_progress_per_rad_s * (|slip| before - |slip| after the step) |
+| slip progress | +slip_progress_per_rad_s * (|slip| before - |slip| after the step) (default 0) |
 | tracking | -tracking_per_100rad_s * (set-point errors of both speeds) / 100 * dt (default 0) |
 
 The slip-progress term is potential-based shaping (it telescopes over an episode) that gives

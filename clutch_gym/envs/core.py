@@ -96,7 +96,7 @@ class RewardWeights:
     friction_energy_per_kJ: float = 0.1
     stall: float = 20.0
     constraint_per_s: float = 1.0
-    slip_progress_per_rad_s: float = 0.05
+    slip_progress_per_rad_s: float = 0.0
     tracking_per_100rad_s: float = 0.0
 
     def __post_init__(self):

@@ -13,6 +13,11 @@ normalize:
   gamma: 0.995
 env_kwargs:
   action_mode: torque
+  # the env's reward plus the MPC's tracking objective as shaping, and a firmer constraint
+  # cost; without tracking (and with exploration std 0.37) PPO found no engagement in 3M steps
+  reward_weights:
+    tracking_per_100rad_s: 5.0
+    constraint_per_s: 5.0
   temperatures:
     theta_cm_C: [80.0, 350.0]
     theta_a_C: [0.0, 80.0]
@@ -30,9 +35,9 @@ hyperparams:
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.0)"
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.5)"
 eval:
-  freq: 200000
+  freq: 1000000
   temperatures: ["80_80", "144_110", "275_213", "350_250"]
-checkpoint_freq: 200000
+checkpoint_freq: 1000000
 torch_threads: 1
