@@ -73,17 +73,20 @@ def seed_conditions(seed: int) -> dict:
             "sensor_noise_rad_s": float(rng.uniform(*NOISE_RANGE_RAD_S))}
 
 
-def make_controller(spec: str):
-    """``mpc_paper``, ``mpc_thermal``, ``pi``, or ``ppo=PATH`` / ``NAME=PATH`` (a PPO policy)."""
+def make_controller(spec: str, params=None):
+    """``mpc_paper``, ``mpc_thermal``, ``pi``, or ``ppo=PATH`` / ``NAME=PATH`` (a PPO policy).
+
+    ``params``: the vehicle the model-based controllers are built for (a policy knows none).
+    """
     from baselines.mpc import SwitchedMPC
     from baselines.pi import PISlipController
 
     if spec == "mpc_paper":
-        return SwitchedMPC()
+        return SwitchedMPC(params)
     if spec == "mpc_thermal":
-        return SwitchedMPC(thermal_tcu=True)
+        return SwitchedMPC(params, thermal_tcu=True)
     if spec == "pi":
-        return PISlipController()
+        return PISlipController(params)
     if "=" in spec:
         from training.agent import PPOAgent
 
@@ -106,14 +109,11 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
     from clutch_gym.params import ClutchParams
     from eval.rollout import TRAJECTORY_COLUMNS, _row
 
-    ctl = make_controller(spec)
     theta_cs = paired_theta_cs(theta_cm)
     cond = seed_conditions(seed)
     params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
                                              "road_grade_rad": cond["road_grade_rad"]})
-    if hasattr(ctl, "params"):  # model-based controllers know the vehicle they drive
-        ctl.__init__(params, **({"thermal_tcu": True} if getattr(ctl, "thermal_tcu", False)
-                                else {}))
+    ctl = make_controller(spec, params)  # model-based controllers know the vehicle they drive
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
