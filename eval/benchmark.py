@@ -26,6 +26,7 @@ import argparse
 import csv
 import io
 import math
+import multiprocessing
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -151,6 +152,17 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
     return row
 
 
+def _worker_init() -> None:
+    """One thread per worker: the pool already uses the cores."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+
+
 def _key(row: dict) -> tuple:
     return (str(row["controller"]), float(row["theta_cm"]), float(row["theta_cs"]),
             int(row["seed"]))
@@ -225,7 +237,11 @@ def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GR
             write_csv(csv_path, rows)
             bar.update()
     elif backend == "process":
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: a forked child of a process that already started torch's or
+        # OpenMP's threads can deadlock (seen: the pool hung with PPO controllers)
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                 initializer=_worker_init) as pool:
             futures = [pool.submit(run_one, *job) for job in jobs]
             for fut in as_completed(futures):
                 rows.append(fut.result())
