@@ -4,7 +4,7 @@
 env_id: ClutchGym/LaunchUpshift-v0
 seed: 0
 n_envs: 64
-n_timesteps: 4000000
+n_timesteps: 10000000
 policy: MlpPolicy
 normalize:
   norm_obs: true
