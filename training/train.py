@@ -282,7 +282,7 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
     if vn is not None:
         vn.save(str(out / "vecnormalize.pkl"))
     meta = {
-        "command": " ".join([os.path.basename(sys.argv[0])] + sys.argv[1:]),
+        "command": " ".join(["python"] + sys.orig_argv[1:]),
         "config_file": cfg["_path"],
         "config": {k: v for k, v in cfg.items() if not k.startswith("_")},
         "seed": seed,

@@ -1,0 +1,31 @@
+"""The PPO policy shipped in policies/ loads and drives the paper's manoeuvre."""
+
+import json
+from pathlib import Path
+
+import gymnasium as gym
+
+import clutch_gym  # noqa: F401
+from eval.rollout import run_episode
+from training.agent import PPOAgent
+
+POLICY = Path(__file__).resolve().parents[1] / "policies" / "ppo_launch_upshift"
+
+
+def test_shipped_policy_has_its_provenance():
+    meta = json.loads((POLICY / "metadata.json").read_text())
+    for key in ("command", "config", "seed", "timesteps", "wall_time_s", "versions"):
+        assert key in meta, key
+    assert meta["config"]["env_id"] == "ClutchGym/LaunchUpshift-v0"
+    assert meta["timesteps"] >= 1_000_000
+
+
+def test_shipped_policy_completes_the_cold_manoeuvre_without_stall():
+    agent = PPOAgent.load(POLICY)
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures="80_80",
+                   action_mode=agent.action_mode, observe_temperature=agent.observe_temperature)
+    _, info, _ = run_episode(env, agent, seed=0)
+    m = info["metrics"]
+    assert not m["stalled"] and m["min_omega_e_rad_s"] >= 80.0
+    assert m["engagement_time_s"] is not None and m["upshift_time_s"] is not None
+    assert m["success"]
