@@ -40,11 +40,11 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
     import clutch_gym  # noqa: F401
     from baselines.mpc import SwitchedMPC
     from baselines.pi import PISlipController
+    from clutch_gym.envs.render import plot_speeds, plot_throwout
     from clutch_gym.scenarios import PAPER_TEMPERATURES
-    from eval.rollout import TRAJECTORY_COLUMNS, run_episode
+    from eval.rollout import run_episode
 
     out.mkdir(parents=True, exist_ok=True)
-    col = {name: k for k, name in enumerate(TRAJECTORY_COLUMNS)}
     overview = Figure(figsize=(12, 7), dpi=100)
     axes = overview.subplots(2, 4, sharex=True, squeeze=False)
     results = {}
@@ -58,37 +58,21 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
         results[name] = {"theta_cm": theta_cm, "theta_cs": theta_cs, "controller": ctl.name,
                          "return": total, **metrics}
         fig = Figure(figsize=(7, 5), dpi=100)
-        for row, ax in enumerate(fig.subplots(2, 1, sharex=True)):
-            _plot_traj(ax, traj, col, speeds=row == 0)
+        ax_w, ax_x = fig.subplots(2, 1, sharex=True)
+        plot_speeds(ax_w, traj)
+        plot_throwout(ax_x, traj)
         fig.suptitle(f"{ctl.name}, launch + upshift, theta_cm = {theta_cm:.0f} C, "
                      f"theta_cs = {theta_cs:.0f} C", fontsize=10)
         fig.tight_layout()
         _save_figure(fig, out / f"demo_{name}.png")
-        _plot_traj(axes[0, k], traj, col, speeds=True)
-        _plot_traj(axes[1, k], traj, col, speeds=False)
+        plot_speeds(axes[0, k], traj, legend_size=6)
+        plot_throwout(axes[1, k], traj, legend_size=6)
         axes[0, k].set_title(f"({theta_cm:.0f}, {theta_cs:.0f}) C", fontsize=10)
     overview.suptitle(f"{ctl.name} at the paper's temperature pairs (theta_cm, theta_cs)")
     overview.tight_layout()
     _save_figure(overview, out / "demo_overview.png")
     _write_json(out / "demo_metrics.json", results)
     return results
-
-
-def _plot_traj(ax, traj, col, speeds: bool) -> None:
-    t = traj[:, col["time"]]
-    if speeds:
-        ax.plot(t, traj[:, col["omega_e"]], "b-", lw=1.2, label="omega_e")
-        ax.plot(t, traj[:, col["omega_c"]], "r-", lw=1.2, label="omega_c")
-        ax.plot(t, traj[:, col["omega_e_sp"]], "b--", lw=0.8, label="omega_e set-point")
-        ax.plot(t, traj[:, col["omega_c_sp"]], "r--", lw=0.8, label="omega_c set-point")
-        ax.set_ylabel("speed [rad/s]")
-    else:
-        ax.plot(t, traj[:, col["x_to"]], "k-", lw=1.2, label="x_to")
-        ax.plot(t, traj[:, col["x_to_ref"]], "g:", lw=0.8, label="x_to_ref")
-        ax.set_ylabel("x_to [mm]")
-        ax.set_xlabel("time [s]")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, loc="best")
 
 
 def main(argv=None) -> int:

@@ -108,7 +108,7 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
     import clutch_gym  # noqa: F401
     from baselines.protocol import compute_time_stats_us
     from clutch_gym.params import ClutchParams
-    from eval.rollout import TRAJECTORY_COLUMNS, _row
+    from eval.rollout import TRAJECTORY_COLUMNS, run_episode
 
     theta_cs = paired_theta_cs(theta_cm)
     cond = seed_conditions(seed)
@@ -119,18 +119,8 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
                    sensor_noise=cond["sensor_noise_rad_s"])
-    obs, info = env.reset(seed=seed)
-    ctl.reset(seed)
-    core = env.unwrapped.core
-    rows = [_row(core)] if trajectory else None
-    magnitude = 0.0
-    while True:
-        obs, _, terminated, truncated, info = env.step(ctl.act(obs, info))
-        magnitude += sum(v for k, v in info["constraints"].items())
-        if rows is not None:
-            rows.append(_row(core))
-        if terminated or truncated:
-            break
+    traj, info, _ = run_episode(env, ctl, seed=seed, record=trajectory)
+    magnitude = info["violation_magnitude"]
     m = info["metrics"]
     timing = compute_time_stats_us(ctl)
     row = {
@@ -148,7 +138,7 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
         "compute_p99_us": timing["p99_us"], "success": m["success"], **cond,
     }
     if trajectory:
-        return row, (TRAJECTORY_COLUMNS, np.array(rows))
+        return row, (TRAJECTORY_COLUMNS, traj)
     return row
 
 

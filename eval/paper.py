@@ -153,6 +153,7 @@ def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
     """The paper-style figures; returns the written paths."""
     from matplotlib.figure import Figure
 
+    from clutch_gym.envs.render import plot_speeds, plot_throwout
     from clutch_gym.params import load_params, pack
     from clutch_gym.physics.clutch import clutch_torque
     from clutch_gym.scenarios import PAPER_TEMPERATURES
@@ -183,24 +184,14 @@ def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
     written.append(out / "fig4_clutch_torque.png")
     _save(fig, written[-1])
 
-    def speeds(ax, traj, title):
-        t = traj[:, col["time"]]
-        ax.plot(t, traj[:, col["omega_e"]], "b-", label="omega_e")
-        ax.plot(t, traj[:, col["omega_c"]], "r-", label="omega_c")
-        ax.plot(t, traj[:, col["omega_e_sp"]], "b--", lw=0.8, label="omega_e set-point")
-        ax.plot(t, traj[:, col["omega_c_sp"]], "r--", lw=0.8, label="omega_c set-point")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("angular speed [rad/s]")
-        ax.set_title(title, fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-
     for fig_no, name in ((6, "80_80"), (8, "275_213"), (11, "350_250")):
         theta_cm, theta_cs = PAPER_TEMPERATURES[name]
         fig = Figure(figsize=(6.4, 4.4))
-        speeds(fig.subplots(), trajectories[("mpc_paper", name)],
-               f"Fig. {fig_no} style: paper MPC, theta_cm {theta_cm:.0f} C, "
-               f"theta_cs {theta_cs:.0f} C")
+        ax = fig.subplots()
+        plot_speeds(ax, trajectories[("mpc_paper", name)],
+                    f"Fig. {fig_no} style: paper MPC, theta_cm {theta_cm:.0f} C, "
+                    f"theta_cs {theta_cs:.0f} C")
+        ax.set_xlabel("time [s]")
         fig.tight_layout()
         written.append(out / f"fig{fig_no}_speeds_{name}.png")
         _save(fig, written[-1])
@@ -209,16 +200,8 @@ def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
         theta_cm, theta_cs = PAPER_TEMPERATURES[name]
         traj = trajectories[("mpc_paper", name)]
         fig = Figure(figsize=(6.4, 4.0))
-        ax = fig.subplots()
-        ax.plot(traj[:, col["time"]], traj[:, col["x_to"]], "b-", label="x_to")
-        ax.plot(traj[:, col["time"]], traj[:, col["x_to_ref"]], "g:", lw=0.8,
-                label="x_to_ref (TCU)")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel("throwout bearing position [mm]")
-        ax.set_title(f"Fig. {fig_no} style: paper MPC, theta_cm {theta_cm:.0f} C, "
-                     f"theta_cs {theta_cs:.0f} C", fontsize=10)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        plot_throwout(fig.subplots(), traj, f"Fig. {fig_no} style: paper MPC, theta_cm "
+                      f"{theta_cm:.0f} C, theta_cs {theta_cs:.0f} C")
         fig.tight_layout()
         written.append(out / f"fig{fig_no}_xto_{name}.png")
         _save(fig, written[-1])
@@ -241,9 +224,12 @@ def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
 
     fig = Figure(figsize=(10, 4.2))
     axes = fig.subplots(1, 2, sharey=True)
-    speeds(axes[0], trajectories[("mpc_paper", "350_250")], "paper MPC (TCU blind), (350, 250)")
-    speeds(axes[1], trajectories[("mpc_thermal", "350_250")],
-           "temperature-aware TCU, (350, 250)")
+    plot_speeds(axes[0], trajectories[("mpc_paper", "350_250")],
+                "paper MPC (TCU blind), (350, 250)")
+    plot_speeds(axes[1], trajectories[("mpc_thermal", "350_250")],
+                "temperature-aware TCU, (350, 250)")
+    for ax in axes:
+        ax.set_xlabel("time [s]")
     fig.tight_layout()
     written.append(out / "thermal_vs_paper_350_250.png")
     _save(fig, written[-1])

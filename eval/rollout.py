@@ -4,35 +4,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from clutch_gym import plant as P
-from clutch_gym.envs.core import M_OMEGA_C_SP, M_OMEGA_E_SP
+from clutch_gym.envs.core import TRAJECTORY_COLUMNS
 
-#: Columns of the trajectory array returned by :func:`run_episode`.
-TRAJECTORY_COLUMNS = ("time", "omega_e", "omega_c", "omega_e_sp", "omega_c_sp", "x_to",
-                      "x_to_ref", "T_e", "T_fc", "gear", "vehicle_speed", "accel")
+__all__ = ["TRAJECTORY_COLUMNS", "run_episode"]
 
 
-def _row(core) -> tuple:
-    s, m = core.states[0], core.env[0]
-    return (s[P.TIME], s[P.OMEGA_E], s[P.OMEGA_C], m[M_OMEGA_E_SP], m[M_OMEGA_C_SP], s[P.X_TO],
-            s[P.X_TO_REF], s[P.T_E], s[P.T_FC], s[P.GEAR],
-            s[P.OMEGA_W] * core.params.vehicle.wheel_radius_m, s[P.ACCEL])
-
-
-def run_episode(env, controller, seed: int | None = 0):
+def run_episode(env, controller, seed: int | None = 0, record: bool = True):
     """Roll ``controller`` (``reset(seed)``, ``act(obs, info)``) through a single ``env``.
 
-    Returns (trajectory (T+1, len(TRAJECTORY_COLUMNS)), final info, total reward).
+    Returns (trajectory (T+1, len(TRAJECTORY_COLUMNS)) or None, final info, total reward);
+    the final info also holds ``violation_magnitude``, the summed constraint magnitudes.
     """
     core = env.unwrapped.core
     obs, info = env.reset(seed=seed)
     controller.reset(seed)
-    rows = [_row(core)]
+    rows = [core.trajectory_row(0)] if record else None
     total = 0.0
+    magnitude = 0.0
     while True:
         obs, reward, terminated, truncated, info = env.step(controller.act(obs, info))
         total += reward
-        rows.append(_row(core))
+        magnitude += sum(info["constraints"].values())
+        if rows is not None:
+            rows.append(core.trajectory_row(0))
         if terminated or truncated:
             break
-    return np.array(rows), info, total
+    info["violation_magnitude"] = magnitude
+    return (np.array(rows) if rows is not None else None), info, total

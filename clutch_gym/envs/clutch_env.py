@@ -120,8 +120,6 @@ from gymnasium.envs.registration import registry
 from clutch_gym import plant as P
 from clutch_gym.envs.core import (  # noqa: F401
     CONSTRAINT_NAMES,
-    M_OMEGA_C_SP,
-    M_OMEGA_E_SP,
     M_PHASE,
     M_STEPS,
     EnvCore,
@@ -202,9 +200,7 @@ class ClutchEnv(gym.Env):
 
     # ---- rendering ------------------------------------------------------------------------
     def _record(self):
-        s, m = self.core.states[0], self.core.env[0]
-        self._history.append((s[P.TIME], s[P.OMEGA_E], s[P.OMEGA_C], m[M_OMEGA_E_SP],
-                              m[M_OMEGA_C_SP], s[P.X_TO], s[P.X_TO_REF], s[P.T_E], s[P.T_FC]))
+        self._history.append(self.core.trajectory_row(0))
 
     def render(self):
         if self.render_mode != "rgb_array":

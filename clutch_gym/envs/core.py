@@ -314,6 +314,11 @@ def env_step_batch(states, params, env, actions, active, position_mode, thermal,
             cost[i] = c
 
 
+#: Columns of :meth:`EnvCore.trajectory_row` (rendering, rollouts, figures).
+TRAJECTORY_COLUMNS = ("time", "omega_e", "omega_c", "omega_e_sp", "omega_c_sp", "x_to",
+                      "x_to_ref", "T_e", "T_fc", "gear", "vehicle_speed", "accel")
+
+
 METRIC_NAMES = (
     "engagement_time_s", "upshift_time_s", "shift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
     "lurch_rad_s2", "friction_energy_J", "stalled", "success", "max_theta_cm_C",
@@ -428,6 +433,13 @@ class EnvCore:
             raise ValueError(f"action[{bad[0]}][{bad[1]}] = {a[bad[0], bad[1]]} is outside "
                              f"[-1, 1] (element 0: engine torque, 1: clutch) or not a number")
         return np.ascontiguousarray(a)
+
+    def trajectory_row(self, i: int = 0) -> tuple:
+        """Row i's current values of ``TRAJECTORY_COLUMNS`` (SI units, mm for x_to)."""
+        s, m = self.states[i], self.env[i]
+        return (s[P.TIME], s[P.OMEGA_E], s[P.OMEGA_C], m[M_OMEGA_E_SP], m[M_OMEGA_C_SP],
+                s[P.X_TO], s[P.X_TO_REF], s[P.T_E], s[P.T_FC], s[P.GEAR],
+                s[P.OMEGA_W] * self.params.vehicle.wheel_radius_m, s[P.ACCEL])
 
     def metrics_arrays(self, mask: np.ndarray | None = None) -> dict:
         """Episode metrics as arrays of length N: NaN where a time was not reached and, if
