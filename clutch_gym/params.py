@@ -89,7 +89,9 @@ class DrivelineParams:
                                        lo=0.0, lo_open=True)
     gear_release_torque_Nm: float = _p(5.0, "N m",
                                        "assumption: clutch torque below which the gear "
-                                       "actuator can pull the dog clutch out", lo=0.0)
+                                       "actuator can pull the dog clutch out, and clutch "
+                                       "capacity below which the clutch counts as open for "
+                                       "the synchroniser", lo=0.0)
     neutral_time_s: float = _p(0.03, "s", "assumption: selector travel from gear-out to the "
                                "synchronizer cone touching", lo=0.0)
 

@@ -15,9 +15,10 @@ the new gear's speed) are located exactly, so lock-up happens at the instant the
 * **slip -> stick**: when the slip reaches zero and |T_lock| is within the static capacity,
   the clutch locks; otherwise the slip reverses.
 * **gear change**: with a new gear requested the gear actuator pulls the dog clutch out once
-  the clutch torque is below ``gear_release_torque``; after ``neutral_time`` the synchroniser
-  brakes or drives the primary shaft (J_c + J_a1) with a constant torque until it runs at
-  r_new * w_wheel, then the new gear engages. The vehicle coasts meanwhile.
+  the clutch torque is below ``gear_release_torque``; after ``neutral_time``, and while the
+  clutch is open (its capacity below that same torque), the synchroniser brakes or drives the
+  primary shaft (J_c + J_a1) with a constant torque until it runs at r_new * w_wheel, then the
+  new gear engages. The vehicle coasts meanwhile.
 
 Every energy flow is accumulated with the same discretisation as the states (torque held over
 the interval times the mean speed), so the energy balance of the model can be checked.
@@ -125,7 +126,11 @@ def _rates(s, pv, t_e, force, fade):
         ratio = 0.0
         j_c = primary_side_inertia(pv)
         target = int(s[TARGET_GEAR])
-        if target > 0 and s[NEUTRAL_TIME] >= pv[L.DRIVELINE_NEUTRAL_TIME_S]:
+        # the synchroniser works only with the clutch open (capacity below the release
+        # torque): it is sized for the primary shaft, not to brake the engine
+        if (target > 0 and s[NEUTRAL_TIME] >= pv[L.DRIVELINE_NEUTRAL_TIME_S]
+                and torque_capacity_faded(force, 0.0, fade, pv)
+                <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]):
             sync_ratio = total_ratio(target, pv)
             t_sync = -np.sign(wc - sync_ratio * ww) * pv[L.DRIVELINE_SYNCHRONIZER_TORQUE_NM]
         t_secondary = -b_g * wc + t_sync

@@ -243,3 +243,29 @@ def test_engine_with_closed_throttle_does_not_run_backwards():
     for _ in range(1000):
         p.step(-50.0, 0.0)  # clutch open, closed throttle, 10 s
     assert p["omega_e"][0] > -1.0
+
+
+def test_synchroniser_waits_for_an_open_clutch():
+    """Gear-out at zero clutch torque is allowed with the clutch closed (torque-neutral
+    engine), but the synchroniser only works once the clutch is open: it is sized for the
+    primary shaft, not to brake the engine through a closed clutch."""
+    p = Plant(n=1)
+    p.reset(engaged=True, omega_e=350.0)
+    p.request_gear(2)
+    pv = p.param_rows[0]
+    # hold the clutch closed and cut the engine torque until the dogs are torque-free
+    for _ in range(200):
+        p.step(5.0, 8.0)
+        if p["gear"][0] == 0:
+            break
+    assert p["gear"][0] == 0, "no torque-neutral gear-out with the clutch closed"
+    for _ in range(100):  # 1 s in neutral with the clutch closed: no synchronisation
+        p.step(0.0, 8.0)
+    assert p["gear"][0] == 0
+    assert p.states[0, plant.WORK_SYNC] == 0.0
+    for _ in range(100):  # open it: the synchroniser brings the primary shaft to r2 * w_w
+        p.step(0.0, 0.0)
+        if p["gear"][0] == 2:
+            break
+    assert p["gear"][0] == 2
+    assert p["omega_c"][0] == pytest.approx(total_ratio(2, pv) * p["omega_w"][0], abs=1e-9)
