@@ -2,7 +2,7 @@
 # temperatures. rl-baselines3-zoo style: `hyperparams` go to stable_baselines3.PPO;
 # "lin_<x>" is a linear schedule from x to 0; policy_kwargs is a dict or a "dict(...)" string.
 env_id: ClutchGym/LaunchUpshift-v0
-seed: 0
+seed: 5
 n_envs: 64
 n_timesteps: 10000000
 policy: MlpPolicy
@@ -13,11 +13,15 @@ normalize:
   gamma: 0.995
 env_kwargs:
   action_mode: torque
-  # the env's reward plus the MPC's tracking objective as shaping, and a firmer constraint
-  # cost; without tracking (and with exploration std 0.37) PPO found no engagement in 3M steps
+  # the env's reward plus shaping: the MPC's tracking objective, potential-based slip
+  # progress, a firmer constraint cost and a stall penalty larger than what an early stall
+  # saves. Evidence (runs of 2-12M steps): without tracking and with exploration std 0.37 no
+  # engagement; with stall 20 some seeds learn to stall at once; with stall 100 none engage.
   reward_weights:
-    tracking_per_100rad_s: 5.0
+    tracking_per_100rad_s: 2.0
     constraint_per_s: 5.0
+    stall: 50.0
+    slip_progress_per_rad_s: 0.05
   temperatures:
     theta_cm_C: [80.0, 350.0]
     theta_a_C: [0.0, 80.0]
@@ -33,7 +37,7 @@ hyperparams:
   gamma: 0.995
   gae_lambda: 0.95
   clip_range: 0.2
-  ent_coef: 0.0
+  ent_coef: 0.001
   max_grad_norm: 0.5
   policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.5)"
 eval:
