@@ -40,8 +40,6 @@ class ParameterError(ValueError):
 def _p(default, unit: str, source: str, lo=None, hi=None, lo_open=False, knots=False, doc=""):
     """A dataclass field with unit, source and bounds in its metadata."""
     meta = dict(unit=unit, source=source, lo=lo, hi=hi, lo_open=lo_open, knots=knots, doc=doc)
-    if isinstance(default, tuple):
-        return field(default=default, metadata=meta)
     return field(default=default, metadata=meta)
 
 

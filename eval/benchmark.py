@@ -57,13 +57,10 @@ NOISE_RANGE_RAD_S = (0.0, 0.5)
 
 def paired_theta_cs(theta_cm: float) -> float:
     """Cushion temperature paired with a facing temperature: the paper's pairs, linearly
-    interpolated between them (and extrapolated with the end slopes)."""
-    return float(np.interp(theta_cm, _PAIRS_CM, _PAIRS_CS, left=np.nan, right=np.nan)) if (
-        _PAIRS_CM[0] <= theta_cm <= _PAIRS_CM[-1]) else float(
-        _PAIRS_CS[0] + (theta_cm - _PAIRS_CM[0]) * (_PAIRS_CS[1] - _PAIRS_CS[0])
-        / (_PAIRS_CM[1] - _PAIRS_CM[0]) if theta_cm < _PAIRS_CM[0] else
-        _PAIRS_CS[-1] + (theta_cm - _PAIRS_CM[-1]) * (_PAIRS_CS[-1] - _PAIRS_CS[-2])
-        / (_PAIRS_CM[-1] - _PAIRS_CM[-2]))
+    interpolated between them and extrapolated with the end segments' slopes."""
+    k = int(np.clip(np.searchsorted(_PAIRS_CM, theta_cm) - 1, 0, len(_PAIRS_CM) - 2))
+    slope = (_PAIRS_CS[k + 1] - _PAIRS_CS[k]) / (_PAIRS_CM[k + 1] - _PAIRS_CM[k])
+    return float(_PAIRS_CS[k] + slope * (theta_cm - _PAIRS_CM[k]))
 
 
 def seed_conditions(seed: int) -> dict:
