@@ -403,3 +403,24 @@ def test_sensor_noise():
     # set-points, positions, torques, phase and time carry no noise
     np.testing.assert_array_equal(noisy[:, [3, 4, 6, 7, 8, 9, 10, 11, 12, 13]],
                                   clean[:, [3, 4, 6, 7, 8, 9, 10, 11, 12, 13]])
+
+
+def test_shift_progress_shaping_telescopes():
+    """With only the shift-progress weight, the rewards of an upshift sum to 2 * weight."""
+    from baselines.mpc import SwitchedMPC
+
+    weights = {**ZERO_WEIGHTS, "shift_progress": 3.0}
+    env = gymnasium.make("ClutchGym/Upshift-v0", temperatures="80_80", reward_weights=weights)
+    ctl = SwitchedMPC()
+    obs, info = env.reset(seed=0)
+    ctl.reset(0)
+    rewards, gears = [], []
+    while True:
+        obs, r, terminated, truncated, info = env.step(ctl.act(obs, info))
+        rewards.append(r)
+        gears.append(int(obs[11]))
+        if terminated or truncated:
+            break
+    assert 0 in gears and gears[-1] == 2
+    assert sum(rewards) == pytest.approx(6.0)
+    assert set(np.round(rewards, 9)) <= {0.0, 3.0}

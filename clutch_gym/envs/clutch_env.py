@@ -66,11 +66,13 @@ Per step of dt = 0.01 s, with the weights of :class:`RewardWeights`:
 | lurch | -lurch * (d slip/dt)^2 at each lock-up, rad/s^2 (Dolcini's no-lurch condition) |
 | friction energy | -friction_energy_per_kJ * energy dissipated in the clutch this step, kJ |
 | constraints | -constraint_per_s * (number of violated constraints except stall) * dt |
-| slip progress | +slip_progress_per_rad_s * (|slip| before - |slip| after the step) (default 0) |
-| tracking | -tracking_per_100rad_s * (set-point errors of both speeds) / 100 * dt (default 0) |
+| slip progress | +slip_progress_per_rad_s * (|slip| before - |slip| after the step) |
+| tracking | -tracking_per_100rad_s * (set-point errors of both speeds) / 100 * dt |
+| shift progress | +shift_progress * change of the shift stage (0 old, 1 neutral, 2 new gear) |
 
-The slip-progress term is potential-based shaping (it telescopes over an episode) that gives
-a dense signal toward engagement; the tracking term is the MPC's objective, off by default.
+The slip- and shift-progress terms are potential-based shaping (they telescope over an
+episode) toward engagement and through the gear change; the tracking term is the MPC's
+objective. All three are off by default.
 | stall | -stall once, when omega_e < 80 rad/s (terminates) |
 
 ## Starting State

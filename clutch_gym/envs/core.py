@@ -87,7 +87,10 @@ class RewardWeights:
         |slip_end|) over an episode, so it cannot change which policy is best (Ng et al. 1999)
         beyond the discount;
     tracking_per_100rad_s: per second and per 100 rad/s of set-point error,
-        (|omega_e - omega_e^sp| + |omega_c - omega_c^sp|) / 100 (the MPC's objective).
+        (|omega_e - omega_e^sp| + |omega_c - omega_c^sp|) / 100 (the MPC's objective);
+    shift_progress: potential-based shaping of the gear change, + weight * (stage after -
+        stage before) with stage 0 in the old gear, 1 in neutral, 2 in the requested gear; it
+        sums to 2 * weight over a completed shift whatever the policy.
     """
 
     time_per_s: float = 1.0
@@ -98,6 +101,7 @@ class RewardWeights:
     constraint_per_s: float = 1.0
     slip_progress_per_rad_s: float = 0.0
     tracking_per_100rad_s: float = 0.0
+    shift_progress: float = 0.0
 
     def __post_init__(self):
         for name, value in zip(self.__dataclass_fields__, astuple(self), strict=True):
@@ -115,6 +119,17 @@ def _phase(s, pv):
     if abs(s[P.OMEGA_E] - s[P.OMEGA_C]) < pv[L.SCENARIO_ENGAGEMENT_SLIP_RAD_S]:
         return ENGAGED
     return LAUNCH if gear == 1 else CLOSING
+
+
+@njit
+def _shift_stage(s):
+    """0 in the old gear (or no shift requested), 1 in neutral, 2 in the requested gear."""
+    gear = int(s[P.GEAR])
+    if gear == 0:
+        return 1.0
+    if int(s[P.TARGET_GEAR]) == gear and gear == 2:
+        return 2.0
+    return 0.0
 
 
 @njit
@@ -209,6 +224,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
         x_ref = position_for_torque(0.5 * (a_clutch + 1.0) * pv[L.GEOMETRY_MAX_TORQUE_NM], pv)
     friction_start = s[P.WORK_FRICTION]
     slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
+    stage_start = _shift_stage(s)
     P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal)
     m[M_PREV_ACTION_ENGINE] = a_engine
     m[M_PREV_ACTION_CLUTCH] = a_clutch
@@ -276,6 +292,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     reward -= w[3] * friction_kJ
     reward -= w[5] * (cost - (1.0 if stalled else 0.0)) * dt
     reward += w[6] * (slip_start - abs(we - wc))
+    reward += w[8] * (_shift_stage(s) - stage_start)
     if w[7] > 0.0:
         we_sp, wc_sp = _setpoints_now(s, pv, m)
         reward -= w[7] * (abs(we - we_sp) + abs(wc - wc_sp)) * 0.01 * dt
