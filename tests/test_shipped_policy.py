@@ -20,12 +20,8 @@ def test_shipped_policy_has_its_provenance():
     assert meta["timesteps"] >= 1_000_000
 
 
-def test_shipped_policy_launches_without_stall():
-    """The shipped policy engages the launch at (80, 80) and (350, 250) and never stalls.
-
-    It does not yet complete the upshift (it never opens the clutch far enough for the gear
-    to come out); see the closing note of the PPO issue for the training evidence.
-    """
+def test_shipped_policy_completes_the_manoeuvre_without_stall():
+    """Launch + upshift at (80, 80) and at (350, 250), where the paper MPC cannot launch."""
     agent = PPOAgent.load(POLICY)
     for pair in ("80_80", "350_250"):
         env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=pair,
@@ -34,4 +30,5 @@ def test_shipped_policy_launches_without_stall():
         _, info, _ = run_episode(env, agent, seed=0)
         m = info["metrics"]
         assert not m["stalled"] and m["min_omega_e_rad_s"] >= 80.0, pair
-        assert m["engagement_time_s"] is not None, pair
+        assert m["engagement_time_s"] is not None and m["upshift_time_s"] is not None, pair
+        assert m["success"], pair

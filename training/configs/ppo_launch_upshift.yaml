@@ -13,15 +13,17 @@ normalize:
   gamma: 0.995
 env_kwargs:
   action_mode: torque
-  # the env's reward plus shaping: the MPC's tracking objective, potential-based slip
-  # progress, a firmer constraint cost and a stall penalty larger than what an early stall
-  # saves. Evidence (runs of 2-12M steps): without tracking and with exploration std 0.37 no
-  # engagement; with stall 20 some seeds learn to stall at once; with stall 100 none engage.
+  # the env's reward plus shaping: the MPC's tracking objective, potential-based slip and
+  # shift progress, a firmer constraint cost and a stall penalty larger than what an early
+  # stall saves. Evidence (runs of 2-12M steps): without tracking and with exploration std
+  # 0.37 no engagement; with stall 20 some seeds learn to stall at once; with stall 100 none
+  # engage; without shift progress (or with 5) the policy never takes the gear out.
   reward_weights:
     tracking_per_100rad_s: 2.0
     constraint_per_s: 5.0
     stall: 50.0
     slip_progress_per_rad_s: 0.05
+    shift_progress: 20.0
   temperatures:
     theta_cm_C: [80.0, 350.0]
     theta_a_C: [0.0, 80.0]
