@@ -97,6 +97,19 @@ def test_rows_equal_single_env_episodes():
             assert (bool(v_end[k, i, 0]), bool(v_end[k, i, 1])) == (te, tr), (i, k)
 
 
+def _run_until_row0_ends(venv, absent_key):
+    """Step the stall-and-gentle policy until row 0 terminates; ``absent_key`` must not be
+    in info before that. Returns the step result of the ending step."""
+    venv.reset(seed=0)
+    actions = _stall_and_gentle(3)
+    for _ in range(200):
+        result = venv.step(actions)
+        if result[2][0]:
+            return result
+        assert absent_key not in result[4]
+    pytest.fail("the stall policy did not terminate row 0")
+
+
 def _stall_and_gentle(n):
     a = np.tile(GENTLE, (n, 1))
     a[0] = STALL
@@ -106,15 +119,8 @@ def _stall_and_gentle(n):
 def test_next_step_autoreset():
     venv = ClutchVectorEnv(num_envs=3, manoeuvre="launch", temperatures="144_110")
     assert venv.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
-    venv.reset(seed=0)
     actions = _stall_and_gentle(3)
-    for _k in range(200):
-        obs, rewards, terminated, truncated, info = venv.step(actions)
-        if terminated[0]:
-            break
-        assert "metrics" not in info
-    else:
-        pytest.fail("the stall policy did not terminate row 0")
+    obs, rewards, terminated, truncated, info = _run_until_row0_ends(venv, "metrics")
     assert obs[0, 0] < 80.0
     assert not terminated[1:].any() and not truncated.any()
     assert "metrics" in info and "_metrics" in info
@@ -142,15 +148,8 @@ def test_next_step_autoreset():
 def test_same_step_autoreset():
     venv = ClutchVectorEnv(num_envs=3, manoeuvre="launch", temperatures="144_110",
                            autoreset_mode=AutoresetMode.SAME_STEP)
-    venv.reset(seed=0)
     actions = _stall_and_gentle(3)
-    for _k in range(200):
-        obs, rewards, terminated, truncated, info = venv.step(actions)
-        if terminated[0]:
-            break
-        assert "final_obs" not in info
-    else:
-        pytest.fail("the stall policy did not terminate row 0")
+    obs, rewards, terminated, truncated, info = _run_until_row0_ends(venv, "final_obs")
     assert rewards[0] <= -20.0
     assert "final_obs" in info
     np.testing.assert_array_equal(info["_final_obs"], [True, False, False])
