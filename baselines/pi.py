@@ -57,7 +57,6 @@ class PISlipController:
         self._engine_int = 0.0
         self._slip_int = 0.0
         self._prev_sp: tuple[float, float] | None = None
-        self._t_fc = 0.0
         self.compute_times: list[float] = []
 
     def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
@@ -91,7 +90,6 @@ class PISlipController:
             t_fc = 0.0
             self._slip_int = 0.0
         t_fc = float(np.clip(t_fc, 0.0, t_fc_max))
-        self._t_fc = t_fc
         err = we_sp - we
         self._engine_int += err * dt
         # the clutch torque the engine feels now: the TCU's (temperature-blind) map at the
