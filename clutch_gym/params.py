@@ -114,6 +114,13 @@ class EngineParams:
                                  lo=0.0, lo_open=True)
     stall_speed_rad_s: float = _p(80.0, "rad/s", "paper eq. 14, no-kill bound w_e^kill", lo=0.0)
     max_speed_rad_s: float = _p(600.0, "rad/s", "paper eq. 14, w_e^max", lo=0.0, lo_open=True)
+    delivered_torque_gain: float = _p(1.0, "-", "assumption: the crank torque is the ECU's "
+                                      "torque (the env's T_e) times this gain plus the offset; "
+                                      "1 = the paper's ideal engine; a diagnosed engine-torque "
+                                      "error (clutch_gym.diagnose) lands here",
+                                      lo=0.5, hi=1.5)
+    delivered_torque_offset_Nm: float = _p(0.0, "N m", "assumption: see delivered_torque_gain",
+                                           lo=-50.0, hi=50.0)
 
 
 @dataclass(frozen=True)
@@ -156,6 +163,11 @@ class FrictionMap:
                              hi=1.0, lo_open=True)
     sliding_speed_scale_m_s: float = _p(1.5, "m/s", "pp §2.3 (A): v_c of the rise",
                                         lo=0.0, lo_open=True)
+    slip_gradient_s_per_m: float = _p(0.0, "s/m",
+                                      "assumption: linear mu-sliding-speed gradient beyond the "
+                                      "Fig. 3 rise, mu x (1 + g v_s); 0 = the paper's map; "
+                                      "negative gradients cause judder (Crowther et al. 2004, "
+                                      "mismatch_tool.md §2)", lo=-0.04, hi=0.04)
     fade_temperature_C: tuple = _p((-50.0, 100.0, 250.0, 275.0, 300.0, 325.0, 350.0, 369.0,
                                     600.0), "C",
                                    "pp §2.3 (A) after LuK R-233: flat to 100 C, 0.95 at 250 C, "
@@ -188,9 +200,10 @@ class CushionSpring:
                             lo=0.0, lo_open=True)
     reference_temperature_C: float = _p(80.0, "C", "paper §IX-A: reference pair (80, 80)")
     expansion_mm_per_K: float = _p(3.0e-4, "mm/K", "pp §2.4 (A): 0.03 mm per 100 K at the "
-                                   "pressure plate", lo=0.0)
-    softening_per_K: float = _p(0.0, "1/K", "pp §2.4 optional steel softening 3e-4 (off)",
-                                lo=0.0)
+                                   "pressure plate; a diagnosed kiss-point drift may be of "
+                                   "either sign", lo=-3.0e-3, hi=3.0e-3)
+    softening_per_K: float = _p(0.0, "1/K", "pp §2.4 optional steel softening 3e-4 (off); "
+                                "negative = stiffening", lo=-3.0e-3, hi=3.0e-3)
 
 
 @dataclass(frozen=True)

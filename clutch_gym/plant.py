@@ -43,7 +43,7 @@ from clutch_gym.physics.driveline import (
     total_ratio,
     wheel_side_inertia,
 )
-from clutch_gym.physics.engine import engine_torque
+from clutch_gym.physics.engine import delivered_torque, engine_torque
 from clutch_gym.physics.friction import temperature_factor
 from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
 
@@ -54,7 +54,7 @@ STATE_NAMES = (
     "omega_w",          # wheel speed, rad/s (= omega_c / r in gear)
     "x_to",             # throwout-bearing position, mm (0 = open)
     "x_to_ref",         # actuator reference, mm
-    "T_e",              # delivered engine torque, N m
+    "T_e",              # engine torque (ECU value; the crank gets physics.engine.delivered_torque of it), N m
     "T_e_cmd",          # engine torque command of the last period, N m
     "T_fc",             # transmitted clutch torque at the end of the period, N m
     "gear",             # engaged gear: 0 neutral, 1, 2
@@ -225,11 +225,12 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     ww_start = s[OMEGA_W]
     friction_start = s[WORK_FRICTION]
     fade = temperature_factor(s[THETA_CM], pv)  # theta_cm is held over the period
+    t_crank = delivered_torque(t_e, pv)
     for _ in range(n_sub):
         # clamp load at the actuator's mid-substep position (midpoint rule: the throwout
         # bearing moves fastest of all states, and the start-of-step load lags it by h/2)
         s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
-        _substep(s, pv, t_e, fade, h)
+        _substep(s, pv, t_crank, fade, h)
         s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
         s[TIME] += h
         gear = int(s[GEAR])

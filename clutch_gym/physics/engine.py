@@ -42,3 +42,13 @@ def engine_torque(command_Nm, previous_Nm, omega_e, dt, pv):
     t = np.minimum(np.maximum(command_Nm, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
     t = np.minimum(np.maximum(t, previous_Nm - step), previous_Nm + step)
     return np.minimum(np.maximum(t, motoring_torque(omega_e, pv)), full_load_torque(omega_e, pv))
+
+
+@njit
+def delivered_torque(ecu_torque_Nm, pv):
+    """Torque at the crank [N m] for the ECU's torque (its estimate, the env's T_e).
+
+    ``delivered_torque_gain * T_e + delivered_torque_offset``; the identity with the paper's
+    ideal engine. The diagnosis replay and the plant both go through here.
+    """
+    return pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * ecu_torque_Nm + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM]
