@@ -1,0 +1,275 @@
+"""Recordings prepared for replay: inputs, noise floors, windows, mode labels, residuals.
+
+Everything the statistics need is computed once per recording here, so the fitting loop only
+runs the compiled replay and a few vector operations.
+
+**Noise floor.** Each channel's sensor noise sigma is estimated from the recording itself, as
+the robust (MAD) spread of its second differences divided by sqrt(6): white noise of sigma
+gives second differences of variance 6 sigma^2, while 100 Hz driveline dynamics contribute
+little at that lag. Residuals are expressed in units of this sigma.
+
+**Windows.** The windowed replay restarts every ``window_s`` from the measured speeds,
+averaged over +-2 samples. What remains of the restart noise is a constant per window (the
+speeds are integrators), so each channel's residual has its per-window mean removed: the
+residual then is white noise of variance (1 - 1/W) when the model is right, and any structure
+inside a window is mismatch.
+
+**Modes.** Every sample is labelled ``open`` (clutch below the kiss point), ``slipping``,
+``locked`` (measured slip within the noise) or ``shifting`` (neutral, and 0.3 s after a gear
+change).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clutch_gym.params import pack
+from clutch_gym.physics.cushion import clamp_force
+from clutch_gym.recordings import Recording
+
+from . import replay as R
+
+MODES = ("open", "slipping", "locked", "shifting")
+OPEN, SLIPPING, LOCKED, SHIFTING = range(4)
+
+#: Window length of the multiple-shooting replay, s (assumption: long enough that a 20 %
+#: torque or mass error builds several noise sigmas, short enough that a shifted lock-up
+#: instant does not dominate; shuffle at 2-10 Hz fits 1-5 periods)
+WINDOW_S = 0.5
+#: Replay integration substeps per sample (100 Hz -> 2.5 ms, the plant's own step)
+SUBSTEPS = 4
+#: Time after a gear change still counted as shifting, s (assumption: the dog engages and
+#: the gear signal is sampled; two periods at 100 Hz)
+SHIFT_MARGIN_S = 0.05
+
+
+def noise_floor(y: np.ndarray) -> float:
+    """Robust white-noise sigma of a sampled signal from its second differences."""
+    d2 = np.diff(np.asarray(y, float), 2)
+    if d2.size < 3:
+        return float("nan")
+    mad = np.median(np.abs(d2 - np.median(d2)))
+    sigma = mad / 0.6744897501960817 / np.sqrt(6.0)
+    if sigma <= 0.0:
+        # quantised, nearly constant signal: one quantisation step / sqrt(12) floor
+        steps = np.diff(np.unique(np.round(y, 9)))
+        q = steps.min() if steps.size else 1e-6
+        sigma = q / np.sqrt(12.0)
+    return float(sigma)
+
+
+def _smooth(y: np.ndarray, half: int = 2) -> np.ndarray:
+    k = np.ones(2 * half + 1) / (2 * half + 1)
+    padded = np.pad(y, half, mode="edge")
+    return np.convolve(padded, k, mode="valid")
+
+
+@dataclass
+class Channel:
+    name: str          # recording column
+    out_col: int       # replay output column
+    measured: np.ndarray
+    sigma: float
+    use: np.ndarray | None = None   # samples that enter the statistics (set by the labelling)
+
+
+@dataclass
+class Prepared:
+    """One recording ready for replay."""
+
+    rec: Recording
+    pv: np.ndarray                     # packed parameters with the sidecar's known values
+    t: np.ndarray
+    te: np.ndarray
+    x_meas: np.ndarray                 # NaN-filled if not recorded
+    x_ref: np.ndarray
+    gear: np.ndarray
+    next_gear: np.ndarray
+    neutral_elapsed: np.ndarray
+    theta_cm_in: np.ndarray
+    theta_cs_in: np.ndarray
+    theta_a: float
+    theta_cm0: float
+    theta_cs0: float
+    we_init: np.ndarray
+    wc_init: np.ndarray
+    x_init: np.ndarray
+    window_start: np.ndarray
+    free_start: np.ndarray
+    window_id: np.ndarray
+    channels: list[Channel]
+    mode: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    slip: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def name(self) -> str:
+        return self.rec.name
+
+    @property
+    def n(self) -> int:
+        return self.t.shape[0]
+
+    @property
+    def manoeuvre(self) -> str:
+        return str(self.rec.sidecar.get("manoeuvre", "recording"))
+
+    def run(self, pv: np.ndarray, cv: np.ndarray, windowed: bool = True) -> np.ndarray:
+        """Replay with parameters ``pv`` and corrections ``cv``; returns (n, N_OUT)."""
+        out = np.empty((self.n, R.N_OUT))
+        R.replay(pv, cv, self.t, self.te, self.x_meas, self.x_ref, self.gear, self.next_gear,
+                 self.neutral_elapsed, self.theta_cm_in, self.theta_cs_in, self.theta_a,
+                 self.theta_cm0, self.theta_cs0, self.we_init, self.wc_init, self.x_init,
+                 self.window_start if windowed else self.free_start, SUBSTEPS, out)
+        return out
+
+    def residuals(self, out: np.ndarray, windowed: bool = True) -> np.ndarray:
+        """Standardised residuals (measured - model) / sigma, shape (n_channels, n).
+
+        Windowed residuals have their per-window mean removed (see the module docstring).
+        Samples a channel does not use (``Channel.use``) are 0.
+        """
+        res = np.zeros((len(self.channels), self.n))
+        for i, ch in enumerate(self.channels):
+            use = ch.use if ch.use is not None else np.ones(self.n, bool)
+            r = (ch.measured - out[:, ch.out_col]) / ch.sigma
+            if windowed:
+                r = r - _window_means(r, self.window_id, use)
+            res[i] = np.where(use, r, 0.0)
+        return res
+
+    def used(self) -> np.ndarray:
+        """(n_channels, n) mask of the samples each channel contributes."""
+        return np.array([ch.use if ch.use is not None else np.ones(self.n, bool)
+                         for ch in self.channels])
+
+
+def _window_means(r: np.ndarray, window_id: np.ndarray, use: np.ndarray) -> np.ndarray:
+    sums = np.bincount(window_id, weights=np.where(use, r, 0.0))
+    counts = np.bincount(window_id, weights=use.astype(float))
+    return (sums / np.maximum(counts, 1.0))[window_id]
+
+
+def _base_pv(rec: Recording) -> np.ndarray:
+    params = rec.params()
+    changes = {}
+    mass = rec.known("mass_kg")
+    if mass is not None:
+        changes.setdefault("vehicle", {})["mass_kg"] = float(mass)
+    grade = rec.known("road_grade_rad")
+    if grade is not None:
+        changes.setdefault("vehicle", {})["road_grade_rad"] = float(grade)
+    if changes:
+        params = params.replace(**changes)
+    return pack(params)
+
+
+def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
+    """Build the replay inputs, windows, noise floors and mode labels of one recording."""
+    rec.validate()
+    n = rec.n
+    t = np.ascontiguousarray(rec.t_s, float)
+    nan = np.full(n, np.nan)
+    gear = np.ascontiguousarray(rec.gear, np.int64)
+    # the gear a neutral phase leads to (the synchroniser's target); last gear if none follows
+    next_gear = gear.copy()
+    upcoming = int(gear[-1]) if gear[-1] > 0 else 1
+    for k in range(n - 1, -1, -1):
+        if gear[k] > 0:
+            upcoming = int(gear[k])
+        next_gear[k] = upcoming
+    neutral_elapsed = np.zeros(n)
+    for k in range(1, n):
+        neutral_elapsed[k] = neutral_elapsed[k - 1] + (t[k] - t[k - 1]) if gear[k] == 0 else 0.0
+
+    params = rec.params()
+    theta_a = rec.initial("theta_a_C")
+    if theta_a is None:
+        theta_a = float(rec.theta_a_C[0]) if rec.theta_a_C is not None else params.thermal.ambient_C
+    theta_cm0 = rec.initial("theta_cm_C")
+    if theta_cm0 is None:
+        theta_cm0 = float(rec.theta_cm_C[0]) if rec.theta_cm_C is not None else float(theta_a)
+    theta_cs0 = rec.initial("theta_cs_C")
+    if theta_cs0 is None:
+        theta_cs0 = float(rec.theta_cs_C[0]) if rec.theta_cs_C is not None else float(theta_a)
+
+    # windows every window_s, and a fresh one at every gear change: the instant of a gear
+    # change is only known to a sample period, so its error must not run into the next gear
+    slot = np.floor((t - t[0]) / window_s).astype(np.int64)
+    window_start = np.zeros(n, np.bool_)
+    window_start[0] = True
+    window_start[1:] = (slot[1:] != slot[:-1]) | (gear[1:] != gear[:-1])
+    window_id = np.cumsum(window_start) - 1
+    free_start = np.zeros(n, np.bool_)
+    free_start[0] = True
+
+    channels = [
+        Channel("omega_e_rad_s", R.O_WE, np.asarray(rec.omega_e_rad_s, float),
+                noise_floor(rec.omega_e_rad_s)),
+        Channel("omega_c_rad_s", R.O_WC, np.asarray(rec.omega_c_rad_s, float),
+                noise_floor(rec.omega_c_rad_s)),
+    ]
+    if rec.x_to_mm is not None and rec.x_to_ref_mm is not None:
+        channels.append(Channel("x_to_mm", R.O_X_MODEL, np.asarray(rec.x_to_mm, float),
+                                noise_floor(rec.x_to_mm)))
+    prepared = Prepared(
+        rec=rec, pv=_base_pv(rec), t=t, te=np.ascontiguousarray(rec.T_e_Nm, float),
+        x_meas=np.ascontiguousarray(rec.x_to_mm if rec.x_to_mm is not None else nan, float),
+        x_ref=np.ascontiguousarray(rec.x_to_ref_mm if rec.x_to_ref_mm is not None else nan,
+                                   float),
+        gear=gear, next_gear=next_gear, neutral_elapsed=neutral_elapsed,
+        theta_cm_in=np.ascontiguousarray(rec.theta_cm_C if rec.theta_cm_C is not None else nan,
+                                         float),
+        theta_cs_in=np.ascontiguousarray(rec.theta_cs_C if rec.theta_cs_C is not None else nan,
+                                         float),
+        theta_a=float(theta_a), theta_cm0=float(theta_cm0), theta_cs0=float(theta_cs0),
+        we_init=_smooth(np.asarray(rec.omega_e_rad_s, float)),
+        wc_init=_smooth(np.asarray(rec.omega_c_rad_s, float)),
+        x_init=_smooth(np.asarray(rec.x_to_mm, float)) if rec.x_to_mm is not None else nan,
+        window_start=window_start, free_start=free_start, window_id=window_id,
+        channels=channels)
+    _label_modes(prepared)
+    return prepared
+
+
+def _label_modes(d: Prepared) -> None:
+    nominal = d.run(d.pv, R.NEUTRAL, windowed=True)
+    slip = _smooth(d.channels[0].measured - d.channels[1].measured, 2)
+    sigma_slip = np.hypot(d.channels[0].sigma, d.channels[1].sigma)
+    x_used = nominal[:, R.O_X_USED]
+    theta_cs = d.theta_cs_in if not np.isnan(d.theta_cs_in[0]) else np.full(d.n, d.theta_cs0)
+    force = np.array([clamp_force(x_used[k], theta_cs[k], d.pv) for k in range(d.n)])
+    mode = np.full(d.n, SLIPPING, np.int64)
+    mode[force <= 0.0] = OPEN
+    mode[(np.abs(slip) < max(1.0, 4.0 * sigma_slip)) & (d.gear > 0) & (force > 0.0)] = LOCKED
+    shifting = d.gear == 0
+    changes = np.flatnonzero(np.diff(d.gear) != 0) + 1
+    for k in changes:
+        shifting |= (d.t >= d.t[k]) & (d.t < d.t[k] + SHIFT_MARGIN_S)
+    mode[shifting] = SHIFTING
+    d.mode = mode
+    d.slip = slip
+    # in neutral the primary shaft follows the synchroniser, whose timing the sampled gear
+    # signal gives only to a period: omega_c is not judged while shifting; omega_e is (with
+    # the clutch open it shows the engine alone) and so is the bearing position
+    for ch in d.channels:
+        ch.use = np.ones(d.n, bool)
+        if ch.name == "omega_c_rad_s":
+            ch.use = mode != SHIFTING
+
+
+def effective_samples(r: np.ndarray) -> float:
+    """n (1 - rho) / (1 + rho) of a residual series with lag-1 autocorrelation rho >= 0."""
+    r = np.asarray(r, float)
+    if r.size < 3:
+        return float(r.size)
+    r = r - r.mean()
+    denom = float(np.dot(r, r))
+    if denom <= 0.0:
+        return float(r.size)
+    rho = float(np.dot(r[1:], r[:-1]) / denom)
+    rho = min(max(rho, 0.0), 0.99)
+    return r.size * (1.0 - rho) / (1.0 + rho)
+
+

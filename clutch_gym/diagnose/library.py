@@ -1,0 +1,404 @@
+"""Candidate physics modules: each a physically parameterised change to the simulator.
+
+A module names the physics it adds (``family`` is one of the fixed identifiers other tools
+score against), declares where its signature should show (modes and operating region), and
+maps its parameters onto the replay: onto the environments' own parameter row ``pv`` where the
+plant represents the effect, otherwise onto the replay's correction vector ``cv``
+(:mod:`clutch_gym.diagnose.replay`). ``to_params`` writes an accepted module into a
+:class:`~clutch_gym.params.ClutchParams` the environments load; effects the plant does not
+simulate (a drive shaft, dead times, sensor errors) are returned as notes instead.
+
+=========================  ======================  =============================================
+module                     family                  change (parameters, physical range)
+=========================  ======================  =============================================
+fade_hinge                 friction_fade           mu x (1 - s max(theta_cm - theta_on, 0)/100)
+                                                   s in [-0.5, 1] per 100 K, theta_on 80-350 C
+mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.04, 0.04] s/m
+kiss_point_offset          kiss_point_drift        kiss point + dx, dx in [-2, 2] mm
+kiss_point_thermal         kiss_point_drift        kiss point + dx + d (theta_cs - theta_ref),
+                                                   d in [-0.01, 0.01] mm/K
+cushion_softening          cushion_stiffness       F x (1 - k (theta_cs - theta_ref)),
+                                                   k in [-2.5e-3, 2.5e-3] 1/K
+drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N m/rad, c 0-3000
+actuator_lag               actuator_dynamics       tau in [0.02, 0.5] s
+actuator_lag_dead_time     actuator_dynamics       tau, dead time 0-0.2 s, play 0-1.5 mm
+engine_torque_gain_offset  engine_torque_error     T = g T_ecu + T0, g 0.6-1.4, T0 +-30 N m
+engine_torque_delay        engine_torque_error     T = g T_ecu(t - d) + T0, d 0-0.2 s
+vehicle_mass               road_load_error         m x (1 + dm), dm in [-0.3, 1]
+road_grade                 road_load_error         grade + a, a in [-0.15, 0.15] rad
+clutch_speed_sensor_gain   sensor_error            omega_c read x (1 + e), e +-0.1
+engine_speed_sensor_gain   sensor_error            omega_e read x (1 + e), e +-0.1
+friction_level             friction_level          mu x s, s in [0.5, 1.5]   (distractor)
+engine_inertia             inertia_error           J_e x s, s in [0.5, 2]    (distractor)
+gearbox_damping            viscous_damping         b_g + db, db in [-0.03, 1] (distractor)
+=========================  ======================  =============================================
+
+The three distractors are plausible but are not expected in a healthy vehicle's recordings;
+how often they are chosen measures false selection (mismatch_tool.md §5.3).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym.params import MAX_KNOTS, ClutchParams
+
+from . import replay as R
+
+#: The fixed family identifiers of the issue (other tools score diagnosis.json against them)
+FAMILIES = ("friction_fade", "friction_slip_slope", "kiss_point_drift", "cushion_stiffness",
+            "driveline_compliance", "actuator_dynamics", "engine_torque_error",
+            "road_load_error", "sensor_error")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One fitted parameter: name, unit, physical range, starting values, log scaling."""
+
+    name: str
+    unit: str
+    lo: float
+    hi: float
+    starts: tuple[float, ...]
+    log: bool = False
+    neutral: float = 0.0     # the value that leaves the simulator unchanged
+
+
+@dataclass(frozen=True)
+class Module:
+    """A candidate physics module (see the module docstring's table)."""
+
+    name: str
+    family: str
+    description: str
+    signature: str
+    acts_in: tuple[str, ...]            # modes where it changes the outputs
+    parameters: tuple[Parameter, ...]
+    apply: Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+    to_params: Callable[[dict, ClutchParams, np.ndarray], list[str]]
+    statement: Callable[[np.ndarray], str]
+    needs: str = ""                     # "x_to_ref" when it needs the bearing command
+    distractor: bool = False
+
+    @property
+    def k(self) -> int:
+        return len(self.parameters)
+
+    def neutral(self) -> np.ndarray:
+        return np.array([p.neutral for p in self.parameters])
+
+
+def _set(changes: dict, section: str, field: str, value) -> None:
+    changes.setdefault(section, {})[field] = value
+
+
+# ---- friction fade ------------------------------------------------------------------
+def _fade_apply(pv, cv, v):
+    cv[R.CV_FADE_SLOPE] = v[0]
+    cv[R.CV_FADE_ONSET] = v[1]
+
+
+def _fade_to_params(changes, base: ClutchParams, v):
+    """Fold the hinge into the fade table: knots at the old ones, the onset and up to the
+    table's capacity more in the widest gaps above it; factors are the product."""
+    temps = list(changes.get("friction", {}).get("fade_temperature_C",
+                                                 base.friction.fade_temperature_C))
+    factors = list(changes.get("friction", {}).get("fade_factor", base.friction.fade_factor))
+    knots = sorted(set(temps) | {float(v[1])})
+    while len(knots) < MAX_KNOTS:
+        gaps = [(b - a, a, b) for a, b in zip(knots, knots[1:], strict=False) if a >= v[1]]
+        if not gaps:
+            break
+        width, a, b = max(gaps)
+        knots.append(0.5 * (a + b))
+        knots.sort()
+    knots = knots[:MAX_KNOTS]
+    old = np.interp(knots, temps, factors)
+    extra = np.clip(1.0 - v[0] * np.maximum(np.asarray(knots) - v[1], 0.0) / 100.0, 0.0, 2.0)
+    _set(changes, "friction", "fade_temperature_C", [float(x) for x in knots])
+    _set(changes, "friction", "fade_factor", [float(x) for x in old * extra])
+    return []
+
+
+# ---- kiss point ---------------------------------------------------------------------
+def _kiss_offset_apply(pv, cv, v):
+    pv[L.CUSHION_CLEARANCE_REF_MM] += v[0] / pv[L.CUSHION_LEVER_RATIO]
+
+
+def _kiss_thermal_apply(pv, cv, v):
+    pv[L.CUSHION_CLEARANCE_REF_MM] += v[0] / pv[L.CUSHION_LEVER_RATIO]
+    pv[L.CUSHION_EXPANSION_MM_PER_K] -= v[1] / pv[L.CUSHION_LEVER_RATIO]
+
+
+def _kiss_to_params(changes, base, v):
+    lever = base.cushion.lever_ratio
+    _set(changes, "cushion", "clearance_ref_mm", base.cushion.clearance_ref_mm + v[0] / lever)
+    if len(v) > 1:
+        _set(changes, "cushion", "expansion_mm_per_K",
+             base.cushion.expansion_mm_per_K - v[1] / lever)
+    return ["the TCU's torque map moves with the kiss point in the environments (it reads the "
+            "same cushion parameters); the recordings' TCU did not know the offset"]
+
+
+# ---- remaining plant-parameter modules ----------------------------------------------
+def _pv_add(index):
+    def apply(pv, cv, v):
+        pv[index] += v[0]
+    return apply
+
+
+def _pv_scale(*indices):
+    def apply(pv, cv, v):
+        for i in indices:
+            pv[i] *= v[0]
+    return apply
+
+
+def _cv_set(*slots):
+    def apply(pv, cv, v):
+        for slot, value in zip(slots, v, strict=True):
+            cv[slot] = value
+    return apply
+
+
+def _field_add(section, name):
+    def to_params(changes, base, v):
+        _set(changes, section, name, getattr(getattr(base, section), name) + float(v[0]))
+        return []
+    return to_params
+
+
+def _field_scale(section, *names):
+    def to_params(changes, base, v):
+        for name in names:
+            _set(changes, section, name, getattr(getattr(base, section), name) * float(v[0]))
+        return []
+    return to_params
+
+
+def _mass_apply(pv, cv, v):
+    pv[L.VEHICLE_MASS_KG] *= 1.0 + v[0]
+
+
+def _mass_to_params(changes, base, v):
+    _set(changes, "vehicle", "mass_kg", base.vehicle.mass_kg * (1.0 + float(v[0])))
+    return []
+
+
+def _engine_apply(pv, cv, v):
+    pv[L.ENGINE_DELIVERED_TORQUE_GAIN] *= v[0]
+    pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] = v[0] * pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] + v[1]
+    if len(v) > 2:
+        cv[R.CV_ENGINE_DELAY] = v[2]
+
+
+def _engine_to_params(changes, base, v):
+    e = base.engine
+    _set(changes, "engine", "delivered_torque_gain", e.delivered_torque_gain * float(v[0]))
+    _set(changes, "engine", "delivered_torque_offset_Nm",
+         float(v[0]) * e.delivered_torque_offset_Nm + float(v[1]))
+    if len(v) > 2:
+        return [f"engine torque delay {v[2] * 1e3:.0f} ms: the plant has no engine delay; "
+                f"not in the parameter file"]
+    return []
+
+
+def _actuator_apply(pv, cv, v):
+    pv[L.ACTUATOR_TIME_CONSTANT_S] = v[0]
+    if len(v) > 1:
+        cv[R.CV_ACT_DEAD_TIME] = v[1]
+        cv[R.CV_ACT_PLAY] = v[2]
+
+
+def _actuator_to_params(changes, base, v):
+    _set(changes, "actuator", "time_constant_s", float(v[0]))
+    if len(v) > 1:
+        return [f"actuator dead time {v[1] * 1e3:.0f} ms and play {v[2]:.2f} mm: the plant's "
+                f"actuator is a pure first-order lag; not in the parameter file"]
+    return []
+
+
+def _not_in_plant(what):
+    def to_params(changes, base, v):
+        return [what(v)]
+    return to_params
+
+
+def _shaft_apply(pv, cv, v):
+    cv[R.CV_SHAFT_K] = v[0]
+    cv[R.CV_SHAFT_C] = v[1]
+
+
+SLIP_MODES = ("slipping",)
+ALL_MODES = ("open", "slipping", "locked", "shifting")
+
+
+def _pct(x):
+    return f"{100.0 * x:+.1f} %"
+
+
+MODULES: tuple[Module, ...] = (
+    Module("fade_hinge", "friction_fade",
+           "the facings lose friction with temperature faster than the model's fade table",
+           "slipping only; omega_e runs high (clutch torque too low) growing with facing "
+           "temperature", SLIP_MODES,
+           (Parameter("slope_per_100K", "1/100 K", -0.5, 1.0, (0.2,), neutral=0.0),
+            Parameter("onset_C", "C", 80.0, 350.0, (120.0, 200.0, 280.0), neutral=250.0)),
+           _fade_apply, _fade_to_params,
+           lambda v: f"friction falls a further {100 * v[0]:.1f} % per 100 K above "
+                     f"{v[1]:.0f} C facing temperature"),
+    Module("mu_slip_gradient", "friction_slip_slope",
+           "the friction coefficient changes with sliding speed beyond the model's rise",
+           "slipping only; bias in omega_e proportional to slip speed", SLIP_MODES,
+           (Parameter("gradient_s_per_m", "s/m", -0.04, 0.04, (0.0,), neutral=0.0),),
+           _pv_add(L.FRICTION_SLIP_GRADIENT_S_PER_M),
+           _field_add("friction", "slip_gradient_s_per_m"),
+           lambda v: f"mu changes by {_pct(v[0])} per m/s of sliding speed"
+                     + (" (negative gradient: judder risk)" if v[0] < 0 else "")),
+    Module("kiss_point_offset", "kiss_point_drift",
+           "the kiss point sits at a different bearing position than the vehicle file says",
+           "slipping, early engagement; torque onset shifted in x_to", SLIP_MODES,
+           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0),),
+           _kiss_offset_apply, _kiss_to_params,
+           lambda v: f"the kiss point is {v[0]:+.2f} mm of bearing travel from the model's"),
+    Module("kiss_point_thermal", "kiss_point_drift",
+           "the kiss point is offset and moves with cushion temperature (thermal expansion)",
+           "slipping; torque onset shifted in x_to, by an amount growing with temperature",
+           SLIP_MODES,
+           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0),
+            Parameter("drift_mm_per_K", "mm/K", -0.01, 0.01, (0.0,), neutral=0.0)),
+           _kiss_thermal_apply, _kiss_to_params,
+           lambda v: f"the kiss point is {v[0]:+.2f} mm off at the reference temperature and "
+                     f"moves {100 * v[1]:+.2f} mm per 100 K of cushion temperature"),
+    Module("cushion_softening", "cushion_stiffness",
+           "the cushion spring's load changes with its temperature",
+           "slipping; clamp load error growing with cushion temperature and deflection",
+           SLIP_MODES,
+           (Parameter("softening_per_K", "1/K", -2.5e-3, 2.5e-3, (0.0,), neutral=0.0),),
+           _pv_add(L.CUSHION_SOFTENING_PER_K), _field_add("cushion", "softening_per_K"),
+           lambda v: f"the cushion load falls {100 * 100 * v[0]:+.1f} % per 100 K"),
+    Module("drive_shaft", "driveline_compliance",
+           "the drive shafts twist: a torsional spring-damper between gearbox and wheels",
+           "locked (and slipping) in gear; decaying oscillation after lock-up and tip-in",
+           ("locked", "slipping"),
+           (Parameter("stiffness_Nm_rad", "N m/rad", 2.0e3, 2.0e5, (5.0e3, 2.0e4, 8.0e4),
+                      log=True, neutral=0.0),
+            Parameter("damping_Nms_rad", "N m s/rad", 0.0, 3000.0, (100.0,), neutral=0.0)),
+           _shaft_apply,
+           _not_in_plant(lambda v: f"drive shaft {v[0]:.0f} N m/rad, {v[1]:.0f} N m s/rad: the "
+                                   f"environments' driveline is rigid; not in the file"),
+           lambda v: f"a drive-shaft compliance of {v[0]:.0f} N m/rad at the wheels (damping "
+                     f"{v[1]:.0f} N m s/rad) rings after lock-up"),
+    Module("actuator_lag", "actuator_dynamics",
+           "the bearing actuator responds with another time constant",
+           "while the command moves; x_to lags or leads the first-order model", ALL_MODES,
+           (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),),
+           _actuator_apply, _actuator_to_params,
+           lambda v: f"the actuator's time constant is {v[0] * 1e3:.0f} ms", needs="x_to_ref"),
+    Module("actuator_lag_dead_time", "actuator_dynamics",
+           "the bearing actuator has a dead time and play besides its lag",
+           "while the command moves; fixed delay, direction-dependent error", ALL_MODES,
+           (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),
+            Parameter("dead_time_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0),
+            Parameter("play_mm", "mm", 0.0, 1.5, (0.05,), neutral=0.0)),
+           _actuator_apply, _actuator_to_params,
+           lambda v: f"the actuator follows its command {v[1] * 1e3:.0f} ms late with "
+                     f"{v[2]:.2f} mm play and a {v[0] * 1e3:.0f} ms lag", needs="x_to_ref"),
+    Module("engine_torque_gain_offset", "engine_torque_error",
+           "the engine delivers a different torque than its ECU reports",
+           "all modes, also with the clutch open; omega_e bias correlating with T_e",
+           ALL_MODES,
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0)),
+           _engine_apply, _engine_to_params,
+           lambda v: f"the engine delivers {_pct(v[0] - 1)} of the reported torque "
+                     f"{v[1]:+.1f} N m"),
+    Module("engine_torque_delay", "engine_torque_error",
+           "the engine's torque lags the ECU's report and differs in gain and offset",
+           "all modes; omega_e residual cross-correlates with T_e at a positive lag",
+           ALL_MODES,
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0),
+            Parameter("delay_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0)),
+           _engine_apply, _engine_to_params,
+           lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
+                     f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset"),
+    Module("vehicle_mass", "road_load_error",
+           "the vehicle is heavier or lighter than its parameter file",
+           "locked and slipping in gear; omega_c acceleration error scaling with acceleration",
+           ("locked", "slipping"),
+           (Parameter("mass_change", "-", -0.3, 1.0, (0.0,), neutral=0.0),),
+           _mass_apply, _mass_to_params,
+           lambda v: f"the vehicle mass is {_pct(v[0])} of the file's"),
+    Module("road_grade", "road_load_error",
+           "the road has a grade the recording's sidecar does not state",
+           "locked and slipping in gear; constant omega_c acceleration bias",
+           ("locked", "slipping"),
+           (Parameter("grade_rad", "rad", -0.15, 0.15, (0.0,), neutral=0.0),),
+           _pv_add(L.VEHICLE_ROAD_GRADE_RAD), _field_add("vehicle", "road_grade_rad"),
+           lambda v: f"the road grade is {100 * np.tan(v[0]):+.1f} %"),
+    Module("clutch_speed_sensor_gain", "sensor_error",
+           "the clutch-speed sensor reads proportionally high or low",
+           "omega_c residual proportional to omega_c in every mode", ALL_MODES,
+           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0),),
+           _cv_set(R.CV_WC_GAIN),
+           _not_in_plant(lambda v: f"clutch-speed sensor gain {_pct(v[0])}: a sensor error, "
+                                   f"correct the recordings, not the simulator"),
+           lambda v: f"the clutch-speed sensor reads {_pct(v[0])}"),
+    Module("engine_speed_sensor_gain", "sensor_error",
+           "the engine-speed sensor reads proportionally high or low",
+           "omega_e residual proportional to omega_e in every mode", ALL_MODES,
+           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0),),
+           _cv_set(R.CV_WE_GAIN),
+           _not_in_plant(lambda v: f"engine-speed sensor gain {_pct(v[0])}: a sensor error, "
+                                   f"correct the recordings, not the simulator"),
+           lambda v: f"the engine-speed sensor reads {_pct(v[0])}"),
+    Module("friction_level", "friction_level",
+           "the facings' friction level differs at every temperature (vehicle spread)",
+           "slipping; omega_e bias independent of temperature", SLIP_MODES,
+           (Parameter("scale", "-", 0.5, 1.5, (1.0,), neutral=1.0),),
+           _pv_scale(L.FRICTION_SCALE), _field_scale("friction", "scale"),
+           lambda v: f"friction is {_pct(v[0] - 1)} of the model's at every temperature",
+           distractor=True),
+    Module("engine_inertia", "inertia_error",
+           "engine and flywheel inertia differ from the file",
+           "omega_e acceleration error scaling with engine acceleration", ALL_MODES,
+           (Parameter("scale", "-", 0.5, 2.0, (1.0,), neutral=1.0),),
+           _pv_scale(L.DRIVELINE_ENGINE_INERTIA_KG_M2, L.DRIVELINE_FLYWHEEL_INERTIA_KG_M2),
+           _field_scale("driveline", "engine_inertia_kg_m2", "flywheel_inertia_kg_m2"),
+           lambda v: f"engine + flywheel inertia is {_pct(v[0] - 1)} of the file's",
+           distractor=True),
+    Module("gearbox_damping", "viscous_damping",
+           "the gearbox drags more (or less) than its viscous coefficient",
+           "omega_c deceleration error proportional to speed", ALL_MODES,
+           (Parameter("extra_Nms_rad", "N m s/rad", -0.03, 1.0, (0.0,), neutral=0.0),),
+           _pv_add(L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD),
+           _field_add("driveline", "gearbox_damping_Nms_rad"),
+           lambda v: f"gearbox viscous drag is {v[0]:+.3f} N m s/rad more than the file's",
+           distractor=True),
+)
+
+BY_NAME = {m.name: m for m in MODULES}
+
+
+def apply_modules(pv: np.ndarray, fitted: list[tuple[Module, np.ndarray]]):
+    """(pv', cv) for the base row ``pv`` with every (module, values) applied in order."""
+    pv = pv.copy()
+    cv = R.NEUTRAL.copy()
+    for module, values in fitted:
+        module.apply(pv, cv, np.asarray(values, float))
+    return pv, cv
+
+
+def fitted_params(base: ClutchParams, fitted: list[tuple[Module, np.ndarray]]):
+    """The parameter set with every accepted module folded in, and the notes on what could not
+    be (effects the environments' plant does not simulate)."""
+    changes: dict = {}
+    notes: list[str] = []
+    for module, values in fitted:
+        notes += module.to_params(changes, base, np.asarray(values, float))
+    return base.replace(**changes) if changes else base, notes

@@ -1,0 +1,299 @@
+"""Replay the simulator on a recording's measured inputs (diagnosis step 1).
+
+The replay feeds the recorded engine torque, throwout-bearing position (or its command) and
+gear into the plant's own driveline integrator (:func:`clutch_gym.plant._substep`, the same
+stick/slip, synchroniser and eq. 4 code the environments run), so a mismatch found here is a
+mismatch of the environments' physics. It runs
+
+* **free**: initialised once from the first samples, then open loop to the end; and
+* **windowed** (multiple shooting): re-initialised from the measured speeds at the start of
+  every window (0.5 s by default), so an error does not accumulate past one window and the
+  residual stays local in time, mode and operating region.
+
+Candidate physics modules (``library.py``) act through the packed parameter row ``pv`` (the
+environments' own parameters) and through a short correction vector ``cv`` for the effects the
+plant does not represent: a linear fade onset, an engine-torque delay, an actuator dead time
+and play, a torsional drive shaft (two extra states), and speed-sensor gains. With ``cv`` at
+:data:`NEUTRAL` and ``pv`` from the vehicle's file the replay *is* the nominal simulator.
+
+Output columns (:data:`OUT_NAMES`): the two speeds as the sensors would read them, the
+bearing position the actuator model predicts from the command, the position the clutch was
+driven with, lock state, clutch torque and facing temperature.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym import plant as P
+from clutch_gym._jit import njit
+from clutch_gym.physics.actuator import actuator_step
+from clutch_gym.physics.clutch import torque_capacity_faded
+from clutch_gym.physics.cushion import clamp_force
+from clutch_gym.physics.driveline import (
+    engine_inertia,
+    primary_side_inertia,
+    road_load_torque,
+    total_ratio,
+    wheel_side_inertia,
+)
+from clutch_gym.physics.engine import delivered_torque
+from clutch_gym.physics.friction import temperature_factor
+from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
+
+# ---- correction vector: effects beyond the plant's parameter set ---------------------
+CV_NAMES = (
+    "fade_slope_per_100K",      # extra mu loss per 100 K above the onset (linear hinge), -
+    "fade_onset_C",             # onset of that extra fade, C
+    "engine_delay_s",           # delivered torque lags the recorded torque by this, s
+    "actuator_dead_time_s",     # bearing follows the command delayed by this, s
+    "actuator_play_mm",         # width of a play (backlash) operator on the command, mm
+    "shaft_stiffness_Nm_rad",   # drive-shaft torsional stiffness at the wheels (0 = rigid)
+    "shaft_damping_Nms_rad",    # drive-shaft damping at the wheels, N m s/rad
+    "omega_c_sensor_gain",      # relative error of the clutch-speed sensor, -
+    "omega_e_sensor_gain",      # relative error of the engine-speed sensor, -
+)
+N_CV = len(CV_NAMES)
+(CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
+ CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN) = range(N_CV)
+NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+
+OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
+N_OUT = len(OUT_NAMES)
+(O_WE, O_WC, O_X_MODEL, O_X_USED, O_LOCKED, O_TFC, O_THETA_CM) = range(N_OUT)
+
+#: |omega_e - omega_c| below which a (re-)initialised clutch starts locked, rad/s: a few
+#: sensor-noise sigmas of the slip (assumption; a recording's noise floor is ~0.1-0.5 rad/s)
+LOCK_TOLERANCE_RAD_S = 1.5
+
+
+@njit
+def _held_at(t, y, tq, width, hint):
+    """A zero-order-held signal (samples t, y) averaged over [tq - width/2, tq + width/2].
+
+    Piecewise-constant signals (an ECU torque, a command) are held between samples; the
+    short average makes the value continuous in a delay, so a fitted dead time has a
+    gradient, and equals the plain hold when the interval lies inside one sample period.
+    Returns (value, hint) with ``hint`` the sample index to start the next search from.
+    """
+    n = t.shape[0]
+    a = tq - 0.5 * width
+    b = tq + 0.5 * width
+    i = hint
+    while i < n - 1 and t[i + 1] <= a:
+        i += 1
+    while i > 0 and t[i] > a:
+        i -= 1
+    if i >= n - 1 or t[i + 1] >= b or a < t[0]:
+        return y[i], i
+    w = (t[i + 1] - a) / (b - a)
+    return w * y[i] + (1.0 - w) * y[i + 1], i
+
+
+@njit
+def fade_extra(theta_cm, cv):
+    """Extra fade factor of the linear-hinge module: 1 - slope * max(theta - onset, 0) / 100."""
+    f = 1.0 - cv[CV_FADE_SLOPE] * max(theta_cm - cv[CV_FADE_ONSET], 0.0) / 100.0
+    return min(max(f, 0.0), 2.0)
+
+
+@njit
+def _substep_shaft(s, shaft, pv, t_e, fade, h, k_shaft, c_shaft):
+    """One explicit step of the driveline with a torsional drive shaft, in gear.
+
+    The shaft (stiffness k, damping c at the wheels) sits between the gearbox output
+    (J_c + J_a1 + J_a2 / r^2 at the primary shaft) and the vehicle (J_wheels + m R_w^2).
+    ``s[OMEGA_W]`` is the vehicle-side wheel speed, ``shaft[0]`` the twist [rad]. Stick/slip
+    follows the plant's rule (static capacity against the torque needed to stay locked);
+    a slip crossing zero inside the step merges the speeds with momentum conserved.
+    """
+    gear = int(s[P.GEAR])
+    ratio = total_ratio(gear, pv)
+    j_e = engine_inertia(pv)
+    j_a2 = pv[L.DRIVELINE_SECONDARY_INERTIA_KG_M2]
+    j_p = primary_side_inertia(pv) + j_a2 / (ratio * ratio)
+    j_v = wheel_side_inertia(pv) - j_a2
+    force = clamp_force(s[P.X_TO], s[P.THETA_CS], pv)
+    we, wc, ww = s[P.OMEGA_E], s[P.OMEGA_C], s[P.OMEGA_W]
+    # the spring explicitly; the damper implicitly (below), so any damping is stable
+    t_shaft = k_shaft * shaft[0]
+    t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
+    t_secondary = -pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * wc - t_shaft / ratio
+    slip = we - wc
+    locked = False
+    direction = 0.0
+    t_fc = 0.0
+    d_we = 0.0
+    d_wc = 0.0
+    if s[P.LOCKED] > 0.5 or slip == 0.0:
+        d_w = (t_primary + t_secondary) / (j_e + j_p)
+        t_lock = t_primary - j_e * d_w
+        if abs(t_lock) <= torque_capacity_faded(force, 0.0, fade, pv):
+            locked = True
+            d_we = d_w
+            d_wc = d_w
+            t_fc = t_lock
+        else:
+            direction = np.sign(t_lock)
+    else:
+        direction = np.sign(slip)
+    if not locked:
+        t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
+        d_we = (t_primary - t_fc) / j_e
+        d_wc = (t_secondary + t_fc) / j_p
+    d_ww = (t_shaft - road_load_torque(ww, pv)) / j_v
+    # implicit damper on the twist rate v = w_c / r - w_w: clutch side (with the engine when
+    # locked) against the vehicle, inertias seen at the wheels
+    j_side = (j_p + j_e if locked else j_p) * ratio * ratio
+    v_pred = (wc + h * d_wc) / ratio - (ww + h * d_ww)
+    t_damp = c_shaft * v_pred / (1.0 + h * c_shaft * (1.0 / j_side + 1.0 / j_v))
+    d_clutch_side = -t_damp * ratio / j_side   # rad/s^2 at the primary shaft
+    d_wc += d_clutch_side
+    if locked:
+        d_we += d_clutch_side
+    d_ww += t_damp / j_v
+    s[P.LOCKED] = 1.0 if locked else 0.0
+    s[P.OMEGA_E] = we + h * d_we
+    s[P.OMEGA_C] = wc + h * d_wc
+    s[P.OMEGA_W] = ww + h * d_ww
+    if not locked and slip * (s[P.OMEGA_E] - s[P.OMEGA_C]) < 0.0:
+        merged = (j_e * s[P.OMEGA_E] + j_p * s[P.OMEGA_C]) / (j_e + j_p)
+        s[P.OMEGA_E] = merged
+        s[P.OMEGA_C] = merged
+    # semi-implicit (symplectic) Euler for the spring: twist from the updated speeds
+    shaft[0] += h * (s[P.OMEGA_C] / ratio - s[P.OMEGA_W])
+    s[P.T_FC] = t_fc
+
+
+@njit
+def _play(y, u, width):
+    """Play (backlash) operator of total width ``width`` on input u; returns the output."""
+    half = 0.5 * width
+    if u > y + half:
+        return u - half
+    if u < y - half:
+        return u + half
+    return y
+
+
+@njit
+def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta_cm_in,
+           theta_cs_in, theta_a, theta_cm0, theta_cs0, we_init, wc_init, x_init, window_start,
+           n_sub, out):
+    """Replay one recording; fills ``out`` (n, N_OUT). NaN arrays mark missing channels.
+
+    ``we_init`` / ``wc_init`` / ``x_init`` are the (smoothed) measured speeds and position used to (re-)initialise at
+    the samples flagged in ``window_start`` (sample 0 must be flagged).
+    """
+    n = t.shape[0]
+    has_x = not np.isnan(x_meas[0])
+    has_ref = not np.isnan(x_ref[0])
+    has_cm = not np.isnan(theta_cm_in[0])
+    has_cs = not np.isnan(theta_cs_in[0])
+    s = np.zeros(P.N_STATE)
+    shaft = np.zeros(1)
+    s[P.THETA_A] = theta_a
+    s[P.GEAR_OUT_TIME] = np.nan
+    s[P.GEAR_IN_TIME] = np.nan
+    theta_cm = theta_cm0
+    theta_cs = theta_cs0
+    x_model = x_meas[0] if has_x else (x_ref[0] if has_ref else 0.0)
+    y_play = x_model
+    k_shaft = cv[CV_SHAFT_K]
+    c_shaft = cv[CV_SHAFT_C]
+    we_gain = 1.0 + cv[CV_WE_GAIN]
+    wc_gain = 1.0 + cv[CV_WC_GAIN]
+    hint_te = 0
+    hint_ref = 0
+    for k in range(n):
+        g = gear[k]
+        if window_start[k]:
+            # the shaft's twist rate is a hidden state: keep the model's across the restart
+            rel = 0.0
+            if k_shaft > 0.0 and k > 0 and s[P.GEAR] > 0.5 and g > 0:
+                rel = s[P.OMEGA_C] / total_ratio(int(s[P.GEAR]), pv) - s[P.OMEGA_W]
+            s[P.OMEGA_E] = we_init[k] / we_gain
+            s[P.OMEGA_C] = wc_init[k] / wc_gain
+            s[P.GEAR] = g
+            s[P.TARGET_GEAR] = g if g > 0 else next_gear[k]
+            s[P.NEUTRAL_TIME] = neutral_elapsed[k]
+            if g > 0:
+                s[P.OMEGA_W] = s[P.OMEGA_C] / total_ratio(g, pv) - rel
+            elif k == 0:
+                s[P.OMEGA_W] = 0.0
+            s[P.LOCKED] = 0.0
+            if g > 0 and abs(s[P.OMEGA_E] - s[P.OMEGA_C]) < LOCK_TOLERANCE_RAD_S:
+                j_e = engine_inertia(pv)
+                j_c = primary_side_inertia(pv)
+                merged = (j_e * s[P.OMEGA_E] + j_c * s[P.OMEGA_C]) / (j_e + j_c)
+                s[P.OMEGA_E] = merged
+                s[P.OMEGA_C] = merged
+                s[P.LOCKED] = 1.0
+            if has_x:
+                x_model = x_init[k]
+                y_play = x_model
+        elif g != int(s[P.GEAR]):
+            if g == 0:                          # gear out: primary shaft free
+                s[P.GEAR] = 0.0
+                s[P.TARGET_GEAR] = next_gear[k]
+                s[P.NEUTRAL_TIME] = 0.0
+                shaft[0] = 0.0
+            else:                               # gear in: the synchroniser matched speeds
+                s[P.GEAR] = g
+                s[P.TARGET_GEAR] = g
+                s[P.OMEGA_C] = s[P.OMEGA_W] * total_ratio(g, pv)
+                s[P.LOCKED] = 0.0
+        if not has_cm:
+            s[P.THETA_CM] = theta_cm
+        else:
+            s[P.THETA_CM] = theta_cm_in[k]
+        if has_cs:
+            s[P.THETA_CS] = theta_cs_in[k]
+        else:
+            s[P.THETA_CS] = theta_cs
+        out[k, O_WE] = s[P.OMEGA_E] * we_gain
+        out[k, O_WC] = s[P.OMEGA_C] * wc_gain
+        out[k, O_X_MODEL] = x_model
+        out[k, O_LOCKED] = s[P.LOCKED]
+        out[k, O_TFC] = s[P.T_FC]
+        out[k, O_THETA_CM] = s[P.THETA_CM]
+        if k == n - 1:
+            out[k, O_X_USED] = x_meas[k] if has_x else x_model
+            break
+        dt = t[k + 1] - t[k]
+        h = dt / n_sub
+        fade = temperature_factor(s[P.THETA_CM], pv) * fade_extra(s[P.THETA_CM], cv)
+        friction_work = 0.0
+        x_used_mean = 0.0
+        for j in range(n_sub):
+            t_mid = t[k] + (j + 0.5) * h
+            # engine torque and bearing command are held between samples (an ECU value and a
+            # command are piecewise constant); the measured position is interpolated
+            te_j, hint_te = _held_at(t, te, t_mid - cv[CV_ENGINE_DELAY], h, hint_te)
+            t_crank = delivered_torque(te_j, pv)
+            # the actuator model runs on the command (dead time, play, first-order lag)
+            if has_ref:
+                ref, hint_ref = _held_at(t, x_ref, t_mid - cv[CV_ACT_DEAD_TIME], h, hint_ref)
+                y_play = _play(y_play, ref, cv[CV_ACT_PLAY])
+                x_model = actuator_step(x_model, y_play, h, pv)
+            if has_x:
+                w = (j + 0.5) / n_sub
+                s[P.X_TO] = x_meas[k] + w * (x_meas[k + 1] - x_meas[k])
+            else:
+                s[P.X_TO] = x_model
+            x_used_mean += s[P.X_TO] / n_sub
+            slip_before = s[P.OMEGA_E] - s[P.OMEGA_C]
+            if k_shaft > 0.0 and s[P.GEAR] > 0.5:
+                _substep_shaft(s, shaft, pv, t_crank, fade, h, k_shaft, c_shaft)
+            else:
+                P._substep(s, pv, t_crank, fade, h)
+            friction_work += abs(s[P.T_FC]) * abs(
+                0.5 * (slip_before + s[P.OMEGA_E] - s[P.OMEGA_C])) * h
+            if s[P.GEAR] < 0.5:
+                s[P.NEUTRAL_TIME] += h
+        out[k, O_X_USED] = x_used_mean
+        if not has_cm:
+            theta_cm = facing_temperature_step(theta_cm, theta_a, friction_work / dt, dt, pv)
+        if not has_cs:
+            theta_cs = cushion_temperature_step(theta_cs, s[P.THETA_CM], theta_a, dt, pv)

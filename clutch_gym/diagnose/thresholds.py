@@ -1,0 +1,41 @@
+"""Decision thresholds of the diagnosis, frozen before the evaluation suite was scored.
+
+Pre-registration (mismatch_tool.md §6.2): these values were fixed on 2026-12-13 from the
+method's statistics and a handful of development cases made with seeds outside the evaluation
+suite's range (``clutch_gym.diagnose.evaluate.DEVELOPMENT_SEEDS``); the suite
+(``EVALUATION_SEEDS``) was generated and scored only afterwards. Changing one of them means
+re-scoring the whole suite and saying so.
+"""
+
+#: Family-wise significance level of the "structured residual" test (segment means against
+#: the noise floor), Bonferroni over channels.
+ALPHA = 1e-3
+#: Smallest structured residual (RMS of 0.1 s segment means beyond white noise, in noise
+#: sigmas) called a mismatch: below it an effect is statistically visible but not worth a
+#: physics module (practical significance; EMPS lesson 2 in mismatch_tool.md §4).
+MIN_STRUCTURE_SIGMA = 0.35
+#: Samples per segment of the structure test (0.1 s at 100 Hz)
+SEGMENT_SAMPLES = 10
+#: Information-criterion gain (BIC on the effective sample size) a module must bring; 10 is
+#: "very strong" evidence on Kass & Raftery's scale.
+MIN_DELTA_BIC = 10.0
+#: Smallest relative reduction of the training SSE a module must bring
+MIN_SSE_REDUCTION = 0.05
+#: Event-level bootstrap: resamples, and the fraction in which the module must still pass
+BOOTSTRAP_RESAMPLES = 200
+MIN_BOOTSTRAP_FRACTION = 0.8
+#: One-sided z of the paired held-out window test (windows of held-out recordings)
+HELDOUT_Z = 2.33
+#: Largest tolerated held-out NRMSE degradation from an accepted module (issue target: 2 %)
+MAX_HELDOUT_DEGRADATION = 0.0
+#: A parameter within this fraction of its range from a bound is "at the bound"
+BOUND_MARGIN = 0.01
+#: Most modules combined greedily
+MAX_MODULES = 3
+#: Modules scoring within this ΔBIC of the best, with prediction changes correlated above
+#: GROUP_CORRELATION, are reported as indistinguishable
+GROUP_DELTA_BIC = 0.25   # relative: within 25 % of the best module's ΔBIC
+GROUP_CORRELATION = 0.9
+#: After the accepted modules, the structured residual must fall below this fraction of the
+#: nominal one (or below MIN_STRUCTURE_SIGMA) for the verdict "explained"
+EXPLAINED_FRACTION = 0.5
