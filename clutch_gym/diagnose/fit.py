@@ -9,7 +9,7 @@
 * **Information criterion**: dBIC = n_eff ln(SSE_before / SSE_after) - k ln(n_eff).
 * **Bootstrap**: recordings (events) are resampled with replacement and dBIC recomputed from
   per-recording sums; a module must pass in most resamples.
-* **Held out**: paired per-window SSE differences on recordings the fit never saw.
+* **Held out**: the log-likelihood gain (on n_eff) on recordings the fit never saw.
 * **Confidence intervals**: Gauss-Newton covariance from the Jacobian at the optimum, inflated
   by n / n_eff, 95 %.
 """
@@ -167,15 +167,17 @@ def bootstrap_fraction(before: Evaluation, after: Evaluation, k: int, seed: int 
 
 
 def heldout_test(before: Evaluation, after: Evaluation) -> tuple[float, float]:
-    """(z of the paired per-window SSE reduction, relative SSE change) on held-out data."""
-    d = np.concatenate([b - a for b, a in zip(before.window_sse, after.window_sse,
-                                              strict=True)])
-    if d.size < 2:
+    """Predictive gain on held-out recordings, and the relative SSE change there.
+
+    The gain is the log-likelihood ratio of the two models on data neither was fitted to,
+    n_eff ln(SSE_before / SSE_after) with the effective sample size of the held-out
+    residuals; no parameter penalty, since nothing was estimated on these recordings.
+    """
+    if before.total <= 0.0 or after.total <= 0.0:
         return 0.0, 0.0
-    sd = d.std(ddof=1)
-    z = float(d.mean() / (sd / np.sqrt(d.size))) if sd > 0 else (np.inf if d.mean() > 0
-                                                                  else 0.0)
-    return z, float(after.total / before.total - 1.0) if before.total > 0 else 0.0
+    n_eff = float(after.n_eff.sum())
+    return (float(n_eff * np.log(before.total / after.total)),
+            float(after.total / before.total - 1.0))
 
 
 def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:

@@ -136,11 +136,19 @@ def _kiss_thermal_apply(pv, cv, v):
 
 def _kiss_to_params(changes, base, v):
     lever = base.cushion.lever_ratio
-    _set(changes, "cushion", "clearance_ref_mm", base.cushion.clearance_ref_mm + v[0] / lever)
+    clearance = base.cushion.clearance_ref_mm + v[0] / lever
+    _set(changes, "cushion", "clearance_ref_mm", clearance)
     if len(v) > 1:
         _set(changes, "cushion", "expansion_mm_per_K",
              base.cushion.expansion_mm_per_K - v[1] / lever)
-    return ["the TCU's torque map moves with the kiss point in the environments (it reads the "
+    notes = []
+    closed = (clearance + base.cushion.travel_mm) * lever
+    if closed > base.actuator.stroke_max_mm:
+        # a later kiss point needs more stroke to close the clutch fully
+        _set(changes, "actuator", "stroke_max_mm", closed)
+        notes.append(f"actuator.stroke_max_mm raised to {closed:.2f} mm so the clutch still "
+                     f"closes fully")
+    return notes + ["the TCU's torque map moves with the kiss point in the environments (it reads the "
             "same cushion parameters); the recordings' TCU did not know the offset"]
 
 

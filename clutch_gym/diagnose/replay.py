@@ -230,7 +230,9 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.OMEGA_E] = merged
                 s[P.OMEGA_C] = merged
                 s[P.LOCKED] = 1.0
-            if has_x:
+            if has_x and k == 0:
+                # the actuator model is a stable filter of the command: it runs free (a
+                # restart from the noisy measurement would only add a decaying error)
                 x_model = x_init[k]
                 y_play = x_model
         elif g != int(s[P.GEAR]):

@@ -24,8 +24,9 @@ MIN_SSE_REDUCTION = 0.05
 #: Event-level bootstrap: resamples, and the fraction in which the module must still pass
 BOOTSTRAP_RESAMPLES = 200
 MIN_BOOTSTRAP_FRACTION = 0.8
-#: One-sided z of the paired held-out window test (windows of held-out recordings)
-HELDOUT_Z = 2.33
+#: Held-out log-likelihood gain a module must bring on recordings it was not fitted to
+#: (n_eff ln(SSE_before / SSE_after); 10 = likelihood ratio e^10, as strong as MIN_DELTA_BIC)
+HELDOUT_MIN_GAIN = 10.0
 #: Largest tolerated held-out NRMSE degradation from an accepted module (issue target: 2 %)
 MAX_HELDOUT_DEGRADATION = 0.0
 #: A parameter within this fraction of its range from a bound is "at the bound"

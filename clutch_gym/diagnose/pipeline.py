@@ -1,0 +1,334 @@
+"""The diagnosis end to end: read, replay, locate, name, fit and select, show.
+
+``diagnose(recordings_dir, out_dir)`` writes
+
+* ``diagnosis.json``: ``verdict`` ("no_significant_mismatch", "explained" or "unexplained"),
+  ``located``, ``ranked``, ``accepted``, ``groups``, ``unexplained``, ``nrmse`` and the
+  statistics behind them;
+* ``report.md`` with its figures (residuals over time with the modes shaded, before/after,
+  the mismatch map);
+* ``fitted_params.toml``: the vehicle's parameter file with the accepted modules folded in,
+  loadable by the environments (``gymnasium.make(..., params="fitted_params.toml")``).
+
+Recordings are split by manoeuvre into training and held-out sets (every third recording of
+each kind is held out); modules are fitted on the training set only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clutch_gym.recordings import read_folder
+
+from . import fit as F
+from . import locate
+from . import thresholds as T
+from .data import MODES, Prepared, prepare
+from .library import MODULES, Module, fitted_params
+
+#: Experiments that separate families the data cannot tell apart (mismatch_tool.md §7)
+SEPARATING_EXPERIMENTS = {
+    frozenset({"friction_fade", "kiss_point_drift"}):
+        "launch at one facing temperature with the cushion spring at different temperatures "
+        "(e.g. right after a hot launch and after a cool-down), or sweep the clamp load at a "
+        "fixed temperature: fade scales the torque, a kiss-point shift moves its onset",
+    frozenset({"friction_fade", "cushion_stiffness"}):
+        "hold the facing hot while the cushion spring is cold (short repeated slips) and the "
+        "reverse (long cool-down): fade follows the facing, stiffness the cushion",
+    frozenset({"kiss_point_drift", "cushion_stiffness"}):
+        "slow bearing ramps through the kiss point at two cushion temperatures: an offset "
+        "moves the torque onset, a stiffness change the slope above it",
+    frozenset({"road_load_error"}):
+        "coast-down and acceleration runs in both directions of the same road: grade changes "
+        "sign with direction, mass does not",
+    frozenset({"engine_torque_error", "friction_fade"}):
+        "free-revving the engine with the clutch open: only an engine-torque error shows",
+    frozenset({"engine_torque_error", "friction_level"}):
+        "free-revving the engine with the clutch open: only an engine-torque error shows",
+    frozenset({"friction_fade", "friction_level"}):
+        "launches at clearly different facing temperatures: only fade depends on temperature",
+    frozenset({"sensor_error", "road_load_error"}):
+        "a reference speed (GPS or wheel speeds) beside the clutch-speed sensor",
+}
+
+
+def _atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
+    """Training and held-out recordings: every third of each manoeuvre kind is held out."""
+    if len(recs) < 3:
+        return recs, recs, "in-sample: fewer than 3 recordings, nothing could be held out"
+    by_kind: dict[str, list[Prepared]] = {}
+    for d in recs:
+        by_kind.setdefault(d.manoeuvre, []).append(d)
+    train, held = [], []
+    for group in by_kind.values():
+        for i, d in enumerate(sorted(group, key=lambda d: d.name)):
+            (held if i % 3 == 2 else train).append(d)
+    if not held:
+        held = [train.pop()]
+    return train, held, "every third recording of each manoeuvre kind"
+
+
+def _applicable(module: Module, recs: list[Prepared]) -> str:
+    if module.needs == "x_to_ref" and not any(not np.isnan(d.x_ref[0]) for d in recs):
+        return "needs the bearing command x_to_ref_mm, which no recording has"
+    return ""
+
+
+def _signature_match(module: Module, recs, before: F.Evaluation, after: F.Evaluation) -> float:
+    """Share of the SSE reduction that falls in the modes the module declares."""
+    inside = total = 0.0
+    for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
+        gain = (r0 ** 2 - r1 ** 2).sum(axis=0)
+        mask = np.isin(d.mode, [MODES.index(m) for m in module.acts_in])
+        inside += float(gain[mask].sum())
+        total += float(gain.sum())
+    return inside / total if total > 0 else 0.0
+
+
+def _prediction_change(before: F.Evaluation, after: F.Evaluation) -> np.ndarray:
+    return np.concatenate([(r0 - r1).ravel() for r0, r1 in zip(before.residuals,
+                                                                after.residuals, strict=True)])
+
+
+def _params_dict(fr: F.FitResult) -> dict:
+    return {p.name: {"value": float(v), "ci95": [float(lo), float(hi)], "unit": p.unit,
+                     "range": [p.lo, p.hi]}
+            for p, v, lo, hi in zip(fr.module.parameters, fr.values, fr.ci_low, fr.ci_high,
+                                    strict=True)}
+
+
+def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> dict:
+    """Fit one module on top of the accepted ones and run every acceptance test."""
+    fr = F.fit_module(train, module, [(a["fit"].module, a["fit"].values) for a in accepted])
+    after = fr.evaluation
+    n_eff = float(after.n_eff.sum())
+    dbic = F.delta_bic(e_train.total, after.total, n_eff, module.k)
+    reduction = 1.0 - after.total / e_train.total if e_train.total > 0 else 0.0
+    row = {"family": module.family, "module": module.name, "score": dbic,
+           "sse_reduction": reduction, "n_eff": n_eff,
+           "signature_match": _signature_match(module, train, e_train, after),
+           "params": _params_dict(fr), "fit": fr, "reasons": []}
+    if dbic <= T.MIN_DELTA_BIC:
+        row["reasons"].append(f"dBIC {dbic:.1f} <= {T.MIN_DELTA_BIC}")
+    if reduction <= T.MIN_SSE_REDUCTION:
+        row["reasons"].append(f"SSE reduction {100 * reduction:.1f} % <= "
+                              f"{100 * T.MIN_SSE_REDUCTION:.0f} %")
+    if fr.at_bound:
+        row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
+    if not row["reasons"]:
+        row["bootstrap_fraction"] = F.bootstrap_fraction(e_train, after, module.k)
+        if row["bootstrap_fraction"] < T.MIN_BOOTSTRAP_FRACTION:
+            row["reasons"].append(f"selected in {100 * row['bootstrap_fraction']:.0f} % of "
+                                  f"event bootstrap resamples < "
+                                  f"{100 * T.MIN_BOOTSTRAP_FRACTION:.0f} %")
+        h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
+                             + [(module, fr.values)])
+        gain, change = F.heldout_test(e_held, h_after)
+        row["heldout_gain"] = gain
+        row["heldout_nrmse"] = F.nrmse(held, h_after)
+        row["heldout_eval"] = h_after
+        if gain < T.HELDOUT_MIN_GAIN:
+            row["reasons"].append(f"held-out log-likelihood gain {gain:.1f} < "
+                                  f"{T.HELDOUT_MIN_GAIN}")
+        if row["heldout_nrmse"] > nrmse_held * (1.0 + T.MAX_HELDOUT_DEGRADATION):
+            row["reasons"].append(f"held-out NRMSE {row['heldout_nrmse']:.4g} worse than "
+                                  f"{nrmse_held:.4g}")
+    row["accepted"] = not row["reasons"]
+    return row
+
+
+def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
+    """Hypotheses of different families the data cannot tell apart, with an experiment."""
+    viable = [r for r in ranked if r["score"] > T.MIN_DELTA_BIC]
+    if len(viable) < 2:
+        return []
+    best = viable[0]
+    change_best = _prediction_change(e_train, best["fit"].evaluation)
+    members = [best]
+    for r in viable[1:]:
+        if r["family"] == best["family"] or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
+            continue
+        change = _prediction_change(e_train, r["fit"].evaluation)
+        denom = np.linalg.norm(change_best) * np.linalg.norm(change)
+        corr = float(np.dot(change_best, change) / denom) if denom > 0 else 0.0
+        if corr > T.GROUP_CORRELATION:
+            r["correlation_with_best"] = corr
+            members.append(r)
+    if len(members) < 2:
+        return []
+    families = {m["family"] for m in members}
+    experiment = None
+    for key, text in SEPARATING_EXPERIMENTS.items():
+        if key <= families or (len(key) == 1 and key <= families):
+            experiment = text
+            break
+    if experiment is None:
+        experiment = ("record manoeuvres that move the variables these modules depend on "
+                      "independently (facing vs cushion temperature, clamp load, slip speed, "
+                      "open-clutch engine revving)")
+    return [{"modules": [m["module"] for m in members],
+             "families": sorted(families),
+             "score_range": [min(m["score"] for m in members), best["score"]],
+             "experiment": experiment}]
+
+
+def _public(row: dict) -> dict:
+    keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff",
+            "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "accepted", "reasons",
+            "params", "correlation_with_best", "round")
+    return {k: row[k] for k in keep if k in row}
+
+
+def _nrmse_block(train, held, e0_train, e0_held, e1_train, e1_held) -> dict:
+    return {"train_before": F.nrmse(train, e0_train), "train_after": F.nrmse(train, e1_train),
+            "heldout_before": F.nrmse(held, e0_held), "heldout_after": F.nrmse(held, e1_held)}
+
+
+def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True) -> dict:
+    """Run the whole diagnosis on a folder of recordings; write and return the result."""
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    recordings, others = read_folder(recordings_dir)
+    recs = [prepare(r) for r in recordings]
+    train, held, split_rule = split(recs)
+
+    e0_train = F.evaluate(train, [])
+    e0_held = F.evaluate(held, [])
+    e0_all = F.evaluate(recs, [])
+    structure0 = F.structure_test(recs, e0_all)
+    mmap0 = locate.mismatch_map(recs, e0_all.outputs, e0_all.residuals)
+
+    accepted: list[dict] = []
+    ranked: list[dict] = []
+    e_train, e_held = e0_train, e0_held
+    nrmse_held = F.nrmse(held, e0_held)
+    rounds = T.MAX_MODULES
+    for round_no in range(rounds):
+        used_families = {a["family"] for a in accepted}
+        candidates = [m for m in MODULES if m.family not in used_families]
+        rows = []
+        bar = tqdm(candidates, desc=f"diagnose: fitting modules (round {round_no + 1})",
+                   unit="module", disable=not progress, leave=False)
+        for module in bar:
+            why_not = _applicable(module, train)
+            if why_not:
+                if round_no == 0:
+                    ranked.append({"family": module.family, "module": module.name,
+                                   "score": float("-inf"), "accepted": False,
+                                   "reasons": [why_not], "round": 1})
+                continue
+            row = _candidate(train, held, module, accepted, e_train, e_held, nrmse_held)
+            row["round"] = round_no + 1
+            rows.append(row)
+        rows.sort(key=lambda r: -r["score"])
+        if round_no == 0:
+            ranked = rows + ranked
+            groups = _groups(rows, e0_train)
+        passing = [r for r in rows if r["accepted"]]
+        if not passing:
+            break
+        best = passing[0]
+        # a group member the data cannot tell from the best is not accepted on its own merit
+        accepted.append(best)
+        e_train = best["fit"].evaluation
+        e_held = best["heldout_eval"]
+        nrmse_held = best["heldout_nrmse"]
+
+    final = [(a["fit"].module, a["fit"].values) for a in accepted]
+    e1_all = F.evaluate(recs, final)
+    structure1 = F.structure_test(recs, e1_all)
+    mmap1 = locate.mismatch_map(recs, e1_all.outputs, e1_all.residuals)
+
+    s0 = structure0["structure_sigma"]
+    s1 = structure1["structure_sigma"]
+    if not structure0["significant"] and not accepted:
+        verdict = "no_significant_mismatch"
+    elif accepted and (not structure1["significant"] or s1 < T.EXPLAINED_FRACTION * s0):
+        verdict = "explained"
+    else:
+        verdict = "unexplained"
+
+    located = {"summary": locate.describe(mmap0, structure0),
+               "structure": structure0,
+               "cells": locate.significant_cells(mmap0),
+               "by_mode": mmap0["by_mode"],
+               "frequency": mmap0["frequency"], "lag": mmap0["lag"],
+               "torque_domain": mmap0["torque_domain"].get("all", {})}
+    unexplained = []
+    if verdict == "unexplained":
+        unexplained = [{"summary": locate.describe(mmap1, structure1),
+                        "structure": structure1,
+                        "cells": locate.significant_cells(mmap1)}]
+
+    base_params = recordings[0].params()
+    params_out, notes = fitted_params(base_params, final)
+    header = ["# clutch-gym parameter file written by `clutch-gym diagnose`",
+              f"# from {len(recordings)} recordings in {Path(recordings_dir).resolve()}",
+              f"# verdict: {verdict}; accepted modules: "
+              + (", ".join(a["module"] for a in accepted) or "none")]
+    header += [f"# not in this file: {n}" for n in notes]
+    import tomli_w
+
+    _atomic_write_text(out_dir / "fitted_params.toml",
+                       "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict()))
+
+    result = {
+        "verdict": verdict,
+        "located": located,
+        "ranked": [_public(r) for r in ranked],
+        "accepted": [{"family": a["family"], "module": a["module"],
+                      "statement": a["fit"].module.statement(a["fit"].values),
+                      "params": a["params"], "score": a["score"],
+                      "bootstrap_fraction": a.get("bootstrap_fraction"),
+                      "heldout_gain": a.get("heldout_gain"), "round": a["round"]}
+                     for a in accepted],
+        "groups": groups,
+        "unexplained": unexplained,
+        "nrmse": _nrmse_block(train, held, e0_train, e0_held,
+                              F.evaluate(train, final), F.evaluate(held, final)),
+        "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
+                       "split": split_rule, "ignored_files": [str(p.name) for p in others],
+                       "noise_sigma": {d.name: {ch.name: ch.sigma for ch in d.channels}
+                                       for d in recs}},
+        "structure_after": structure1,
+        "fitted_params": "fitted_params.toml",
+        "fitted_params_notes": notes,
+        "thresholds": {k: getattr(T, k) for k in dir(T) if k.isupper()},
+        "runtime_s": time.perf_counter() - t_start,
+    }
+    result["runtime_s"] = time.perf_counter() - t_start
+    if plots:
+        from .report import write_report
+
+        write_report(out_dir, result, recs, e0_all, e1_all, mmap0, accepted)
+    _atomic_write_text(out_dir / "diagnosis.json", json.dumps(_jsonable(result), indent=2))
+    return result
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        v = float(x)
+        return v if np.isfinite(v) else (None if np.isnan(v) else ("inf" if v > 0 else "-inf"))
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return x
