@@ -8,6 +8,12 @@
     clutch-gym train --config YAML --out DIR [--resume]   PPO (stable-baselines3)
     clutch-gym benchmark --out DIR [--controllers ...]    controllers over temperatures x seeds
     clutch-gym params --out FILE   write the default parameter file (TOML) to edit
+    clutch-gym diagnose RECORDINGS_DIR --out DIR   where simulator and recordings differ,
+                                   which physics is missing, the fit with it:
+                                   diagnosis.json, report.md, fitted_params.toml
+    clutch-gym synth-recordings --effect NAME[=SIZE] --out DIR   concealed-effect test
+                                   drives from a higher-fidelity plant (+ answer_key.json)
+    clutch-gym evaluate-diagnosis --out DIR   score the diagnosis on the fixed-seed suite
 """
 
 from __future__ import annotations
@@ -98,7 +104,22 @@ def main(argv=None) -> int:
     sub.add_parser("benchmark", help="benchmark controllers (see eval/benchmark.py)")
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True)
+    p_diag = sub.add_parser("diagnose", help="locate and explain simulator-vs-recording "
+                            "mismatch in a folder of recordings")
+    p_diag.add_argument("recordings", type=Path, metavar="RECORDINGS_DIR",
+                        help="folder of CSV/Parquet recordings with TOML sidecars")
+    p_diag.add_argument("--out", type=Path, required=True,
+                        help="output folder (diagnosis.json, report.md, fitted_params.toml)")
+    p_diag.add_argument("--no-plots", action="store_true", help="skip the report's figures")
+    p_diag.add_argument("--quiet", action="store_true", help="no progress bars")
+    from clutch_gym.diagnose.evaluate import add_cli as add_evaluate_cli
+    from clutch_gym.diagnose.synth import add_cli as add_synth_cli
+
+    add_synth_cli(sub)
+    add_evaluate_cli(sub)
     args = parser.parse_args(argv)
+    if getattr(args, "func", None) is not None:
+        return int(args.func(args) or 0)
 
     if args.command == "demo":
         results = demo(args.out, args.params, args.controller)
@@ -120,6 +141,26 @@ def main(argv=None) -> int:
         missed = [d for d, met, _ in check_targets(rows) if not met]
         print(f"wrote {args.out}/paper_results.json, paper_results.md and figures; "
               f"targets missed: {missed or 'none'}")
+    elif args.command == "diagnose":
+        from clutch_gym.diagnose import diagnose
+        from clutch_gym.recordings import RecordingError
+
+        try:
+            result = diagnose(args.recordings, args.out, progress=not args.quiet,
+                              plots=not args.no_plots)
+        except RecordingError as exc:
+            print(f"clutch-gym diagnose: bad recording: {exc}", file=sys.stderr)
+            return 2
+        print(f"verdict: {result['verdict']}")
+        for a in result["accepted"]:
+            print(f"  accepted {a['module']} ({a['family']}): {a['statement']}")
+        for g in result["groups"]:
+            print(f"  cannot tell apart {', '.join(g['modules'])}: {g['experiment']}")
+        n = result["nrmse"]
+        print(f"  NRMSE held out {n['heldout_before']:.4g} -> {n['heldout_after']:.4g}, "
+              f"training {n['train_before']:.4g} -> {n['train_after']:.4g}")
+        print(f"wrote {args.out}/diagnosis.json, report.md, fitted_params.toml "
+              f"({result['runtime_s']:.1f} s)")
     elif args.command == "params":
         from clutch_gym.params import ClutchParams
 

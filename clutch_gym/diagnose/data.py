@@ -14,6 +14,9 @@ speeds are integrators), so each channel's residual has its per-window mean remo
 residual then is white noise of variance (1 - 1/W) when the model is right, and any structure
 inside a window is mismatch.
 
+**Slow channels.** Temperatures logged as sample-and-hold values are interpolated between
+their update instants (:func:`reconstruct_slow_channel`).
+
 **Modes.** Every sample is labelled ``open`` (clutch below the kiss point), ``slipping``,
 ``locked`` (measured slip within the noise) or ``shifting`` (neutral, and 0.3 s after a gear
 change).
@@ -60,10 +63,61 @@ def noise_floor(y: np.ndarray) -> float:
     return float(sigma)
 
 
+def reconstruct_slow_channel(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A sample-and-hold channel (a TCU temperature estimate updated every 0.5-2.6 s)
+    resampled by linear interpolation between its update instants.
+
+    Held values lag the quantity by up to one update period; at 270-300 C the facing's
+    fade is steep enough (0.45 %/K) that a 10 K lag is a visible torque error. A channel
+    whose value changes at most samples is already fast and is returned unchanged.
+    """
+    y = np.asarray(y, float)
+    changes = np.flatnonzero(np.diff(y) != 0.0) + 1
+    if changes.size > 0.2 * y.size:
+        return y
+    knots = np.r_[0, changes]
+    return np.interp(t, t[knots], y[knots])
+
+
 def _smooth(y: np.ndarray, half: int = 2) -> np.ndarray:
     k = np.ones(2 * half + 1) / (2 * half + 1)
     padded = np.pad(y, half, mode="edge")
     return np.convolve(padded, k, mode="valid")
+
+
+def _denoised_position(x: np.ndarray) -> np.ndarray:
+    """The measured bearing position as the clutch's input, its sensor noise filtered.
+
+    Near full clamp the clamp load rises ~80 % per mm of bearing travel, so 0.01 mm of
+    position noise is ~1 N m of torque noise, which the replay integrates into a random walk
+    of several speed-noise sigmas per window (errors in variables). A centred quadratic
+    Savitzky-Golay filter over 9 samples halves the noise and keeps ramps and the actuator's
+    curvature; the residual of the position channel itself is still taken against the raw
+    measurement.
+    """
+    import scipy.signal
+
+    x = np.asarray(x, float)
+    if x.size < 9:
+        return x
+    return scipy.signal.savgol_filter(x, 9, 2, mode="interp")
+
+
+def _initial_values(t: np.ndarray, y: np.ndarray, gear: np.ndarray) -> np.ndarray:
+    """Restart values for the windows: the centred 5-sample mean, except right after a gear
+    change, where that mean would straddle the synchroniser's kink: there a straight line
+    through the next 9 samples of the new gear, read at its first sample."""
+    out = _smooth(np.asarray(y, float))
+    for k in np.flatnonzero(np.diff(gear) != 0) + 1:
+        end = k + 1
+        while end < min(k + 9, y.size) and gear[end] == gear[k]:
+            end += 1
+        if end - k >= 3:
+            slope, intercept = np.polyfit(t[k:end] - t[k], y[k:end], 1)
+            out[k] = intercept
+        else:
+            out[k] = y[k]
+    return out
 
 
 @dataclass
@@ -189,10 +243,14 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
         theta_a = float(rec.theta_a_C[0]) if rec.theta_a_C is not None else params.thermal.ambient_C
     theta_cm0 = rec.initial("theta_cm_C")
     if theta_cm0 is None:
-        theta_cm0 = float(rec.theta_cm_C[0]) if rec.theta_cm_C is not None else float(theta_a)
+        theta_cm0 = float(rec.theta_cm_C[0]) if rec.theta_cm_C is not None else None
     theta_cs0 = rec.initial("theta_cs_C")
     if theta_cs0 is None:
-        theta_cs0 = float(rec.theta_cs_C[0]) if rec.theta_cs_C is not None else float(theta_a)
+        theta_cs0 = float(rec.theta_cs_C[0]) if rec.theta_cs_C is not None else None
+    if theta_cm0 is None or theta_cs0 is None:
+        # nothing known: a clutch at rest sits at the steady state of eq. (1)-(3) with air
+        theta_cm0 = float(theta_a) if theta_cm0 is None else theta_cm0
+        theta_cs0 = float(theta_a) if theta_cs0 is None else theta_cs0
 
     # windows every window_s, and a fresh one at every gear change: the instant of a gear
     # change is only known to a sample period, so its error must not run into the next gear
@@ -215,17 +273,18 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
                                 noise_floor(rec.x_to_mm)))
     prepared = Prepared(
         rec=rec, pv=_base_pv(rec), t=t, te=np.ascontiguousarray(rec.T_e_Nm, float),
-        x_meas=np.ascontiguousarray(rec.x_to_mm if rec.x_to_mm is not None else nan, float),
+        x_meas=np.ascontiguousarray(_denoised_position(rec.x_to_mm) if rec.x_to_mm is not None
+                                    else nan, float),
         x_ref=np.ascontiguousarray(rec.x_to_ref_mm if rec.x_to_ref_mm is not None else nan,
                                    float),
         gear=gear, next_gear=next_gear, neutral_elapsed=neutral_elapsed,
-        theta_cm_in=np.ascontiguousarray(rec.theta_cm_C if rec.theta_cm_C is not None else nan,
-                                         float),
-        theta_cs_in=np.ascontiguousarray(rec.theta_cs_C if rec.theta_cs_C is not None else nan,
-                                         float),
+        theta_cm_in=np.ascontiguousarray(
+            reconstruct_slow_channel(t, rec.theta_cm_C) if rec.theta_cm_C is not None else nan),
+        theta_cs_in=np.ascontiguousarray(
+            reconstruct_slow_channel(t, rec.theta_cs_C) if rec.theta_cs_C is not None else nan),
         theta_a=float(theta_a), theta_cm0=float(theta_cm0), theta_cs0=float(theta_cs0),
-        we_init=_smooth(np.asarray(rec.omega_e_rad_s, float)),
-        wc_init=_smooth(np.asarray(rec.omega_c_rad_s, float)),
+        we_init=_initial_values(t, rec.omega_e_rad_s, gear),
+        wc_init=_initial_values(t, rec.omega_c_rad_s, gear),
         x_init=_smooth(np.asarray(rec.x_to_mm, float)) if rec.x_to_mm is not None else nan,
         window_start=window_start, free_start=free_start, window_id=window_id,
         channels=channels)

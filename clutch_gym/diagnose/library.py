@@ -23,7 +23,8 @@ drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N 
 actuator_lag               actuator_dynamics       tau in [0.02, 0.5] s
 actuator_lag_dead_time     actuator_dynamics       tau, dead time 0-0.2 s, play 0-1.5 mm
 engine_torque_gain_offset  engine_torque_error     T = g T_ecu + T0, g 0.6-1.4, T0 +-30 N m
-engine_torque_delay        engine_torque_error     T = g T_ecu(t - d) + T0, d 0-0.2 s
+engine_torque_delay        engine_torque_error     T = g T_ecu(t - d) + T0, d -0.05-0.2 s
+                                                   (d < 0: the ECU value lags the torque)
 vehicle_mass               road_load_error         m x (1 + dm), dm in [-0.3, 1]
 road_grade                 road_load_error         grade + a, a in [-0.15, 0.15] rad
 clutch_speed_sensor_gain   sensor_error            omega_c read x (1 + e), e +-0.1
@@ -331,7 +332,7 @@ MODULES: tuple[Module, ...] = (
            ALL_MODES,
            (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0),
             Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0),
-            Parameter("delay_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0)),
+            Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
                      f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset"),

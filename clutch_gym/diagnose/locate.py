@@ -51,16 +51,19 @@ def _cell(values: np.ndarray) -> dict:
 
 
 def _region_variables(d: Prepared, out: np.ndarray) -> dict[str, np.ndarray]:
-    slip_power = np.abs(out[:, R.O_TFC] * d.slip)
+    slip_power = np.abs(out[:, R.O_TFC] * (out[:, R.O_WE] - out[:, R.O_WC]))
     energy = np.concatenate([[0.0], np.cumsum(0.5 * (slip_power[1:] + slip_power[:-1])
                                               * np.diff(d.t))]) / 1e3
     locked = np.flatnonzero(d.mode == LOCKED)
     since_lock = np.full(d.n, np.nan)
     if locked.size:
         since_lock[locked[0]:] = d.t[locked[0]:] - d.t[locked[0]]
+    # region variables come from the model, not the measurement: binning a residual by a
+    # noisy measured variable it shares noise with would bias every bin's mean
+    has_ref = not np.isnan(d.x_ref[0])
     return {
-        "x_to_mm": out[:, R.O_X_USED],
-        "slip_rad_s": np.abs(d.slip),
+        "x_to_mm": out[:, R.O_X_MODEL] if has_ref else out[:, R.O_X_USED],
+        "slip_rad_s": np.abs(out[:, R.O_WE] - out[:, R.O_WC]),
         "theta_cm_C": out[:, R.O_THETA_CM],
         "slip_energy_kJ": energy,
         "gear": d.gear.astype(float),

@@ -79,6 +79,56 @@ def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
     return train, held, "every third recording of each manoeuvre kind"
 
 
+#: Input re-alignments tried, in samples: CAN channels arrive with a sample or two of
+#: relative delay (mismatch_tool.md §2: time stamps not aligned across channels)
+ALIGNMENT_SAMPLES = (-2, -1, 0, 1, 2)
+
+
+def _shifted(u: np.ndarray, s: int) -> np.ndarray:
+    """u[k + s] at sample k, the ends held."""
+    if s == 0:
+        return u
+    idx = np.clip(np.arange(u.size) + s, 0, u.size - 1)
+    return np.ascontiguousarray(u[idx])
+
+
+def align_inputs(recs: list[Prepared]) -> dict:
+    """Re-align the engine torque (and the bearing command) to the speeds by whole samples.
+
+    A logged ECU torque or command is often a sample or two late against the speed sensors
+    (a transport and logging delay, not physics). The shift in ALIGNMENT_SAMPLES that gives
+    the nominal model the smallest residual is applied to every recording before the
+    diagnosis, and reported; an engine-torque delay beyond it is left for the
+    engine_torque_error modules to find.
+    """
+    from .library import MODULES as _unused  # noqa: F401  (import order: library before fit)
+
+    result = {}
+    originals = {"te": [d.te for d in recs], "x_ref": [d.x_ref for d in recs]}
+    for name in ("te", "x_ref"):
+        if name == "x_ref" and not any(not np.isnan(d.x_ref[0]) and not np.isnan(d.x_meas[0])
+                                       for d in recs):
+            continue
+        best, best_sse = 0, np.inf
+        for s in ALIGNMENT_SAMPLES:
+            for d, u in zip(recs, originals[name], strict=True):
+                setattr(d, name, _shifted(u, s))
+            sse = F.evaluate(recs, []).total
+            if sse < best_sse - 1e-9 * abs(best_sse) or (s == 0 and sse <= best_sse):
+                best, best_sse = s, sse
+        for d, u in zip(recs, originals[name], strict=True):
+            setattr(d, name, _shifted(u, best))
+        label = "T_e_Nm" if name == "te" else "x_to_ref_mm"
+        result[label] = {"shift_samples": best,
+                         "meaning": f"{label}[k + {best}] is used for the period after sample k"
+                         if best else "used as recorded"}
+    for d in recs:
+        from .data import _label_modes
+
+        _label_modes(d)
+    return result
+
+
 def _applicable(module: Module, recs: list[Prepared]) -> str:
     if module.needs == "x_to_ref" and not any(not np.isnan(d.x_ref[0]) for d in recs):
         return "needs the bearing command x_to_ref_mm, which no recording has"
@@ -150,7 +200,8 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
 
 def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
     """Hypotheses of different families the data cannot tell apart, with an experiment."""
-    viable = [r for r in ranked if r["score"] > T.MIN_DELTA_BIC]
+    viable = [r for r in ranked if r["score"] > T.MIN_DELTA_BIC
+              and r.get("sse_reduction", 0.0) > T.MIN_SSE_REDUCTION]
     if len(viable) < 2:
         return []
     best = viable[0]
@@ -204,6 +255,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     out_dir.mkdir(parents=True, exist_ok=True)
     recordings, others = read_folder(recordings_dir)
     recs = [prepare(r) for r in recordings]
+    alignment = align_inputs(recs)
     train, held, split_rule = split(recs)
 
     e0_train = F.evaluate(train, [])
@@ -300,6 +352,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "unexplained": unexplained,
         "nrmse": _nrmse_block(train, held, e0_train, e0_held,
                               F.evaluate(train, final), F.evaluate(held, final)),
+        "input_alignment": alignment,
         "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
                        "split": split_rule, "ignored_files": [str(p.name) for p in others],
                        "noise_sigma": {d.name: {ch.name: ch.sigma for ch in d.channels}

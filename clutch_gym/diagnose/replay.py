@@ -63,6 +63,11 @@ OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", 
 N_OUT = len(OUT_NAMES)
 (O_WE, O_WC, O_X_MODEL, O_X_USED, O_LOCKED, O_TFC, O_THETA_CM) = range(N_OUT)
 
+#: Time constant with which the replay's temperatures follow logged temperature estimates,
+#: s (assumption: TCU estimates update every 0.5-2.6 s with ~1 C noise; 5 s averages
+#: several updates yet corrects a heat-balance drift within a launch)
+TEMPERATURE_FUSION_S = 5.0
+
 #: |omega_e - omega_c| below which a (re-)initialised clutch starts locked, rad/s: a few
 #: sensor-noise sigmas of the slip (assumption; a recording's noise floor is ~0.1-0.5 rad/s)
 LOCK_TOLERANCE_RAD_S = 1.5
@@ -246,14 +251,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.TARGET_GEAR] = g
                 s[P.OMEGA_C] = s[P.OMEGA_W] * total_ratio(g, pv)
                 s[P.LOCKED] = 0.0
-        if not has_cm:
-            s[P.THETA_CM] = theta_cm
-        else:
-            s[P.THETA_CM] = theta_cm_in[k]
-        if has_cs:
-            s[P.THETA_CS] = theta_cs_in[k]
-        else:
-            s[P.THETA_CS] = theta_cs
+        s[P.THETA_CM] = theta_cm
+        s[P.THETA_CS] = theta_cs
         out[k, O_WE] = s[P.OMEGA_E] * we_gain
         out[k, O_WC] = s[P.OMEGA_C] * wc_gain
         out[k, O_X_MODEL] = x_model
@@ -295,7 +294,12 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
             if s[P.GEAR] < 0.5:
                 s[P.NEUTRAL_TIME] += h
         out[k, O_X_USED] = x_used_mean
-        if not has_cm:
-            theta_cm = facing_temperature_step(theta_cm, theta_a, friction_work / dt, dt, pv)
-        if not has_cs:
-            theta_cs = cushion_temperature_step(theta_cs, s[P.THETA_CM], theta_a, dt, pv)
+        # temperatures: the heat balances on the replay's own slip power, pulled towards
+        # the logged estimates (complementary filter): a noisy, lagging TCU estimate must not
+        # put its noise into a steep fade curve, and the balance must not drift away
+        theta_cm = facing_temperature_step(theta_cm, theta_a, friction_work / dt, dt, pv)
+        theta_cs = cushion_temperature_step(theta_cs, s[P.THETA_CM], theta_a, dt, pv)
+        if has_cm:
+            theta_cm += min(dt / TEMPERATURE_FUSION_S, 1.0) * (theta_cm_in[k + 1] - theta_cm)
+        if has_cs:
+            theta_cs += min(dt / TEMPERATURE_FUSION_S, 1.0) * (theta_cs_in[k + 1] - theta_cs)

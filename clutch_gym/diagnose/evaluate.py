@@ -1,0 +1,344 @@
+"""The diagnosis tool scored on a fixed-seed suite of concealed-effect recordings.
+
+``clutch-gym evaluate-diagnosis --out DIR`` generates every case of :data:`SUITE` with
+:func:`clutch_gym.diagnose.synth.synthesize` (its seeds are :data:`EVALUATION_SEEDS`; the
+thresholds in :mod:`.thresholds` were frozen before the suite was first scored, on cases
+made with :data:`DEVELOPMENT_SEEDS`), runs :func:`clutch_gym.diagnose.diagnose` on each with
+the answer key out of its sight, and scores the outputs:
+
+=====================================  ====================================================
+metric                                 definition (target, mismatch_tool.md §6.3)
+=====================================  ====================================================
+detection_rate                         verdict not "no_significant_mismatch", effect cases
+                                       with effect_to_noise >= 3 (>= 95 %)
+false_alarm_rate                       verdict not "no_significant_mismatch", null cases
+                                       (<= 5 %)
+family_first_rate                      single in-library effect, effect_to_noise >= 3: the
+                                       first accepted module's family (or the best-ranked
+                                       one when none is accepted) is the truth's (>= 80 %)
+family_top3_rate                       ... among the first three distinct families (>= 95 %)
+out_of_library_unexplained_rate        out-of-library effects with verdict "unexplained"
+                                       (>= 70 %)
+parameter_error_median                 relative error of comparable parameters (sensor gain,
+                                       engine gain and delay, mass, actuator dead time)
+heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, strong in-library
+                                       effects (size >= 0.6) (>= 30 %)
+heldout_degradations                   cases where an accepted module made the held-out
+                                       NRMSE worse by > 2 % (0)
+two_effect_both_found_rate             both families accepted, two-effect cases
+collinear_reported_rate                near-collinear pairs: both families accepted or
+                                       reported as indistinguishable
+runtime_median_s                       diagnosis wall time per case (10 recordings)
+=====================================  ====================================================
+
+Per-case rows go to ``suite_cases.csv``; the scores to ``suite_scores.json`` and
+``suite_scores.md`` (all written atomically). Existing case outputs are reused (resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+#: Seeds of the evaluation suite (case i uses EVALUATION_SEEDS[i])
+EVALUATION_SEEDS = tuple(range(1000, 1100))
+#: Seeds used while developing the method and freezing the thresholds
+DEVELOPMENT_SEEDS = tuple(range(1, 100))
+
+IN_LIBRARY = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
+              "cushion_softening_nonlinear", "shaft_compliance", "actuator_deadtime_2nd_order",
+              "engine_torque_bias_delay", "mass_grade", "speed_sensor_gain")
+OUT_OF_LIBRARY = ("backlash", "open_drag", "judder")
+
+
+@dataclass(frozen=True)
+class Case:
+    case_id: str
+    kind: str                              # null, single, out_of_library, two, collinear
+    effects: tuple[tuple[str, float], ...]
+    seed: int
+    position_sensor: bool = True
+    temperature_channels: bool = True
+
+
+def _suite() -> tuple[Case, ...]:
+    cases: list[Case] = []
+
+    def add(kind, effects, **kw):
+        i = len(cases)
+        # every fourth case without temperature channels, every fifth without a position
+        # sensor: the tool must cope with the channels a real log may lack
+        kw.setdefault("temperature_channels", i % 4 != 3)
+        kw.setdefault("position_sensor", i % 5 != 4)
+        name = "+".join(f"{e}={s:g}" for e, s in effects) or "none"
+        cases.append(Case(f"{i:02d}_{kind}_{name}", kind, tuple(effects), EVALUATION_SEEDS[i],
+                          **kw))
+
+    for _ in range(12):
+        add("null", ())
+    for effect in IN_LIBRARY:
+        sizes = (0.3, -0.6, 1.0) if effect == "slip_stribeck" else (0.3, 0.6, 1.0)
+        for size in sizes:
+            add("single", ((effect, size),))
+    for effect in OUT_OF_LIBRARY:
+        for size in (0.6, 1.0):
+            add("out_of_library", ((effect, size),))
+    for pair in (("fade_exponential", "mass_grade"), ("engine_torque_bias_delay",
+                                                      "shaft_compliance"),
+                 ("kiss_drift_quadratic", "speed_sensor_gain"),
+                 ("slip_stribeck", "actuator_deadtime_2nd_order")):
+        add("two", tuple((e, 0.8) for e in pair))
+    for pair in (("fade_exponential", "kiss_drift_quadratic"),
+                 ("kiss_drift_quadratic", "cushion_softening_nonlinear")):
+        add("collinear", tuple((e, 0.6) for e in pair))
+    return tuple(cases)
+
+
+SUITE = _suite()
+
+CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
+                "effect_to_noise", "verdict", "accepted", "first_family", "top3_families",
+                "group_families", "heldout_before", "heldout_after", "train_before",
+                "train_after", "parameter_errors", "runtime_s")
+
+
+def _first_families(result: dict) -> list[str]:
+    order = [a["family"] for a in result["accepted"]]
+    for r in result["ranked"]:
+        score = r.get("score")
+        if isinstance(score, (int, float)) and np.isfinite(score) and r["family"] not in order:
+            order.append(r["family"])
+    return order
+
+
+#: answer-key parameter -> (accepted module, its parameter, transform of the key value)
+_COMPARABLE = {
+    "speed_sensor_gain": [("e", "clutch_speed_sensor_gain", "gain_error", lambda v: v)],
+    "engine_torque_bias_delay": [("gain", "engine_torque_delay", "gain", lambda v: v),
+                                 ("delay_s", "engine_torque_delay", "delay_s", lambda v: v)],
+    "mass_grade": [("mass_change", "vehicle_mass", "mass_change", lambda v: v)],
+    "actuator_deadtime_2nd_order": [("dead_time_s", "actuator_lag_dead_time", "dead_time_s",
+                                     lambda v: v)],
+}
+
+
+def _parameter_errors(key: dict, result: dict) -> dict:
+    errors = {}
+    accepted = {a["module"]: a for a in result["accepted"]}
+    for eff in key["effects"]:
+        for key_name, module, param, transform in _COMPARABLE.get(eff["name"], []):
+            if key_name in eff["params"] and module in accepted:
+                truth = transform(float(eff["params"][key_name]))
+                got = accepted[module]["params"][param]["value"]
+                if truth != 0:
+                    errors[f"{eff['name']}.{key_name}"] = abs(got - truth) / abs(truth)
+    return errors
+
+
+def score_case(case: Case, key: dict, result: dict) -> dict:
+    """One row of ``suite_cases.csv`` from a case, its answer key and the tool's output."""
+    fams = [e["family"] for e in key["effects"] if e["in_library"]]
+    groups = sorted({f for g in result.get("groups", []) for f in g["families"]})
+    order = _first_families(result)
+    return {
+        "case_id": case.case_id, "kind": case.kind,
+        "effects": ";".join(f"{e}={s:g}" for e, s in case.effects),
+        "truth_families": ";".join(fams),
+        "in_library": all(e["in_library"] for e in key["effects"]),
+        "effect_to_noise": float(key.get("total_effect_to_noise", max(
+            [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
+        "verdict": result["verdict"],
+        "accepted": ";".join(a["module"] for a in result["accepted"]),
+        "first_family": order[0] if order else "",
+        "top3_families": ";".join(order[:3]),
+        "group_families": ";".join(groups),
+        **{k: result["nrmse"][k] for k in ("heldout_before", "heldout_after", "train_before",
+                                           "train_after")},
+        "parameter_errors": json.dumps(_parameter_errors(key, result)),
+        "runtime_s": float(result["runtime_s"]),
+    }
+
+
+def run_case(case: Case, root: Path) -> dict:
+    """Generate (unless present), diagnose (unless present) and score one case."""
+    from clutch_gym.diagnose import diagnose
+    from clutch_gym.diagnose.synth import synthesize
+
+    case_dir = root / "cases" / case.case_id
+    rec_dir = case_dir / "recordings"
+    key_path = rec_dir / "answer_key.json"
+    if not key_path.exists():
+        synthesize(rec_dir, effects=case.effects, seed=case.seed,
+                   position_sensor=case.position_sensor,
+                   temperature_channels=case.temperature_channels)
+    key = json.loads(key_path.read_text())
+    out = case_dir / "diagnosis"
+    result_path = out / "diagnosis.json"
+    if result_path.exists():
+        result = json.loads(result_path.read_text())
+    else:
+        diagnose(rec_dir, out, progress=False, plots=False)
+        result = json.loads(result_path.read_text())
+    return score_case(case, key, result)
+
+
+def _rate(flags) -> float | None:
+    flags = list(flags)
+    return float(np.mean(flags)) if flags else None
+
+
+def summarise(rows: list[dict]) -> dict:
+    """The suite's scores (see the module docstring) from the per-case rows."""
+    def kind(*kinds):
+        return [r for r in rows if r["kind"] in kinds]
+
+    effect_rows = [r for r in rows if r["kind"] != "null" and r["effect_to_noise"] >= 3.0]
+    single = [r for r in kind("single") if r["effect_to_noise"] >= 3.0]
+    strong = [r for r in kind("single") if abs(float(r["effects"].split("=")[1])) >= 0.6]
+    param_errors = [v for r in rows for v in json.loads(r["parameter_errors"]).values()]
+    reductions = [1.0 - r["heldout_after"] / r["heldout_before"] for r in strong
+                  if r["heldout_before"]]
+    degraded = [r["case_id"] for r in rows if r["accepted"] and r["heldout_before"]
+                and r["heldout_after"] > 1.02 * r["heldout_before"]]
+
+    def both_found(r):
+        truth = set(r["truth_families"].split(";"))
+        accepted_fams = set(r["top3_families"].split(";")[:len(truth)])
+        return truth <= accepted_fams
+
+    def collinear_ok(r):
+        truth = set(r["truth_families"].split(";"))
+        return truth <= (set(r["group_families"].split(";"))
+                         | set(r["top3_families"].split(";")[:2]))
+
+    scores = {
+        "cases": len(rows),
+        "null_cases": len(kind("null")),
+        "detection_rate": _rate(r["verdict"] != "no_significant_mismatch" for r in effect_rows),
+        "detection_cases": len(effect_rows),
+        "false_alarm_rate": _rate(r["verdict"] != "no_significant_mismatch"
+                                  for r in kind("null")),
+        "family_first_rate": _rate(r["first_family"] == r["truth_families"] for r in single),
+        "family_top3_rate": _rate(r["truth_families"] in r["top3_families"].split(";")
+                                  for r in single),
+        "family_cases": len(single),
+        "out_of_library_unexplained_rate": _rate(r["verdict"] == "unexplained"
+                                                 for r in kind("out_of_library")),
+        "parameter_error_median": float(np.median(param_errors)) if param_errors else None,
+        "parameter_within_20pct_rate": _rate(v <= 0.2 for v in param_errors),
+        "parameter_comparisons": len(param_errors),
+        "heldout_nrmse_reduction_median": float(np.median(reductions)) if reductions else None,
+        "heldout_nrmse_reduction_min": float(np.min(reductions)) if reductions else None,
+        "heldout_degradations": degraded,
+        "two_effect_both_found_rate": _rate(both_found(r) for r in kind("two")),
+        "collinear_reported_rate": _rate(collinear_ok(r) for r in kind("collinear")),
+        "runtime_median_s": float(np.median([r["runtime_s"] for r in rows])) if rows else None,
+        "runtime_max_s": float(np.max([r["runtime_s"] for r in rows])) if rows else None,
+    }
+    scores["targets"] = {
+        "detection_rate >= 0.95": _met(scores["detection_rate"], 0.95, True),
+        "false_alarm_rate <= 0.05": _met(scores["false_alarm_rate"], 0.05, False),
+        "family_first_rate >= 0.80": _met(scores["family_first_rate"], 0.80, True),
+        "family_top3_rate >= 0.95": _met(scores["family_top3_rate"], 0.95, True),
+        "out_of_library_unexplained_rate >= 0.70": _met(
+            scores["out_of_library_unexplained_rate"], 0.70, True),
+        "heldout_nrmse_reduction_median >= 0.30": _met(
+            scores["heldout_nrmse_reduction_median"], 0.30, True),
+        "no held-out degradation > 2 %": not degraded,
+    }
+    return scores
+
+
+def _met(value, bound, at_least) -> bool | None:
+    if value is None:
+        return None
+    return value >= bound if at_least else value <= bound
+
+
+def _atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_outputs(root: Path, rows: list[dict], scores: dict) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=CASE_COLUMNS)
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: r[k] for k in CASE_COLUMNS})
+    _atomic(root / "suite_cases.csv", buf.getvalue())
+    _atomic(root / "suite_scores.json", json.dumps(scores, indent=2))
+    lines = ["# Diagnosis evaluation suite", "",
+             f"{scores['cases']} cases ({scores['null_cases']} null), seeds "
+             f"{EVALUATION_SEEDS[0]}..{EVALUATION_SEEDS[0] + scores['cases'] - 1}.", "",
+             "| metric | value |", "|---|---|"]
+    for k, v in scores.items():
+        if k != "targets":
+            lines.append(f"| {k} | {v if not isinstance(v, float) else f'{v:.3g}'} |")
+    lines += ["", "| target | met |", "|---|---|"]
+    lines += [f"| {k} | {v} |" for k, v in scores["targets"].items()]
+    lines += ["", "| case | truth | effect/noise | verdict | accepted | first family |",
+              "|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['case_id']} | {r['truth_families'] or '-'} | "
+                     f"{r['effect_to_noise']:.1f} | {r['verdict']} | {r['accepted'] or '-'} | "
+                     f"{r['first_family'] or '-'} |")
+    _atomic(root / "suite_scores.md", "\n".join(lines) + "\n")
+
+
+def _run_one(args):
+    case, root = args
+    return run_case(case, Path(root))
+
+
+def evaluate_suite(root, workers: int = 2, limit: int | None = None,
+                   progress: bool = True) -> dict:
+    """Run and score the suite (or its first ``limit`` cases) into ``root``."""
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing
+
+    from tqdm import tqdm
+
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    cases = SUITE[:limit] if limit else SUITE
+    t0 = time.perf_counter()
+    jobs = [(c, str(root)) for c in cases]
+    if workers > 1:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx) as pool:
+            rows = list(tqdm(pool.map(_run_one, jobs), total=len(jobs),
+                             desc="diagnosis suite", unit="case", disable=not progress))
+    else:
+        rows = [_run_one(j) for j in tqdm(jobs, desc="diagnosis suite", unit="case",
+                                          disable=not progress)]
+    scores = summarise(rows)
+    scores["wall_time_s"] = time.perf_counter() - t0
+    write_outputs(root, rows, scores)
+    return scores
+
+
+def add_cli(subparsers) -> None:
+    p = subparsers.add_parser("evaluate-diagnosis",
+                              help="score the diagnosis tool on the fixed-seed suite")
+    p.add_argument("--out", type=Path, required=True, help="suite folder (cases, scores)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--limit", type=int, default=None, help="only the first N cases")
+    p.set_defaults(func=_cli)
+
+
+def _cli(args: argparse.Namespace) -> int:
+    scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit)
+    for k, v in scores["targets"].items():
+        print(f"{k:45s} {v}")
+    print(f"wrote {args.out}/suite_scores.json, suite_scores.md, suite_cases.csv")
+    return 0
