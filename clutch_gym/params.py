@@ -184,7 +184,8 @@ class CushionSpring:
 
     x_pp = x_to / lever_ratio; delta = x_pp - clearance(theta_cs);
     clearance = clearance_ref - expansion * (theta_cs - theta_ref);
-    F = F_max (exp(a delta / delta_max) - 1) / (exp(a) - 1) for 0 <= delta <= delta_max.
+    F = F_max (exp(a delta / delta_max) - 1) / (exp(a) - 1) for 0 <= delta <= delta_max,
+    times 1 - softening max(theta_cs - softening_onset, 0) for a hot spring.
     """
 
     lever_ratio: float = _p(4.0, "-", "pp §2.4 (A): diaphragm fingers x_to : x_pp",
@@ -204,6 +205,8 @@ class CushionSpring:
                                    "either sign", lo=-3.0e-3, hi=3.0e-3)
     softening_per_K: float = _p(0.0, "1/K", "pp §2.4 optional steel softening 3e-4 (off); "
                                 "negative = stiffening", lo=-3.0e-3, hi=3.0e-3)
+    softening_onset_C: float = _p(80.0, "C", "pp §2.4: softening counts from the reference "
+                                  "temperature; a diagnosed softening may start later")
 
 
 @dataclass(frozen=True)

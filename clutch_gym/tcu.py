@@ -8,7 +8,12 @@ kiss-point advance; that blindness is what the paper studies.
 from clutch_gym import layout as L
 from clutch_gym._jit import njit
 from clutch_gym.physics.clutch import torque_capacity
-from clutch_gym.physics.cushion import clamp_force, deflection_for_force, kiss_point_mm
+from clutch_gym.physics.cushion import (
+    clamp_force,
+    deflection_for_force,
+    kiss_point_mm,
+    softening_factor,
+)
 
 
 @njit
@@ -52,8 +57,7 @@ def position_for_torque_thermal(torque_Nm, theta_cm, theta_cs, slip_rad_s, pv):
             else:
                 hi = mid
     force = hi
-    softening = 1.0 - pv[L.CUSHION_SOFTENING_PER_K] * (
-        theta_cs - pv[L.CUSHION_REFERENCE_TEMPERATURE_C])
+    softening = softening_factor(theta_cs, pv)
     delta = deflection_for_force(force / softening, pv)
     if force >= pv[L.CUSHION_MAX_FORCE_N] * softening:
         delta = pv[L.CUSHION_TRAVEL_MM]

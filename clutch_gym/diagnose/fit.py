@@ -145,8 +145,12 @@ def fit_module(recs: list[Prepared], module: Module, base: list) -> FitResult:
         half_z = np.full(len(params), np.inf)
     lo = np.array([_from_z(p, z - h) for p, z, h in zip(params, best.x, half_z, strict=True)])
     hi = np.array([_from_z(p, z + h) for p, z, h in zip(params, best.x, half_z, strict=True)])
-    at_bound = [p.name for p, z in zip(params, best.x, strict=True)
-                if min(z - 1.0, 2.0 - z) < T.BOUND_MARGIN]
+    # at a bound = the data want more than physics allows; a bound that is the neutral
+    # value (no play, no dead time, no damping) is a legitimate answer
+    at_bound = [p.name for p, z, v in zip(params, best.x, values, strict=True)
+                if min(z - 1.0, 2.0 - z) < T.BOUND_MARGIN
+                and not (np.isfinite(p.neutral) and abs(v - p.neutral)
+                         <= T.BOUND_MARGIN * (p.hi - p.lo))]
     return FitResult(module, values, evaluation, lo, hi, at_bound, nfev)
 
 

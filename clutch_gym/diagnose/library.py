@@ -14,11 +14,13 @@ module                     family                  change (parameters, physical 
 fade_hinge                 friction_fade           mu x (1 - s max(theta_cm - theta_on, 0)/100)
                                                    s in [-0.5, 1] per 100 K, theta_on 80-350 C
 mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.04, 0.04] s/m
+mu_slip_curve              friction_slip_slope     the Fig. 3 rise refitted: level 0.5-1.5,
+                                                   ratio at rest 0.3-1, speed scale 0.2-10 m/s
 kiss_point_offset          kiss_point_drift        kiss point + dx, dx in [-2, 2] mm
 kiss_point_thermal         kiss_point_drift        kiss point + dx + d (theta_cs - theta_ref),
                                                    d in [-0.01, 0.01] mm/K
-cushion_softening          cushion_stiffness       F x (1 - k (theta_cs - theta_ref)),
-                                                   k in [-2.5e-3, 2.5e-3] 1/K
+cushion_softening          cushion_stiffness       F x (1 - k max(theta_cs - theta_on, 0)),
+                                                   k in [-2.5e-3, 2.5e-3] 1/K, theta_on 20-300 C
 drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N m/rad, c 0-3000
 actuator_lag               actuator_dynamics       tau in [0.02, 0.5] s
 actuator_lag_dead_time     actuator_dynamics       tau, dead time 0-0.2 s, play 0-1.5 mm
@@ -34,6 +36,8 @@ engine_inertia             inertia_error           J_e x s, s in [0.5, 2]    (di
 gearbox_damping            viscous_damping         b_g + db, db in [-0.03, 1] (distractor)
 =========================  ======================  =============================================
 
+Nested variants (the two kiss-point, actuator and engine-torque modules; friction level
+inside the slip curve) share a ``group``, of which the greedy selection accepts one.
 The three distractors are plausible but are not expected in a healthy vehicle's recordings;
 how often they are chosen measures false selection (mismatch_tool.md §5.3).
 """
@@ -67,6 +71,8 @@ class Parameter:
     starts: tuple[float, ...]
     log: bool = False
     neutral: float = 0.0     # the value that leaves the simulator unchanged
+    negligible: float = float("nan")   # |value - neutral| below this is of no practical
+    #                                    consequence (NaN: no such judgement)
 
 
 @dataclass(frozen=True)
@@ -84,6 +90,11 @@ class Module:
     statement: Callable[[np.ndarray], str]
     needs: str = ""                     # "x_to_ref" when it needs the bearing command
     distractor: bool = False
+    group: str = ""                     # nested variants share a group: one is accepted
+
+    @property
+    def exclusive(self) -> str:
+        return self.group or self.name
 
     @property
     def k(self) -> int:
@@ -91,6 +102,14 @@ class Module:
 
     def neutral(self) -> np.ndarray:
         return np.array([p.neutral for p in self.parameters])
+
+    def negligible(self, values) -> bool:
+        """True when every judged parameter is within its negligible distance of neutral
+        (a fit that changes nothing a calibration engineer would act on)."""
+        judged = [abs(v - p.neutral) < p.negligible for p, v in zip(self.parameters, values,
+                                                                     strict=True)
+                  if np.isfinite(p.negligible) and np.isfinite(p.neutral)]
+        return bool(judged) and all(judged)
 
 
 def _set(changes: dict, section: str, field: str, value) -> None:
@@ -189,6 +208,33 @@ def _field_scale(section, *names):
     return to_params
 
 
+def _softening_apply(pv, cv, v):
+    pv[L.CUSHION_SOFTENING_PER_K] += v[0]
+    pv[L.CUSHION_SOFTENING_ONSET_C] = v[1]
+
+
+def _softening_to_params(changes, base, v):
+    if base.cushion.softening_per_K != 0.0 and base.cushion.softening_onset_C != v[1]:
+        return [f"the file's own softening ({base.cushion.softening_per_K} 1/K from "
+                f"{base.cushion.softening_onset_C} C) was replaced by the fitted one"]
+    _set(changes, "cushion", "softening_per_K", base.cushion.softening_per_K + float(v[0]))
+    _set(changes, "cushion", "softening_onset_C", float(v[1]))
+    return []
+
+
+def _slip_curve_apply(pv, cv, v):
+    pv[L.FRICTION_SCALE] *= v[0]
+    pv[L.FRICTION_STATIC_RATIO] = v[1]
+    pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S] = v[2]
+
+
+def _slip_curve_to_params(changes, base, v):
+    _set(changes, "friction", "scale", base.friction.scale * float(v[0]))
+    _set(changes, "friction", "static_ratio", float(v[1]))
+    _set(changes, "friction", "sliding_speed_scale_m_s", float(v[2]))
+    return []
+
+
 def _mass_apply(pv, cv, v):
     pv[L.VEHICLE_MASS_KG] *= 1.0 + v[0]
 
@@ -255,7 +301,8 @@ MODULES: tuple[Module, ...] = (
            "the facings lose friction with temperature faster than the model's fade table",
            "slipping only; omega_e runs high (clutch torque too low) growing with facing "
            "temperature", SLIP_MODES,
-           (Parameter("slope_per_100K", "1/100 K", -0.5, 1.0, (0.2,), neutral=0.0),
+           (Parameter("slope_per_100K", "1/100 K", -0.5, 1.0, (0.2,), neutral=0.0,
+                      negligible=0.02),
             Parameter("onset_C", "C", 80.0, 350.0, (120.0, 200.0, 280.0), neutral=250.0)),
            _fade_apply, _fade_to_params,
            lambda v: f"friction falls a further {100 * v[0]:.1f} % per 100 K above "
@@ -263,33 +310,51 @@ MODULES: tuple[Module, ...] = (
     Module("mu_slip_gradient", "friction_slip_slope",
            "the friction coefficient changes with sliding speed beyond the model's rise",
            "slipping only; bias in omega_e proportional to slip speed", SLIP_MODES,
-           (Parameter("gradient_s_per_m", "s/m", -0.04, 0.04, (0.0,), neutral=0.0),),
+           (Parameter("gradient_s_per_m", "s/m", -0.04, 0.04, (0.0,), neutral=0.0,
+                      negligible=1e-3),),
            _pv_add(L.FRICTION_SLIP_GRADIENT_S_PER_M),
            _field_add("friction", "slip_gradient_s_per_m"),
            lambda v: f"mu changes by {_pct(v[0])} per m/s of sliding speed"
                      + (" (negative gradient: judder risk)" if v[0] < 0 else "")),
+    Module("mu_slip_curve", "friction_slip_slope",
+           "the friction coefficient rises with sliding speed differently from the model's "
+           "curve (level at speed, ratio at rest, speed scale of the rise)",
+           "slipping only; bias in omega_e that changes with slip speed, largest near "
+           "lock-up", SLIP_MODES,
+           (Parameter("level", "-", 0.5, 1.5, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("static_ratio", "-", 0.3, 1.0, (0.85, 0.6), neutral=np.nan),
+            Parameter("speed_scale_m_s", "m/s", 0.2, 10.0, (1.5,), log=True, neutral=np.nan)),
+           _slip_curve_apply, _slip_curve_to_params,
+           lambda v: f"mu at high sliding speed is {_pct(v[0] - 1)} of the model's, at rest "
+                     f"{v[1]:.2f} of that, rising over {v[2]:.2f} m/s", group="friction_curve"),
     Module("kiss_point_offset", "kiss_point_drift",
            "the kiss point sits at a different bearing position than the vehicle file says",
            "slipping, early engagement; torque onset shifted in x_to", SLIP_MODES,
-           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0),),
+           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0, negligible=0.02),),
            _kiss_offset_apply, _kiss_to_params,
-           lambda v: f"the kiss point is {v[0]:+.2f} mm of bearing travel from the model's"),
+           lambda v: f"the kiss point is {v[0]:+.2f} mm of bearing travel from the model's",
+           group="kiss_point"),
     Module("kiss_point_thermal", "kiss_point_drift",
            "the kiss point is offset and moves with cushion temperature (thermal expansion)",
            "slipping; torque onset shifted in x_to, by an amount growing with temperature",
            SLIP_MODES,
-           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0),
-            Parameter("drift_mm_per_K", "mm/K", -0.01, 0.01, (0.0,), neutral=0.0)),
+           (Parameter("offset_mm", "mm", -2.0, 2.0, (0.0,), neutral=0.0, negligible=0.02),
+            Parameter("drift_mm_per_K", "mm/K", -0.01, 0.01, (0.0,), neutral=0.0,
+                      negligible=2e-4)),
            _kiss_thermal_apply, _kiss_to_params,
            lambda v: f"the kiss point is {v[0]:+.2f} mm off at the reference temperature and "
-                     f"moves {100 * v[1]:+.2f} mm per 100 K of cushion temperature"),
+                     f"moves {100 * v[1]:+.2f} mm per 100 K of cushion temperature",
+           group="kiss_point"),
     Module("cushion_softening", "cushion_stiffness",
            "the cushion spring's load changes with its temperature",
            "slipping; clamp load error growing with cushion temperature and deflection",
            SLIP_MODES,
-           (Parameter("softening_per_K", "1/K", -2.5e-3, 2.5e-3, (0.0,), neutral=0.0),),
-           _pv_add(L.CUSHION_SOFTENING_PER_K), _field_add("cushion", "softening_per_K"),
-           lambda v: f"the cushion load falls {100 * 100 * v[0]:+.1f} % per 100 K"),
+           (Parameter("softening_per_K", "1/K", -2.5e-3, 2.5e-3, (1.0e-3,), neutral=0.0,
+                      negligible=1e-4),
+            Parameter("onset_C", "C", 20.0, 300.0, (80.0, 160.0), neutral=80.0)),
+           _softening_apply, _softening_to_params,
+           lambda v: f"the cushion load falls {100 * 100 * v[0]:+.1f} % per 100 K of cushion "
+                     f"temperature above {v[1]:.0f} C"),
     Module("drive_shaft", "driveline_compliance",
            "the drive shafts twist: a torsional spring-damper between gearbox and wheels",
            "locked (and slipping) in gear; decaying oscillation after lock-up and tip-in",
@@ -307,53 +372,58 @@ MODULES: tuple[Module, ...] = (
            "while the command moves; x_to lags or leads the first-order model", ALL_MODES,
            (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),),
            _actuator_apply, _actuator_to_params,
-           lambda v: f"the actuator's time constant is {v[0] * 1e3:.0f} ms", needs="x_to_ref"),
+           lambda v: f"the actuator's time constant is {v[0] * 1e3:.0f} ms", needs="x_to_ref",
+           group="actuator"),
     Module("actuator_lag_dead_time", "actuator_dynamics",
            "the bearing actuator has a dead time and play besides its lag",
            "while the command moves; fixed delay, direction-dependent error", ALL_MODES,
            (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),
-            Parameter("dead_time_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0),
-            Parameter("play_mm", "mm", 0.0, 1.5, (0.05,), neutral=0.0)),
+            Parameter("dead_time_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0,
+                      negligible=0.005),
+            Parameter("play_mm", "mm", 0.0, 1.5, (0.05,), neutral=0.0, negligible=0.02)),
            _actuator_apply, _actuator_to_params,
            lambda v: f"the actuator follows its command {v[1] * 1e3:.0f} ms late with "
-                     f"{v[2]:.2f} mm play and a {v[0] * 1e3:.0f} ms lag", needs="x_to_ref"),
+                     f"{v[2]:.2f} mm play and a {v[0] * 1e3:.0f} ms lag", needs="x_to_ref",
+           group="actuator"),
     Module("engine_torque_gain_offset", "engine_torque_error",
            "the engine delivers a different torque than its ECU reports",
            "all modes, also with the clutch open; omega_e bias correlating with T_e",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0)),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine delivers {_pct(v[0] - 1)} of the reported torque "
-                     f"{v[1]:+.1f} N m"),
+                     f"{v[1]:+.1f} N m", group="engine_torque"),
     Module("engine_torque_delay", "engine_torque_error",
            "the engine's torque lags the ECU's report and differs in gain and offset",
            "all modes; omega_e residual cross-correlates with T_e at a positive lag",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0),
-            Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0)),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
+            Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
+                      negligible=0.012)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
-                     f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset"),
+                     f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",
+           group="engine_torque"),
     Module("vehicle_mass", "road_load_error",
            "the vehicle is heavier or lighter than its parameter file",
            "locked and slipping in gear; omega_c acceleration error scaling with acceleration",
            ("locked", "slipping"),
-           (Parameter("mass_change", "-", -0.3, 1.0, (0.0,), neutral=0.0),),
+           (Parameter("mass_change", "-", -0.3, 1.0, (0.0,), neutral=0.0, negligible=0.02),),
            _mass_apply, _mass_to_params,
            lambda v: f"the vehicle mass is {_pct(v[0])} of the file's"),
     Module("road_grade", "road_load_error",
            "the road has a grade the recording's sidecar does not state",
            "locked and slipping in gear; constant omega_c acceleration bias",
            ("locked", "slipping"),
-           (Parameter("grade_rad", "rad", -0.15, 0.15, (0.0,), neutral=0.0),),
+           (Parameter("grade_rad", "rad", -0.15, 0.15, (0.0,), neutral=0.0, negligible=0.005),),
            _pv_add(L.VEHICLE_ROAD_GRADE_RAD), _field_add("vehicle", "road_grade_rad"),
            lambda v: f"the road grade is {100 * np.tan(v[0]):+.1f} %"),
     Module("clutch_speed_sensor_gain", "sensor_error",
            "the clutch-speed sensor reads proportionally high or low",
            "omega_c residual proportional to omega_c in every mode", ALL_MODES,
-           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0),),
+           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0, negligible=0.003),),
            _cv_set(R.CV_WC_GAIN),
            _not_in_plant(lambda v: f"clutch-speed sensor gain {_pct(v[0])}: a sensor error, "
                                    f"correct the recordings, not the simulator"),
@@ -361,7 +431,7 @@ MODULES: tuple[Module, ...] = (
     Module("engine_speed_sensor_gain", "sensor_error",
            "the engine-speed sensor reads proportionally high or low",
            "omega_e residual proportional to omega_e in every mode", ALL_MODES,
-           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0),),
+           (Parameter("gain_error", "-", -0.1, 0.1, (0.0,), neutral=0.0, negligible=0.003),),
            _cv_set(R.CV_WE_GAIN),
            _not_in_plant(lambda v: f"engine-speed sensor gain {_pct(v[0])}: a sensor error, "
                                    f"correct the recordings, not the simulator"),
@@ -369,14 +439,14 @@ MODULES: tuple[Module, ...] = (
     Module("friction_level", "friction_level",
            "the facings' friction level differs at every temperature (vehicle spread)",
            "slipping; omega_e bias independent of temperature", SLIP_MODES,
-           (Parameter("scale", "-", 0.5, 1.5, (1.0,), neutral=1.0),),
+           (Parameter("scale", "-", 0.5, 1.5, (1.0,), neutral=1.0, negligible=0.01),),
            _pv_scale(L.FRICTION_SCALE), _field_scale("friction", "scale"),
            lambda v: f"friction is {_pct(v[0] - 1)} of the model's at every temperature",
-           distractor=True),
+           distractor=True, group="friction_curve"),
     Module("engine_inertia", "inertia_error",
            "engine and flywheel inertia differ from the file",
            "omega_e acceleration error scaling with engine acceleration", ALL_MODES,
-           (Parameter("scale", "-", 0.5, 2.0, (1.0,), neutral=1.0),),
+           (Parameter("scale", "-", 0.5, 2.0, (1.0,), neutral=1.0, negligible=0.02),),
            _pv_scale(L.DRIVELINE_ENGINE_INERTIA_KG_M2, L.DRIVELINE_FLYWHEEL_INERTIA_KG_M2),
            _field_scale("driveline", "engine_inertia_kg_m2", "flywheel_inertia_kg_m2"),
            lambda v: f"engine + flywheel inertia is {_pct(v[0] - 1)} of the file's",
@@ -384,7 +454,8 @@ MODULES: tuple[Module, ...] = (
     Module("gearbox_damping", "viscous_damping",
            "the gearbox drags more (or less) than its viscous coefficient",
            "omega_c deceleration error proportional to speed", ALL_MODES,
-           (Parameter("extra_Nms_rad", "N m s/rad", -0.03, 1.0, (0.0,), neutral=0.0),),
+           (Parameter("extra_Nms_rad", "N m s/rad", -0.03, 1.0, (0.0,), neutral=0.0,
+                      negligible=0.01),),
            _pv_add(L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD),
            _field_add("driveline", "gearbox_damping_Nms_rad"),
            lambda v: f"gearbox viscous drag is {v[0]:+.3f} N m s/rad more than the file's",

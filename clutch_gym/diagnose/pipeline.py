@@ -146,6 +146,42 @@ def _signature_match(module: Module, recs, before: F.Evaluation, after: F.Evalua
     return inside / total if total > 0 else 0.0
 
 
+def _sse_by_mode(recs, before: F.Evaluation, after: F.Evaluation) -> dict:
+    """SSE before/after per mode, over the windows that lie (>= 80 %) in one mode.
+
+    Windows restart from the measurements, so a window's residual depends on that window
+    only; mixed windows would carry one mode's correction into another's samples.
+    """
+    out = {}
+    for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
+        e0 = (r0 ** 2).sum(axis=0)
+        e1 = (r1 ** 2).sum(axis=0)
+        for w in range(int(d.window_id.max()) + 1):
+            sel = d.window_id == w
+            counts = np.bincount(d.mode[sel], minlength=len(MODES))
+            m = int(np.argmax(counts))
+            if counts[m] < 0.8 * sel.sum():
+                continue
+            v = out.setdefault(MODES[m], {"before": 0.0, "after": 0.0, "n": 0})
+            v["before"] += float(e0[sel].sum())
+            v["after"] += float(e1[sel].sum())
+            v["n"] += int(sel.sum()) * r0.shape[0]
+    return out
+
+
+def _worse_modes(recs, before: F.Evaluation, after: F.Evaluation) -> list[str]:
+    """Modes whose fit a module makes worse beyond chance: a physics module acts where it
+    acts and leaves the rest alone, so a module that buys its gain in one mode with a loss in
+    another is compensating for something else (e.g. an open-clutch drag taken for an
+    engine-torque offset)."""
+    worse = []
+    for name, v in _sse_by_mode(recs, before, after).items():
+        rise = v["after"] - v["before"]
+        if rise > T.MODE_WORSENING_FRACTION * v["before"] and rise > 3.0 * np.sqrt(2.0 * v["n"]):
+            worse.append(f"{name} (SSE +{100 * rise / max(v['before'], 1e-12):.0f} %)")
+    return worse
+
+
 def _prediction_change(before: F.Evaluation, after: F.Evaluation) -> np.ndarray:
     return np.concatenate([(r0 - r1).ravel() for r0, r1 in zip(before.residuals,
                                                                 after.residuals, strict=True)])
@@ -171,9 +207,17 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
            "params": _params_dict(fr), "fit": fr, "reasons": []}
     if dbic <= T.MIN_DELTA_BIC:
         row["reasons"].append(f"dBIC {dbic:.1f} <= {T.MIN_DELTA_BIC}")
-    if reduction <= T.MIN_SSE_REDUCTION:
+    min_reduction = T.MIN_SSE_REDUCTION if not accepted else T.MIN_SSE_REDUCTION_LATER
+    if reduction <= min_reduction:
         row["reasons"].append(f"SSE reduction {100 * reduction:.1f} % <= "
-                              f"{100 * T.MIN_SSE_REDUCTION:.0f} %")
+                              f"{100 * min_reduction:.0f} %")
+    worse = _worse_modes(train, e_train, after)
+    if worse:
+        row["reasons"].append("makes the fit worse while " + ", ".join(worse))
+    row["sse_by_mode"] = _sse_by_mode(train, e_train, after)
+    if module.negligible(fr.values):
+        row["reasons"].append("every parameter within its negligible distance of the "
+                              "nominal value")
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
     if not row["reasons"]:
@@ -235,7 +279,7 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
 
 
 def _public(row: dict) -> dict:
-    keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff",
+    keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "accepted", "reasons",
             "params", "correlation_with_best", "round")
     return {k: row[k] for k in keep if k in row}
@@ -266,12 +310,13 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
 
     accepted: list[dict] = []
     ranked: list[dict] = []
+    later: list[dict] = []      # candidates of rounds 2.. (on top of the accepted ones)
     e_train, e_held = e0_train, e0_held
     nrmse_held = F.nrmse(held, e0_held)
     rounds = T.MAX_MODULES
     for round_no in range(rounds):
-        used_families = {a["family"] for a in accepted}
-        candidates = [m for m in MODULES if m.family not in used_families]
+        used_groups = {a["fit"].module.exclusive for a in accepted}
+        candidates = [m for m in MODULES if m.exclusive not in used_groups]
         rows = []
         bar = tqdm(candidates, desc=f"diagnose: fitting modules (round {round_no + 1})",
                    unit="module", disable=not progress, leave=False)
@@ -290,6 +335,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         if round_no == 0:
             ranked = rows + ranked
             groups = _groups(rows, e0_train)
+        else:
+            later.extend(rows)
         passing = [r for r in rows if r["accepted"]]
         if not passing:
             break
@@ -349,6 +396,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                       "heldout_gain": a.get("heldout_gain"), "round": a["round"]}
                      for a in accepted],
         "groups": groups,
+        "later_rounds": [_public(r) for r in later],
         "unexplained": unexplained,
         "nrmse": _nrmse_block(train, held, e0_train, e0_held,
                               F.evaluate(train, final), F.evaluate(held, final)),

@@ -293,6 +293,11 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 0.5 * (slip_before + s[P.OMEGA_E] - s[P.OMEGA_C])) * h
             if s[P.GEAR] < 0.5:
                 s[P.NEUTRAL_TIME] += h
+            elif s[P.OMEGA_W] < 0.0:
+                # launches and shifts drive forwards: at rest the brakes (hill hold) keep a
+                # vehicle on a grade from rolling back
+                s[P.OMEGA_W] = 0.0
+                s[P.OMEGA_C] = max(s[P.OMEGA_C], 0.0)
         out[k, O_X_USED] = x_used_mean
         # temperatures: the heat balances on the replay's own slip power, pulled towards
         # the logged estimates (complementary filter): a noisy, lagging TCU estimate must not

@@ -21,6 +21,12 @@ SEGMENT_SAMPLES = 10
 MIN_DELTA_BIC = 10.0
 #: Smallest relative reduction of the training SSE a module must bring
 MIN_SSE_REDUCTION = 0.05
+#: ... and a module added on top of accepted ones (what is left after a form-mismatched
+#: first module is partly absorbable by almost anything; a real second effect explains much
+#: more than this of it)
+MIN_SSE_REDUCTION_LATER = 0.25
+#: A module may not raise any mode's SSE by more than this fraction (and 3 chi-square sd)
+MODE_WORSENING_FRACTION = 0.05
 #: Event-level bootstrap: resamples, and the fraction in which the module must still pass
 BOOTSTRAP_RESAMPLES = 200
 MIN_BOOTSTRAP_FRACTION = 0.8
@@ -39,4 +45,4 @@ GROUP_DELTA_BIC = 0.25   # relative: within 25 % of the best module's ΔBIC
 GROUP_CORRELATION = 0.9
 #: After the accepted modules, the structured residual must fall below this fraction of the
 #: nominal one (or below MIN_STRUCTURE_SIGMA) for the verdict "explained"
-EXPLAINED_FRACTION = 0.5
+EXPLAINED_FRACTION = 0.6

@@ -33,14 +33,20 @@ def deflection_mm(x_to_mm, theta_cs, pv):
 
 
 @njit
+def softening_factor(theta_cs, pv):
+    """Load factor of the hot cushion spring, 1 - k max(theta_cs - onset, 0) (1 = cold)."""
+    return 1.0 - pv[L.CUSHION_SOFTENING_PER_K] * np.maximum(
+        theta_cs - pv[L.CUSHION_SOFTENING_ONSET_C], 0.0)
+
+
+@njit
 def cushion_force(delta_mm, theta_cs, pv):
     """Axial clamp load F [N] at deflection delta [mm] and cushion temperature theta_cs [C]."""
     travel = pv[L.CUSHION_TRAVEL_MM]
     a = pv[L.CUSHION_PROGRESSIVITY]
     d = np.minimum(np.maximum(delta_mm, 0.0), travel)
-    softening = 1.0 - pv[L.CUSHION_SOFTENING_PER_K] * (
-        theta_cs - pv[L.CUSHION_REFERENCE_TEMPERATURE_C])
-    return pv[L.CUSHION_MAX_FORCE_N] * np.expm1(a * d / travel) / np.expm1(a) * softening
+    return (pv[L.CUSHION_MAX_FORCE_N] * np.expm1(a * d / travel) / np.expm1(a)
+            * softening_factor(theta_cs, pv))
 
 
 @njit
