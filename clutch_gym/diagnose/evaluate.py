@@ -16,13 +16,15 @@ false_alarm_rate                       verdict not "no_significant_mismatch", nu
 family_first_rate                      single in-library effect, effect_to_noise >= 3: the
                                        first accepted module's family (or the best-ranked
                                        one when none is accepted) is the truth's (>= 80 %)
+family_first_or_group_rate             ... or the truth is in the indistinguishable group the
+                                       tool reported together with its first family
 family_top3_rate                       ... among the first three distinct families (>= 95 %)
 out_of_library_unexplained_rate        out-of-library effects with verdict "unexplained"
                                        (>= 70 %)
 parameter_error_median                 relative error of comparable parameters (sensor gain,
                                        engine gain and delay, mass, actuator dead time)
 heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, strong in-library
-                                       effects (size >= 0.6) (>= 30 %)
+                                       effects (size 0.6) (>= 30 %)
 heldout_degradations                   cases where an accepted module made the held-out
                                        NRMSE worse by > 2 % (0)
 two_effect_both_found_rate             both families accepted, two-effect cases
@@ -85,7 +87,8 @@ def _suite() -> tuple[Case, ...]:
     for _ in range(12):
         add("null", ())
     for effect in IN_LIBRARY:
-        sizes = (0.3, -0.6, 1.0) if effect == "slip_stribeck" else (0.3, 0.6, 1.0)
+        # from about the noise to far above it (effect_to_noise ~1 to ~100)
+        sizes = (0.05, -0.2, 0.6) if effect == "slip_stribeck" else (0.05, 0.2, 0.6)
         for size in sizes:
             add("single", ((effect, size),))
     for effect in OUT_OF_LIBRARY:
@@ -95,7 +98,7 @@ def _suite() -> tuple[Case, ...]:
                                                       "shaft_compliance"),
                  ("kiss_drift_quadratic", "speed_sensor_gain"),
                  ("slip_stribeck", "actuator_deadtime_2nd_order")):
-        add("two", tuple((e, 0.8) for e in pair))
+        add("two", tuple((e, 0.6) for e in pair))
     for pair in (("fade_exponential", "kiss_drift_quadratic"),
                  ("kiss_drift_quadratic", "cushion_softening_nonlinear")):
         add("collinear", tuple((e, 0.6) for e in pair))
@@ -227,6 +230,10 @@ def summarise(rows: list[dict]) -> dict:
         "false_alarm_rate": _rate(r["verdict"] != "no_significant_mismatch"
                                   for r in kind("null")),
         "family_first_rate": _rate(r["first_family"] == r["truth_families"] for r in single),
+        "family_first_or_group_rate": _rate(
+            r["first_family"] == r["truth_families"]
+            or (r["truth_families"] in r["group_families"].split(";")
+                and r["first_family"] in r["group_families"].split(";")) for r in single),
         "family_top3_rate": _rate(r["truth_families"] in r["top3_families"].split(";")
                                   for r in single),
         "family_cases": len(single),

@@ -169,13 +169,22 @@ def _sse_by_mode(recs, before: F.Evaluation, after: F.Evaluation) -> dict:
     return out
 
 
-def _worse_modes(recs, before: F.Evaluation, after: F.Evaluation) -> list[str]:
-    """Modes whose fit a module makes worse beyond chance: a physics module acts where it
-    acts and leaves the rest alone, so a module that buys its gain in one mode with a loss in
-    another is compensating for something else (e.g. an open-clutch drag taken for an
-    engine-torque offset)."""
+def _worse_modes(module: Module, recs, before: F.Evaluation, after: F.Evaluation) -> list[str]:
+    """Modes whose fit a module makes worse beyond chance.
+
+    A physics module changes the modes it acts in and leaves the others alone, so one that
+    buys its gain with a loss in a mode outside its signature is compensating for something
+    else. A module acting in every mode (an engine-torque error, a sensor gain) must not
+    make any mode worse: such an error shows everywhere alike (e.g. an open-clutch drag is
+    not an engine-torque offset, because the offset would spoil slip and lock). Inside its
+    own modes a module may trade (its form is only an approximation there).
+    """
+    checked = MODES if len(module.acts_in) == len(MODES) else [
+        m for m in MODES if m not in module.acts_in]
     worse = []
     for name, v in _sse_by_mode(recs, before, after).items():
+        if name not in checked:
+            continue
         rise = v["after"] - v["before"]
         if rise > T.MODE_WORSENING_FRACTION * v["before"] and rise > 3.0 * np.sqrt(2.0 * v["n"]):
             worse.append(f"{name} (SSE +{100 * rise / max(v['before'], 1e-12):.0f} %)")
@@ -211,7 +220,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
     if reduction <= min_reduction:
         row["reasons"].append(f"SSE reduction {100 * reduction:.1f} % <= "
                               f"{100 * min_reduction:.0f} %")
-    worse = _worse_modes(train, e_train, after)
+    worse = _worse_modes(module, train, e_train, after)
     if worse:
         row["reasons"].append("makes the fit worse while " + ", ".join(worse))
     row["sse_by_mode"] = _sse_by_mode(train, e_train, after)
@@ -385,6 +394,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     _atomic_write_text(out_dir / "fitted_params.toml",
                        "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict()))
 
+    for a in accepted:
+        for g in groups:
+            if a["module"] in g["modules"]:
+                a["indistinguishable_from"] = [m for m in g["modules"] if m != a["module"]]
+                a["experiment"] = g["experiment"]
     result = {
         "verdict": verdict,
         "located": located,
@@ -393,7 +407,9 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                       "statement": a["fit"].module.statement(a["fit"].values),
                       "params": a["params"], "score": a["score"],
                       "bootstrap_fraction": a.get("bootstrap_fraction"),
-                      "heldout_gain": a.get("heldout_gain"), "round": a["round"]}
+                      "heldout_gain": a.get("heldout_gain"), "round": a["round"],
+                      "indistinguishable_from": a.get("indistinguishable_from", []),
+                      "experiment": a.get("experiment")}
                      for a in accepted],
         "groups": groups,
         "later_rounds": [_public(r) for r in later],

@@ -1,0 +1,216 @@
+"""The diagnosis tool: module recovery, null case, concealed effects end to end, bad input,
+the fitted parameter file in an environment, and the scorer."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import clutch_gym  # noqa: F401
+from clutch_gym.cli import main as cli_main
+from clutch_gym.diagnose import diagnose
+from clutch_gym.diagnose import fit as F
+from clutch_gym.diagnose import library as Lib
+from clutch_gym.diagnose.data import prepare
+from clutch_gym.diagnose.evaluate import SUITE, summarise
+from clutch_gym.diagnose.pipeline import align_inputs
+from clutch_gym.diagnose.synth import synthesize
+from clutch_gym.params import ClutchParams
+from clutch_gym.recordings import read_folder
+
+# true values for each module's self-recovery (inside the physical ranges, clearly non-null)
+TRUTH = {
+    "fade_hinge": [0.4, 180.0], "mu_slip_gradient": [-0.01],
+    "mu_slip_curve": [1.1, 0.7, 1.0], "kiss_point_offset": [0.4],
+    "kiss_point_thermal": [0.2, 0.004], "cushion_softening": [1.5e-3, 120.0],
+    "drive_shaft": [1.5e4, 400.0], "actuator_lag": [0.16],
+    "actuator_lag_dead_time": [0.1, 0.04, 0.2], "engine_torque_gain_offset": [0.9, 3.0],
+    "engine_torque_delay": [0.95, 0.0, 0.05], "vehicle_mass": [0.2], "road_grade": [0.03],
+    "clutch_speed_sensor_gain": [0.02], "engine_speed_sensor_gain": [-0.02],
+    "friction_level": [0.9], "engine_inertia": [1.3], "gearbox_damping": [0.2],
+}
+
+
+@pytest.fixture(scope="module")
+def null_recordings(tmp_path_factory):
+    root = tmp_path_factory.mktemp("null") / "rec"
+    synthesize(root, effects=(), seed=201, n_launch=3, n_upshift=2)
+    return root
+
+
+def test_every_module_has_a_truth_case():
+    assert set(TRUTH) == set(Lib.BY_NAME)
+    assert set(Lib.FAMILIES) <= {m.family for m in Lib.MODULES}
+
+
+@pytest.mark.parametrize("name", sorted(TRUTH))
+def test_module_recovers_its_own_parameters(null_recordings, name):
+    """Recordings re-made by the replay with the module in place; the fit finds the values."""
+    module = Lib.BY_NAME[name]
+    truth = np.array(TRUTH[name])
+    rng = np.random.default_rng(5)
+    recs = []
+    for rec in read_folder(null_recordings)[0]:
+        if module.needs == "x_to_ref":
+            # the actuator drives the clutch only when no position sensor is logged
+            rec = dataclasses.replace(rec, x_to_mm=None)
+        d = prepare(rec)
+        align_inputs([d])
+        pv, cv = Lib.apply_modules(d.pv, [(module, truth)])
+        out = d.run(pv, cv, windowed=False)
+        made = dataclasses.replace(
+            rec, T_e_Nm=d.te, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
+            omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n))
+        recs.append(prepare(made))
+    before = F.evaluate(recs, [])
+    result = F.fit_module(recs, module, [])
+    assert result.evaluation.total < 0.5 * before.total
+    for p, got, want in zip(module.parameters, result.values, truth, strict=True):
+        scale = abs(want - p.neutral) if np.isfinite(p.neutral) and want != p.neutral else abs(want)
+        assert abs(got - want) <= 0.1 * scale + 0.01 * (p.hi - p.lo), (p.name, got, want)
+        lo, hi = result.ci_low[module.parameters.index(p)], result.ci_high[
+            module.parameters.index(p)]
+        assert lo <= got <= hi
+
+
+def test_null_case_is_no_significant_mismatch(tmp_path):
+    rec = tmp_path / "rec"
+    synthesize(rec, effects=(), seed=202)
+    result = diagnose(rec, tmp_path / "out", progress=False, plots=False)
+    assert result["verdict"] == "no_significant_mismatch"
+    assert result["accepted"] == []
+    saved = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    for key in ("verdict", "located", "ranked", "accepted", "unexplained", "nrmse"):
+        assert key in saved
+    assert set(saved["nrmse"]) == {"train_before", "train_after", "heldout_before",
+                                   "heldout_after"}
+    assert {r["family"] for r in saved["ranked"]} >= set(Lib.FAMILIES)
+    # nothing accepted: the parameter file is the vehicle's own
+    fitted = ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml")
+    assert fitted == ClutchParams()
+
+
+IN_LIBRARY_CASES = [
+    ("fade_exponential", "friction_fade"),
+    ("slip_stribeck", "friction_slip_slope"),
+    ("kiss_drift_quadratic", "kiss_point_drift"),
+    ("cushion_softening_nonlinear", "cushion_stiffness"),
+    ("shaft_compliance", "driveline_compliance"),
+    ("actuator_deadtime_2nd_order", "actuator_dynamics"),
+    ("engine_torque_bias_delay", "engine_torque_error"),
+    ("mass_grade", "road_load_error"),
+    ("speed_sensor_gain", "sensor_error"),
+]
+
+
+@pytest.fixture(scope="module")
+def cli_cases(tmp_path_factory):
+    """Each concealed effect generated and diagnosed through the ``clutch-gym`` command."""
+    root = tmp_path_factory.mktemp("cli")
+    outputs = {}
+    for i, (effect, _) in enumerate(IN_LIBRARY_CASES):
+        rec, out = root / effect / "rec", root / effect / "out"
+        assert cli_main(["synth-recordings", "--effect", f"{effect}=0.6", "--seed",
+                         str(301 + i), "--out", str(rec)]) == 0
+        args = ["diagnose", str(rec), "--out", str(out), "--quiet"]
+        if effect != "fade_exponential":
+            args.append("--no-plots")
+        assert cli_main(args) == 0
+        outputs[effect] = out
+    return outputs
+
+
+@pytest.mark.parametrize("effect,family", IN_LIBRARY_CASES)
+def test_concealed_effect_is_named_end_to_end(cli_cases, effect, family):
+    result = json.loads((cli_cases[effect] / "diagnosis.json").read_text())
+    assert result["verdict"] != "no_significant_mismatch"
+    assert result["accepted"], result["ranked"][:3]
+    first = result["accepted"][0]
+    # named first, or -- for the temperature-driven families, which these test drives leave
+    # near-collinear (facing and cushion temperatures move together) -- reported as
+    # indistinguishable from the first, with an experiment that would separate them
+    alternatives = {Lib.BY_NAME[m].family for m in first["indistinguishable_from"]}
+    assert first["family"] == family or (family in alternatives and first["experiment"])
+    assert family in [r["family"] for r in result["ranked"][:3]]
+    n = result["nrmse"]
+    assert n["heldout_after"] < 0.8 * n["heldout_before"]
+    for p in result["accepted"][0]["params"].values():
+        assert p["ci95"][0] <= p["value"] <= p["ci95"][1]
+
+
+def test_report_and_fitted_parameters_load_into_an_environment(cli_cases):
+    out = cli_cases["fade_exponential"]
+    report = (out / "report.md").read_text()
+    assert "fade_hinge" in report and "![residuals.png](residuals.png)" in report
+    for fig in ("residuals.png", "fit_before_after.png", "mismatch_map.png"):
+        assert (out / fig).stat().st_size > 10_000
+    fitted = ClutchParams.from_toml(out / "fitted_params.toml")
+    nominal = ClutchParams()
+    # the accepted fade is folded into the fade table: hotter facings lose more friction
+    hot = np.interp(330.0, fitted.friction.fade_temperature_C, fitted.friction.fade_factor)
+    hot0 = np.interp(330.0, nominal.friction.fade_temperature_C, nominal.friction.fade_factor)
+    assert hot < 0.95 * hot0
+    env = gym.make("clutch_gym:ClutchGym/LaunchUpshift-v0", params=str(out / "fitted_params.toml"))
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert np.all(np.isfinite(obs))
+    assert env.unwrapped.params == fitted
+
+
+def test_bad_recording_gives_an_error_naming_file_column_and_row(null_recordings, tmp_path,
+                                                                 capsys):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(null_recordings, bad)
+    path = sorted(bad.glob("launch_*.csv"))[0]
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    col = header.index("omega_e_rad_s")
+    cells = lines[5].split(",")
+    cells[col] = "nan"
+    lines[5] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    assert cli_main(["diagnose", str(bad), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert path.name in err and "omega_e_rad_s" in err and "row 5" in err
+    # the same file with rpm instead of rad/s
+    path.write_text(path.read_text().replace("omega_e_rad_s", "omega_e_rpm"))
+    assert cli_main(["diagnose", str(bad), "--out", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "omega_e_rpm" in err and "omega_e_rad_s" in err
+    assert not (tmp_path / "out" / "diagnosis.json").exists()
+
+
+def test_suite_covers_the_issue_and_the_scorer_counts_right():
+    kinds = [c.kind for c in SUITE]
+    assert len(SUITE) >= 50
+    assert kinds.count("null") >= 0.2 * len(SUITE)
+    assert {"single", "two", "out_of_library", "collinear"} <= set(kinds)
+    assert len({c.seed for c in SUITE}) == len(SUITE)
+
+    def row(kind, truth, verdict, first, top3, etn=10.0, effects="x=0.6", accepted="m"):
+        return {"case_id": "c", "kind": kind, "effects": effects, "truth_families": truth,
+                "in_library": kind != "out_of_library", "effect_to_noise": etn,
+                "verdict": verdict, "accepted": accepted, "first_family": first,
+                "top3_families": top3, "group_families": "", "heldout_before": 1.0,
+                "heldout_after": 0.5, "train_before": 1.0, "train_after": 0.5,
+                "parameter_errors": "{}", "runtime_s": 1.0}
+
+    rows = [row("null", "", "no_significant_mismatch", "", "", etn=0.0, accepted=""),
+            row("null", "", "explained", "a", "a", etn=0.0),
+            row("single", "a", "explained", "a", "a;b;c"),
+            row("single", "b", "explained", "a", "a;b;c"),
+            row("single", "c", "no_significant_mismatch", "d", "d;e;f", accepted=""),
+            row("out_of_library", "", "unexplained", "a", "a")]
+    s = summarise(rows)
+    assert s["false_alarm_rate"] == 0.5
+    assert s["detection_rate"] == pytest.approx(3 / 4)
+    assert s["family_first_rate"] == pytest.approx(1 / 3)
+    assert s["family_top3_rate"] == pytest.approx(2 / 3)
+    assert s["out_of_library_unexplained_rate"] == 1.0
+    assert s["targets"]["false_alarm_rate <= 0.05"] is False
