@@ -54,7 +54,7 @@ STATE_NAMES = (
     "omega_w",          # wheel speed, rad/s (= omega_c / r in gear)
     "x_to",             # throwout-bearing position, mm (0 = open)
     "x_to_ref",         # actuator reference, mm
-    "T_e",              # engine torque (ECU value; the crank gets physics.engine.delivered_torque of it), N m
+    "T_e",              # engine (ECU) torque, N m; the crank gets delivered_torque of it
     "T_e_cmd",          # engine torque command of the last period, N m
     "T_fc",             # transmitted clutch torque at the end of the period, N m
     "gear",             # engaged gear: 0 neutral, 1, 2

@@ -21,8 +21,9 @@ family_first_or_group_rate             ... or the truth is in the indistinguisha
 family_top3_rate                       ... among the first three distinct families (>= 95 %)
 out_of_library_unexplained_rate        out-of-library effects with verdict "unexplained"
                                        (>= 70 %)
-parameter_error_median                 relative error of comparable parameters (sensor gain,
-                                       engine gain and delay, mass, actuator dead time)
+parameter_error_median                 relative error of the parameters that mean the same
+                                       in truth and library (sensor gain, engine gain,
+                                       offset and delay, mass, grade)
 heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, strong in-library
                                        effects (size 0.6) (>= 30 %)
 heldout_degradations                   cases where an accepted module made the held-out
@@ -122,25 +123,35 @@ def _first_families(result: dict) -> list[str]:
     return order
 
 
-#: answer-key parameter -> (accepted module, its parameter, transform of the key value)
+#: answer-key parameter -> (accepted module, its parameter, transform of the key value).
+#: Only quantities that mean the same in the truth and in the library are compared: a
+#: second-order actuator's lags or an exponential fade have no one-to-one library parameter
 _COMPARABLE = {
-    "speed_sensor_gain": [("e", "clutch_speed_sensor_gain", "gain_error", lambda v: v)],
+    "speed_sensor_gain": [("omega_c_gain_error", "clutch_speed_sensor_gain", "gain_error",
+                           lambda v: v)],
     "engine_torque_bias_delay": [("gain", "engine_torque_delay", "gain", lambda v: v),
+                                 ("offset_Nm", "engine_torque_delay", "offset_Nm", lambda v: v),
                                  ("delay_s", "engine_torque_delay", "delay_s", lambda v: v)],
-    "mass_grade": [("mass_change", "vehicle_mass", "mass_change", lambda v: v)],
-    "actuator_deadtime_2nd_order": [("dead_time_s", "actuator_lag_dead_time", "dead_time_s",
-                                     lambda v: v)],
+    "mass_grade": [("mass_factor", "vehicle_mass", "mass_change", lambda v: v - 1.0),
+                   ("road_grade_rad", "road_grade", "grade_rad", lambda v: v)],
 }
 
 
 def _parameter_errors(key: dict, result: dict) -> dict:
     errors = {}
     accepted = {a["module"]: a for a in result["accepted"]}
+    period = float(key["noise"]["sample_period_s"])
     for eff in key["effects"]:
         for key_name, module, param, transform in _COMPARABLE.get(eff["name"], []):
             if key_name in eff["params"] and module in accepted:
                 truth = transform(float(eff["params"][key_name]))
                 got = accepted[module]["params"][param]["value"]
+                if key_name == "delay_s":
+                    # both relative to the logged torque: the truth's delay is behind the
+                    # ECU's own value, which the log carries torque_delay_samples late; the
+                    # tool's is behind the torque after its whole-sample alignment
+                    truth -= key["noise"]["torque_delay_samples"] * period
+                    got -= result["input_alignment"]["T_e_Nm"]["shift_samples"] * period
                 if truth != 0:
                     errors[f"{eff['name']}.{key_name}"] = abs(got - truth) / abs(truth)
     return errors
@@ -310,8 +321,8 @@ def _run_one(args):
 def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                    progress: bool = True) -> dict:
     """Run and score the suite (or its first ``limit`` cases) into ``root``."""
-    from concurrent.futures import ProcessPoolExecutor
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
 

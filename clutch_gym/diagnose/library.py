@@ -168,8 +168,9 @@ def _kiss_to_params(changes, base, v):
         _set(changes, "actuator", "stroke_max_mm", closed)
         notes.append(f"actuator.stroke_max_mm raised to {closed:.2f} mm so the clutch still "
                      f"closes fully")
-    return notes + ["the TCU's torque map moves with the kiss point in the environments (it reads the "
-            "same cushion parameters); the recordings' TCU did not know the offset"]
+    return notes + ["the TCU's torque map moves with the kiss point in the environments (it "
+                    "reads the same cushion parameters); the recordings' TCU did not know the "
+                    "offset"]
 
 
 # ---- remaining plant-parameter modules ----------------------------------------------

@@ -395,6 +395,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                        "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict()))
 
     for a in accepted:
+        if a["module"] == "engine_torque_delay" and "T_e_Nm" in alignment:
+            shift = alignment["T_e_Nm"]["shift_samples"]
+            period = float(np.median(np.concatenate([np.diff(d.t) for d in recs])))
+            a["params"]["delay_s"]["relative_to_logged_s"] = (
+                a["params"]["delay_s"]["value"] - shift * period)
         for g in groups:
             if a["module"] in g["modules"]:
                 a["indistinguishable_from"] = [m for m in g["modules"] if m != a["module"]]

@@ -188,8 +188,9 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
            n_sub, out):
     """Replay one recording; fills ``out`` (n, N_OUT). NaN arrays mark missing channels.
 
-    ``we_init`` / ``wc_init`` / ``x_init`` are the (smoothed) measured speeds and position used to (re-)initialise at
-    the samples flagged in ``window_start`` (sample 0 must be flagged).
+    ``we_init`` / ``wc_init`` / ``x_init`` are the (smoothed) measured speeds and position
+    used to (re-)initialise at the samples flagged in ``window_start`` (sample 0 must be
+    flagged; the actuator model starts from ``x_init[0]`` and then runs free).
     """
     n = t.shape[0]
     has_x = not np.isnan(x_meas[0])

@@ -51,4 +51,5 @@ def delivered_torque(ecu_torque_Nm, pv):
     ``delivered_torque_gain * T_e + delivered_torque_offset``; the identity with the paper's
     ideal engine. The diagnosis replay and the plant both go through here.
     """
-    return pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * ecu_torque_Nm + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM]
+    return (pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * ecu_torque_Nm
+            + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM])

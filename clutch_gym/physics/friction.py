@@ -35,8 +35,9 @@ def sliding_speed_factor(sliding_speed_m_s, pv):
     """Rise of mu with sliding speed, from ``static_ratio`` at rest to 1 (Fig. 3), times the
     optional linear gradient ``1 + slip_gradient * v_s`` (0 in the paper's map)."""
     v = np.abs(sliding_speed_m_s)
-    return (1.0 - (1.0 - pv[L.FRICTION_STATIC_RATIO]) * np.exp(
-        -v / pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S])) * (1.0 + pv[L.FRICTION_SLIP_GRADIENT_S_PER_M] * v)
+    rise = 1.0 - (1.0 - pv[L.FRICTION_STATIC_RATIO]) * np.exp(
+        -v / pv[L.FRICTION_SLIDING_SPEED_SCALE_M_S])
+    return rise * (1.0 + pv[L.FRICTION_SLIP_GRADIENT_S_PER_M] * v)
 
 
 @njit
