@@ -248,6 +248,11 @@ class Recording:
             return f"row {i + 1} (line {i + 2})"
         return f"row {i + 1}"
 
+    def error(self, column: str | None, message: str, row: int | None = None) -> RecordingError:
+        """A :class:`RecordingError` naming this file, ``column`` and the 0-based sample
+        ``row`` (for checks made by tools that read the recording, e.g. the diagnosis)."""
+        return self._fail(column, message, row)
+
     def _fail(self, col: str | None, msg: str, i: int | None = None) -> RecordingError:
         """An error naming the file, then the column and row where there is one."""
         where = [f"column {col}"] if col is not None else []

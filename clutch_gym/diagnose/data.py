@@ -223,6 +223,12 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
     """Build the replay inputs, windows, noise floors and mode labels of one recording."""
     rec.validate()
     n = rec.n
+    n_gears = len(rec.params().driveline.gear_ratios)
+    too_high = np.flatnonzero(np.asarray(rec.gear) > n_gears)
+    if too_high.size:
+        raise rec.error("gear", f"gear {int(rec.gear[too_high[0]])} but the vehicle's "
+                        f"parameter file defines {n_gears} gears "
+                        f"({too_high.size} such rows)", int(too_high[0]))
     t = np.ascontiguousarray(rec.t_s, float)
     nan = np.full(n, np.nan)
     gear = np.ascontiguousarray(rec.gear, np.int64)

@@ -693,6 +693,34 @@ def _throttle(s, te0, dp):
 
 
 @numba.njit(cache=True)
+def _clutch_pi(cs, dp, pi, e, dt, t_max, unwind_when_limited):
+    """The TCU's slip PI output ``pi`` as a clutch-torque request, its rise rate limited.
+
+    Anti-windup: no integration while the rate limit holds the request, except (launch)
+    when the error is negative and integrating unwinds the integrator.
+    """
+    limit = cs[C_TFC] + dp[D_RAMP] * dt
+    if pi > limit:
+        tfc = limit
+        if unwind_when_limited and e < 0.0:
+            cs[C_I] += dp[D_KI] * e * dt
+    else:
+        tfc = pi
+        cs[C_I] += dp[D_KI] * e * dt
+    return min(max(tfc, 0.0), t_max)
+
+
+@numba.njit(cache=True)
+def _stuck_two_ticks(cs, slip):
+    """True once the slip has stayed under 1 rad/s for two consecutive ticks (lock-up)."""
+    if abs(slip) < 1.0:
+        cs[C_CNT] += 1.0
+    else:
+        cs[C_CNT] = 0.0
+    return cs[C_CNT] >= 2.0
+
+
+@numba.njit(cache=True)
 def _controller(kind, k, tk, dt, we_m, wc_m, gear, te_prev, dp, cs, pv_tcu):
     """Driver + ECU + TCU at tick k: returns (engine torque command, clutch torque request,
     bearing command, requested gear)."""
@@ -717,20 +745,8 @@ def _controller(kind, k, tk, dt, we_m, wc_m, gear, te_prev, dp, cs, pv_tcu):
                 slip_ref = w_tgt * (1.0 - u) ** 2
                 e = slip - slip_ref
                 pi = cs[C_I] + dp[D_KP] * e
-                limit = cs[C_TFC] + dp[D_RAMP] * dt
-                if pi > limit:
-                    tfc = limit
-                    if e < 0.0:
-                        cs[C_I] += dp[D_KI] * e * dt
-                else:
-                    tfc = pi
-                    cs[C_I] += dp[D_KI] * e * dt
-                tfc = min(max(tfc, 0.0), t_max)
-                if abs(slip) < 1.0:
-                    cs[C_CNT] += 1.0
-                else:
-                    cs[C_CNT] = 0.0
-                if cs[C_CNT] >= 2.0 or s > dp[D_TSLIP] + 1.5:
+                tfc = _clutch_pi(cs, dp, pi, e, dt, t_max, True)
+                if _stuck_two_ticks(cs, slip) or s > dp[D_TSLIP] + 1.5:
                     cs[C_PHASE] = 1.0
                     cs[C_TPH] = tk
                     cs[C_TE] = te_prev
@@ -794,20 +810,10 @@ def _controller(kind, k, tk, dt, we_m, wc_m, gear, te_prev, dp, cs, pv_tcu):
             e = slip - slip_ref
             ff = te_prev - engine_inertia(pv_tcu) * d_ref
             pi = ff + cs[C_I] + dp[D_KP] * e
-            limit = cs[C_TFC] + dp[D_RAMP] * dt
-            if pi > limit:
-                tfc = limit
-            else:
-                tfc = pi
-                cs[C_I] += dp[D_KI] * e * dt
-            tfc = min(max(tfc, 0.0), t_max)
+            tfc = _clutch_pi(cs, dp, pi, e, dt, t_max, False)
             cs[C_TFC] = tfc
             t_cmd = _ramp(cs[C_TE], dp[D_TDRIVE2], s, 0.3)
-            if abs(slip) < 1.0:
-                cs[C_CNT] += 1.0
-            else:
-                cs[C_CNT] = 0.0
-            if cs[C_CNT] >= 2.0 or s > dp[D_TSLIP] + 1.0:
+            if _stuck_two_ticks(cs, slip) or s > dp[D_TSLIP] + 1.0:
                 cs[C_PHASE] = 5.0
                 cs[C_TPH] = tk
                 cs[C_S0] = tfc
