@@ -60,12 +60,13 @@ def test_module_recovers_its_own_parameters(null_recordings, name):
             rec = dataclasses.replace(rec, x_to_mm=None)
         d = prepare(rec)
         align_inputs([d])
-        pv, cv = Lib.apply_modules(d.pv, [(module, truth)])
+        pv, cv = Lib.apply_modules(d.pv, [(module, truth)], d.cv)
         out = d.run(pv, cv, windowed=False)
-        made = dataclasses.replace(
-            rec, T_e_Nm=d.te, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
-            omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n))
-        recs.append(prepare(made))
+        made = prepare(dataclasses.replace(
+            rec, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
+            omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n)))
+        made.cv[:] = d.cv          # the same input alignment
+        recs.append(made)
     before = F.evaluate(recs, [])
     result = F.fit_module(recs, module, [])
     assert result.evaluation.total < 0.5 * before.total

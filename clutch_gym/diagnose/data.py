@@ -155,6 +155,8 @@ class Prepared:
     window_id: np.ndarray
     channels: list[Channel]
     mode: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    #: base corrections: the input alignment (engine-torque and command delays, s)
+    cv: np.ndarray = field(default_factory=lambda: R.NEUTRAL.copy())
     slip: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
@@ -299,7 +301,7 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
 
 
 def _label_modes(d: Prepared) -> None:
-    nominal = d.run(d.pv, R.NEUTRAL, windowed=True)
+    nominal = d.run(d.pv, d.cv, windowed=True)
     slip = _smooth(d.channels[0].measured - d.channels[1].measured, 2)
     sigma_slip = np.hypot(d.channels[0].sigma, d.channels[1].sigma)
     x_used = nominal[:, R.O_X_USED]

@@ -151,7 +151,7 @@ def _parameter_errors(key: dict, result: dict) -> dict:
                     # ECU's own value, which the log carries torque_delay_samples late; the
                     # tool's is behind the torque after its whole-sample alignment
                     truth -= key["noise"]["torque_delay_samples"] * period
-                    got -= result["input_alignment"]["T_e_Nm"]["shift_samples"] * period
+                    got += result["input_alignment"]["T_e_Nm"]["delay_s"]
                 if truth != 0:
                     errors[f"{eff['name']}.{key_name}"] = abs(got - truth) / abs(truth)
     return errors

@@ -47,7 +47,7 @@ def run_model(recs: list[Prepared], fitted, windowed: bool = True) -> tuple[list
     """Replay every recording with the (module, values) list; (outputs, residuals)."""
     outs, res = [], []
     for d in recs:
-        pv, cv = apply_modules(d.pv, fitted)
+        pv, cv = apply_modules(d.pv, fitted, d.cv)
         out = d.run(pv, cv, windowed=windowed)
         outs.append(out)
         res.append(d.residuals(out, windowed=windowed))

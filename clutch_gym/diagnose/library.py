@@ -249,7 +249,7 @@ def _engine_apply(pv, cv, v):
     pv[L.ENGINE_DELIVERED_TORQUE_GAIN] *= v[0]
     pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] = v[0] * pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] + v[1]
     if len(v) > 2:
-        cv[R.CV_ENGINE_DELAY] = v[2]
+        cv[R.CV_ENGINE_DELAY] += v[2]   # on top of the recording's input alignment
 
 
 def _engine_to_params(changes, base, v):
@@ -266,7 +266,7 @@ def _engine_to_params(changes, base, v):
 def _actuator_apply(pv, cv, v):
     pv[L.ACTUATOR_TIME_CONSTANT_S] = v[0]
     if len(v) > 1:
-        cv[R.CV_ACT_DEAD_TIME] = v[1]
+        cv[R.CV_ACT_DEAD_TIME] += v[1]  # on top of the recording's input alignment
         cv[R.CV_ACT_PLAY] = v[2]
 
 
@@ -466,10 +466,12 @@ MODULES: tuple[Module, ...] = (
 BY_NAME = {m.name: m for m in MODULES}
 
 
-def apply_modules(pv: np.ndarray, fitted: list[tuple[Module, np.ndarray]]):
-    """(pv', cv) for the base row ``pv`` with every (module, values) applied in order."""
+def apply_modules(pv: np.ndarray, fitted: list[tuple[Module, np.ndarray]],
+                  cv: np.ndarray | None = None):
+    """(pv', cv') for the base row ``pv`` (and base corrections ``cv``, default
+    :data:`~clutch_gym.diagnose.replay.NEUTRAL`) with every (module, values) applied."""
     pv = pv.copy()
-    cv = R.NEUTRAL.copy()
+    cv = (R.NEUTRAL if cv is None else cv).copy()
     for module, values in fitted:
         module.apply(pv, cv, np.asarray(values, float))
     return pv, cv

@@ -28,6 +28,7 @@ from clutch_gym.recordings import read_folder
 from . import fit as F
 from . import locate
 from . import thresholds as T
+from . import replay as R
 from .data import MODES, Prepared, prepare
 from .library import MODULES, Module, fitted_params
 
@@ -84,44 +85,56 @@ def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
 ALIGNMENT_SAMPLES = (-2, -1, 0, 1, 2)
 
 
-def _shifted(u: np.ndarray, s: int) -> np.ndarray:
-    """u[k + s] at sample k, the ends held."""
-    if s == 0:
-        return u
-    idx = np.clip(np.arange(u.size) + s, 0, u.size - 1)
-    return np.ascontiguousarray(u[idx])
+def _windows_without_slip(d: Prepared) -> np.ndarray:
+    """Samples of windows that lie (>= 80 %) open, locked or shifting: there the clutch's
+    friction physics, where most candidate effects live, cannot pull the alignment."""
+    from .data import SLIPPING
+
+    calm = d.mode != SLIPPING
+    share = np.bincount(d.window_id, weights=calm.astype(float)) / np.bincount(d.window_id)
+    return share[d.window_id] >= 0.8
 
 
 def align_inputs(recs: list[Prepared]) -> dict:
-    """Re-align the engine torque (and the bearing command) to the speeds by whole samples.
+    """Align the engine torque (and the bearing command) to the speeds by whole samples.
 
     A logged ECU torque or command is often a sample or two late against the speed sensors
-    (a transport and logging delay, not physics). The shift in ALIGNMENT_SAMPLES that gives
-    the nominal model the smallest residual is applied to every recording before the
-    diagnosis, and reported; an engine-torque delay beyond it is left for the
-    engine_torque_error modules to find.
+    (a transport and logging delay, not physics). The whole-sample delay in
+    ALIGNMENT_SAMPLES that gives the nominal model the smallest residual becomes each
+    recording's base correction (``Prepared.cv``) and is reported; a delay beyond it is left
+    for the engine_torque_error and actuator_dynamics modules to find. The torque is aligned
+    on the windows without slip, the command on the bearing position. Whole samples only:
+    a sub-sample alignment fitted on a model that may be wrong elsewhere soaks up that
+    error (tried: a fade mismatch pulled it by half a sample).
     """
-    from .library import MODULES as _unused  # noqa: F401  (import order: library before fit)
-
+    period = float(np.median(np.concatenate([np.diff(d.t) for d in recs])))
+    masks = [_windows_without_slip(d) for d in recs]
+    if sum(int(m.sum()) for m in masks) < 200:
+        masks = [np.ones(d.n, bool) for d in recs]
     result = {}
-    originals = {"te": [d.te for d in recs], "x_ref": [d.x_ref for d in recs]}
-    for name in ("te", "x_ref"):
-        if name == "x_ref" and not any(not np.isnan(d.x_ref[0]) and not np.isnan(d.x_meas[0])
-                                       for d in recs):
+    for label, slot in (("T_e_Nm", R.CV_ENGINE_DELAY), ("x_to_ref_mm", R.CV_ACT_DEAD_TIME)):
+        if label == "x_to_ref_mm" and not any(not np.isnan(d.x_ref[0])
+                                              and not np.isnan(d.x_meas[0]) for d in recs):
             continue
-        best, best_sse = 0, np.inf
-        for s in ALIGNMENT_SAMPLES:
-            for d, u in zip(recs, originals[name], strict=True):
-                setattr(d, name, _shifted(u, s))
-            sse = F.evaluate(recs, []).total
-            if sse < best_sse - 1e-9 * abs(best_sse) or (s == 0 and sse <= best_sse):
-                best, best_sse = s, sse
-        for d, u in zip(recs, originals[name], strict=True):
-            setattr(d, name, _shifted(u, best))
-        label = "T_e_Nm" if name == "te" else "x_to_ref_mm"
-        result[label] = {"shift_samples": best,
-                         "meaning": f"{label}[k + {best}] is used for the period after sample k"
-                         if best else "used as recorded"}
+        tried = {}
+        for shift in ALIGNMENT_SAMPLES:
+            for d in recs:
+                d.cv[slot] = -shift * period
+            _, res = F.run_model(recs, [])
+            if label == "x_to_ref_mm":    # the actuator alone: its own channel, everywhere
+                tried[shift] = sum(float((r[2] ** 2).sum()) for r in res if r.shape[0] > 2)
+            else:
+                tried[shift] = sum(float((r[:, m] ** 2).sum())
+                                   for r, m in zip(res, masks, strict=True))
+        best = min(tried, key=lambda k: (tried[k], abs(k)))
+        for d in recs:
+            d.cv[slot] = -best * period
+        result[label] = {
+            "delay_s": float(-best * period), "samples": int(-best),
+            "meaning": (f"{label} is used {abs(best)} sample(s) "
+                        f"{'earlier' if best > 0 else 'later'} than logged (the log is "
+                        f"{'late' if best > 0 else 'early'} against the speeds)")
+            if best else "used as logged"}
     for d in recs:
         from .data import _label_modes
 
@@ -309,6 +322,15 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     recordings, others = read_folder(recordings_dir)
     recs = [prepare(r) for r in recordings]
     alignment = align_inputs(recs)
+    warnings = []
+    blind = [r.name for r in recordings
+             if r.theta_cm_C is None and r.initial("theta_cm_C") is None]
+    if blind:
+        warnings.append(
+            f"no facing temperature (neither a theta_cm_C column nor [initial] theta_cm_C in "
+            f"the sidecar) for {', '.join(blind)}: assumed to start at ambient; "
+            f"temperature-dependent effects cannot be told from friction or kiss-point "
+            f"levels there")
     train, held, split_rule = split(recs)
 
     e0_train = F.evaluate(train, [])
@@ -369,6 +391,24 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         verdict = "explained"
     else:
         verdict = "unexplained"
+    practical_note = None
+    if verdict == "unexplained" and not accepted:
+        # structure that a module removes with changes too small to matter (a sub-sample
+        # timing offset, a 1 % gain) is statistically visible but not a mismatch to act on
+        for r in ranked:
+            reasons = r.get("reasons", [])
+            if "fit" not in r or not reasons:
+                continue
+            if all("negligible" in x or x.startswith("SSE reduction") for x in reasons):
+                fr = r["fit"]
+                after = F.structure_test(recs, F.evaluate(recs, [(fr.module, fr.values)]))
+                if not after["significant"]:
+                    verdict = "no_significant_mismatch"
+                    practical_note = (
+                        f"the residual structure ({s0:.2f} noise sigmas) disappears with "
+                        f"{fr.module.name}: {fr.module.statement(fr.values)} -- a change "
+                        f"below practical significance, so no mismatch is reported")
+            break
 
     located = {"summary": locate.describe(mmap0, structure0),
                "structure": structure0,
@@ -376,6 +416,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                "by_mode": mmap0["by_mode"],
                "frequency": mmap0["frequency"], "lag": mmap0["lag"],
                "torque_domain": mmap0["torque_domain"].get("all", {})}
+    if practical_note:
+        located["note"] = practical_note
     unexplained = []
     if verdict == "unexplained":
         unexplained = [{"summary": locate.describe(mmap1, structure1),
@@ -396,10 +438,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
 
     for a in accepted:
         if a["module"] == "engine_torque_delay" and "T_e_Nm" in alignment:
-            shift = alignment["T_e_Nm"]["shift_samples"]
-            period = float(np.median(np.concatenate([np.diff(d.t) for d in recs])))
             a["params"]["delay_s"]["relative_to_logged_s"] = (
-                a["params"]["delay_s"]["value"] - shift * period)
+                a["params"]["delay_s"]["value"] + alignment["T_e_Nm"]["delay_s"])
         for g in groups:
             if a["module"] in g["modules"]:
                 a["indistinguishable_from"] = [m for m in g["modules"] if m != a["module"]]
@@ -430,6 +470,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "fitted_params": "fitted_params.toml",
         "fitted_params_notes": notes,
         "thresholds": {k: getattr(T, k) for k in dir(T) if k.isupper()},
+        "warnings": warnings,
         "runtime_s": time.perf_counter() - t_start,
     }
     result["runtime_s"] = time.perf_counter() - t_start

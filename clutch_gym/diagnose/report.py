@@ -132,7 +132,8 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted) -> 
              f"{len(recs)} recordings ({len(result['recordings']['train'])} for fitting, "
              f"{len(result['recordings']['heldout'])} held out: "
              f"{result['recordings']['split']}); runtime {result['runtime_s']:.1f} s.", "",
-             "## Where the simulator is wrong", ""]
+             ""] + [f"> Warning: {w}" for w in result.get("warnings", [])] + [
+             "", "## Where the simulator is wrong", ""]
     lines += [f"- {s}" for s in result["located"]["summary"]] or ["- nowhere beyond the noise"]
     lines += ["", "## Accepted physics", ""]
     if result["accepted"]:
