@@ -27,8 +27,8 @@ from clutch_gym.recordings import read_folder
 
 from . import fit as F
 from . import locate
-from . import thresholds as T
 from . import replay as R
+from . import thresholds as T
 from .data import MODES, Prepared, prepare
 from .library import MODULES, Module, fitted_params
 
