@@ -32,6 +32,9 @@ from . import thresholds as T
 from .data import MODES, Prepared, prepare
 from .library import MODULES, Module, fitted_params
 
+#: Module groups that model the input chain (logged torque and command against the speeds)
+INPUT_CHAIN_GROUPS = ("engine_torque", "actuator")
+
 #: Experiments that separate families the data cannot tell apart (mismatch_tool.md §7)
 SEPARATING_EXPERIMENTS = {
     frozenset({"friction_fade", "kiss_point_drift"}):
@@ -121,10 +124,14 @@ def align_inputs(recs: list[Prepared]) -> dict:
             for d in recs:
                 d.cv[slot] = -shift * period
             _, res = F.run_model(recs, [])
+            # first differences of the residual: a timing error shows as spikes at every
+            # torque or command change, while gain, offset and slow model errors are smooth
+            # and nearly vanish, so they cannot pull the alignment
             if label == "x_to_ref_mm":    # the actuator alone: its own channel, everywhere
-                tried[shift] = sum(float((r[2] ** 2).sum()) for r in res if r.shape[0] > 2)
+                tried[shift] = sum(float((np.diff(r[2]) ** 2).sum()) for r in res
+                                   if r.shape[0] > 2)
             else:
-                tried[shift] = sum(float((r[:, m] ** 2).sum())
+                tried[shift] = sum(float((np.diff(r, axis=1)[:, m[1:] & m[:-1]] ** 2).sum())
                                    for r, m in zip(res, masks, strict=True))
         best = min(tried, key=lambda k: (tried[k], abs(k)))
         for d in recs:
@@ -399,6 +406,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
             reasons = r.get("reasons", [])
             if "fit" not in r or not reasons:
                 continue
+            # only the input chain's timing and gain (the logged torque and command against
+            # the speeds) can be "too small to matter": a clutch or vehicle effect that the
+            # data resolve is a mismatch however small its parameters
+            if r["fit"].module.exclusive not in INPUT_CHAIN_GROUPS:
+                break
             if all("negligible" in x or x.startswith("SSE reduction") for x in reasons):
                 fr = r["fit"]
                 after = F.structure_test(recs, F.evaluate(recs, [(fr.module, fr.values)]))
