@@ -16,8 +16,10 @@ engine dynamics, T_e - b_e w_e - J_e dw_e/dt (derivative by a Savitzky-Golay fil
 the model's clutch torque.
 
 Every cell carries its mean, the number of effective samples behind it and a z score
-(mean * sqrt(n_eff) / sd); cells are called significant at |z| > Z_CELL, a Bonferroni-like
-bound for the few hundred cells of a map.
+(mean * sqrt(n_eff) / sd) and, since windowed residuals have their window means removed, the
+z of its excess power over white noise ((mean(r^2) - 1) sqrt(n / 2)); cells are called out at
+|z| > Z_CELL, a Bonferroni-like bound for the few hundred cells of a map. Spectral peaks are
+named only from 3 Hz up (two Welch bins): below that the residual is a drift, not a mode.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ from .data import LOCKED, MODES, SLIPPING, Prepared, effective_samples
 
 #: |z| of a map cell called significant (two-sided 1e-4 over ~300 cells ~ Bonferroni 0.03)
 Z_CELL = 4.5
+#: RMS (noise sigmas) a cell needs besides its power z to be called out
+RMS_CELL = 1.5
 #: Quantile bins per operating-region variable
 BINS = 5
 
@@ -41,13 +45,16 @@ def _cell(values: np.ndarray) -> dict:
     n = values.size
     if n < 5:
         return {"n": int(n), "n_eff": float(n), "mean": float("nan"), "rms": float("nan"),
-                "z": 0.0}
+                "z": 0.0, "rms_z": 0.0}
     n_eff = effective_samples(values)
     sd = float(values.std(ddof=1))
     mean = float(values.mean())
     z = mean * np.sqrt(n_eff) / sd if sd > 0 else 0.0
-    return {"n": int(n), "n_eff": float(n_eff), "mean": mean,
-            "rms": float(np.sqrt(np.mean(values ** 2))), "z": float(z)}
+    # windowed residuals have their window means removed, so a mismatch shows in a cell as
+    # excess power more than as a mean: mean(r^2) against 1 (white noise of unit variance)
+    power = float(np.mean(values ** 2))
+    return {"n": int(n), "n_eff": float(n_eff), "mean": mean, "rms": float(np.sqrt(power)),
+            "z": float(z), "rms_z": float((power - 1.0) * np.sqrt(n / 2.0))}
 
 
 def _region_variables(d: Prepared, out: np.ndarray) -> dict[str, np.ndarray]:
@@ -109,7 +116,7 @@ def mismatch_map(recs: list[Prepared], outs: list[np.ndarray], residuals: list) 
                 continue
             if var == "gear":
                 edges = np.unique(v[ok])
-                cells = {f"gear {int(g)}": _cell(r[ok & (v == g)]) for g in edges}
+                cells = {f"{int(g)}": _cell(r[ok & (v == g)]) for g in edges}
             else:
                 edges = np.unique(np.quantile(v[ok], np.linspace(0, 1, BINS + 1)))
                 cells = {}
@@ -220,25 +227,27 @@ def _torque_domain(recs: list[Prepared], outs: list[np.ndarray]) -> dict:
     return result
 
 
+def _notable(c: dict) -> bool:
+    return abs(c["z"]) > Z_CELL or (c["rms_z"] > Z_CELL and c["rms"] >= RMS_CELL)
+
+
 def significant_cells(mmap: dict, limit: int = 8) -> list[dict]:
-    """The map's significant cells, strongest first: channel, where, mean (sigma), z."""
+    """The map's significant cells, strongest first: channel, where, mean and RMS (sigma),
+    z of the mean and of the excess power."""
     cells = []
-    for name, modes in mmap["by_mode"].items():
-        for mode, c in modes.items():
-            if abs(c["z"]) > Z_CELL:
-                cells.append({"channel": name, "where": f"mode {mode}", **c})
     for name, variables in mmap["by_region"].items():
         for var, bins in variables.items():
             for label, c in bins.items():
-                if abs(c["z"]) > Z_CELL:
+                if _notable(c):
                     cells.append({"channel": name, "where": f"{var} {label}", **c})
     td = mmap.get("torque_domain", {})
     for var in ("by_theta_cm_C", "by_x_to_mm"):
         for label, c in td.get(var, {}).items():
             if abs(c["z"]) > Z_CELL:
                 cells.append({"channel": "clutch torque (implied - model), N m",
+                              "rms_z": 0.0,
                               "where": f"slipping, {var[3:]} {label}", **c})
-    cells.sort(key=lambda c: -abs(c["z"]))
+    cells.sort(key=lambda c: -max(abs(c["z"]), c.get("rms_z", 0.0)))
     return cells[:limit]
 
 
@@ -256,12 +265,14 @@ def describe(mmap: dict, structure: dict) -> list[str]:
             lines.append(f"{name} residual is largest while {worst[0]} (RMS "
                          f"{worst[1]['rms']:.2f} sigma, mean {worst[1]['mean']:+.2f} sigma, "
                          f"n_eff {worst[1]['n_eff']:.0f})")
-    for c in significant_cells(mmap, limit=5):
-        lines.append(f"{c['channel']} at {c['where']}: mean {c['mean']:+.2f} (z = {c['z']:+.1f},"
-                     f" n_eff {c['n_eff']:.0f})")
+    for c in significant_cells(mmap, limit=6):
+        lines.append(f"{c['channel']} at {c['where']}: RMS {c['rms']:.2f}, mean "
+                     f"{c['mean']:+.2f} (z of mean {c['z']:+.1f}, of excess power "
+                     f"{c.get('rms_z', 0.0):.0f}; n {c['n']}, n_eff {c['n_eff']:.0f})")
     for name, modes in mmap.get("frequency", {}).items():
         for mode, v in modes.items():
-            if v["peak_over_median"] > 8.0 and name in structure["significant"]:
+            if (v["peak_over_median"] > 8.0 and v["peak_hz"] >= 3.0
+                    and name in structure["significant"]):
                 lines.append(f"{name} residual spectrum while {mode} peaks at "
                              f"{v['peak_hz']:.1f} Hz ({v['peak_over_median']:.0f}x the median)")
     for inp, v in mmap.get("lag", {}).items():

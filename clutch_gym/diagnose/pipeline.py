@@ -267,7 +267,8 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
         if row["heldout_nrmse"] > nrmse_held * (1.0 + T.MAX_HELDOUT_DEGRADATION):
             row["reasons"].append(f"held-out NRMSE {row['heldout_nrmse']:.4g} worse than "
                                   f"{nrmse_held:.4g}")
-    row["accepted"] = not row["reasons"]
+    row["passed"] = not row["reasons"]
+    row["accepted"] = False         # set when the greedy selection takes it
     return row
 
 
@@ -309,7 +310,8 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
 
 def _public(row: dict) -> dict:
     keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff", "sse_by_mode",
-            "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "accepted", "reasons",
+            "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
+            "reasons",
             "params", "correlation_with_best", "round")
     return {k: row[k] for k in keep if k in row}
 
@@ -375,11 +377,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
             groups = _groups(rows, e0_train)
         else:
             later.extend(rows)
-        passing = [r for r in rows if r["accepted"]]
+        passing = [r for r in rows if r["passed"]]
         if not passing:
             break
         best = passing[0]
-        # a group member the data cannot tell from the best is not accepted on its own merit
+        best["accepted"] = True
         accepted.append(best)
         e_train = best["fit"].evaluation
         e_held = best["heldout_eval"]

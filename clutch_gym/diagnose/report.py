@@ -157,12 +157,13 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted) -> 
               f"| training | {_fmt(n['train_before'])} | {_fmt(n['train_after'])} |",
               f"| held out | {_fmt(n['heldout_before'])} | {_fmt(n['heldout_after'])} |",
               "", "## Every hypothesis tried (round 1: alone against the nominal model)", "",
-              "| module | family | dBIC | SSE reduction | in its modes | accepted | why not |",
-              "|---|---|---|---|---|---|---|"]
+              "| module | family | dBIC | SSE reduction | in its modes | passed | accepted | "
+              "why not |", "|---|---|---|---|---|---|---|---|"]
     for r in result["ranked"]:
         lines.append(f"| {r['module']} | {r['family']} | {_fmt(r['score'], 5)} | "
                      f"{_fmt(100 * r.get('sse_reduction', float('nan')), 3)} % | "
                      f"{_fmt(100 * r.get('signature_match', float('nan')), 3)} % | "
+                     f"{'yes' if r.get('passed') else 'no'} | "
                      f"{'yes' if r['accepted'] else 'no'} | {'; '.join(r['reasons'])} |")
     if result["fitted_params_notes"]:
         lines += ["", "Not representable in the environments' parameter file:", ""]
