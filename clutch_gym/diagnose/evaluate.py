@@ -53,8 +53,8 @@ import numpy as np
 
 #: Seeds of the evaluation suite (case i uses EVALUATION_SEEDS[i])
 EVALUATION_SEEDS = tuple(range(1000, 1100))
-#: Seeds used while developing the method and freezing the thresholds
-DEVELOPMENT_SEEDS = tuple(range(1, 100))
+#: Seeds used while developing the method and freezing the thresholds (and by the tests)
+DEVELOPMENT_SEEDS = tuple(range(1, 1000))
 
 IN_LIBRARY = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
               "cushion_softening_nonlinear", "shaft_compliance", "actuator_deadtime_2nd_order",

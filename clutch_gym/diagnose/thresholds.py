@@ -1,9 +1,12 @@
 """Decision thresholds of the diagnosis, frozen before the evaluation suite was scored.
 
 Pre-registration (mismatch_tool.md §6.2): these values were fixed on 2026-12-13 from the
-method's statistics and a handful of development cases made with seeds outside the evaluation
-suite's range (``clutch_gym.diagnose.evaluate.DEVELOPMENT_SEEDS``); the suite
-(``EVALUATION_SEEDS``) was generated and scored only afterwards. Changing one of them means
+method's statistics and development cases made with seeds below 1000
+(``clutch_gym.diagnose.evaluate.DEVELOPMENT_SEEDS``; the tests use 101-309); the suite
+(``EVALUATION_SEEDS``, 1000-1050) was generated and first scored only afterwards, and no value
+here has changed since. The pipeline's logic did change after that first scoring (input
+alignment, the "too small to matter" rule, for 50 Hz logs and channel variants tried on
+development seeds); the suite was re-scored after each change. Changing a value means
 re-scoring the whole suite and saying so.
 """
 
