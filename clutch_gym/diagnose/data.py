@@ -296,11 +296,13 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
         x_init=_smooth(np.asarray(rec.x_to_mm, float)) if rec.x_to_mm is not None else nan,
         window_start=window_start, free_start=free_start, window_id=window_id,
         channels=channels)
-    _label_modes(prepared)
+    label_modes(prepared)
     return prepared
 
 
-def _label_modes(d: Prepared) -> None:
+def label_modes(d: Prepared) -> None:
+    """Label every sample open / slipping / locked / shifting (with the recording's current
+    input alignment) and set which samples each channel contributes."""
     nominal = d.run(d.pv, d.cv, windowed=True)
     slip = _smooth(d.channels[0].measured - d.channels[1].measured, 2)
     sigma_slip = np.hypot(d.channels[0].sigma, d.channels[1].sigma)

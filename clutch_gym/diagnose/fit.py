@@ -195,7 +195,6 @@ def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:
     """
     s = T.SEGMENT_SAMPLES
     per_channel: dict[str, dict] = {}
-    names = [ch.name for ch in recs[0].channels]
     for name in sorted({ch.name for d in recs for ch in d.channels}, key=_channel_order):
         means, dof = [], 0
         for d, r in zip(recs, evaluation.residuals, strict=True):
@@ -224,7 +223,6 @@ def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:
     alpha = T.ALPHA / max(len(per_channel), 1)
     significant = [n for n, v in per_channel.items()
                    if v["p_value"] < alpha and v["structure_sigma"] >= T.MIN_STRUCTURE_SIGMA]
-    del names
     return {"channels": per_channel, "significant": significant,
             "structure_sigma": max([v["structure_sigma"] for v in per_channel.values()],
                                    default=0.0)}

@@ -29,7 +29,7 @@ from . import fit as F
 from . import locate
 from . import replay as R
 from . import thresholds as T
-from .data import MODES, Prepared, prepare
+from .data import MODES, Prepared, label_modes, prepare
 from .library import MODULES, Module, fitted_params
 
 #: Module groups that model the input chain (logged torque and command against the speeds)
@@ -143,9 +143,7 @@ def align_inputs(recs: list[Prepared]) -> dict:
                         f"{'late' if best > 0 else 'early'} against the speeds)")
             if best else "used as logged"}
     for d in recs:
-        from .data import _label_modes
-
-        _label_modes(d)
+        label_modes(d)
     return result
 
 
