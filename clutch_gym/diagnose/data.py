@@ -308,7 +308,7 @@ def label_modes(d: Prepared) -> None:
     sigma_slip = np.hypot(d.channels[0].sigma, d.channels[1].sigma)
     x_used = nominal[:, R.O_X_USED]
     theta_cs = d.theta_cs_in if not np.isnan(d.theta_cs_in[0]) else np.full(d.n, d.theta_cs0)
-    force = np.array([clamp_force(x_used[k], theta_cs[k], d.pv) for k in range(d.n)])
+    force = clamp_force(x_used, theta_cs, d.pv)   # the physics functions take arrays too
     mode = np.full(d.n, SLIPPING, np.int64)
     mode[force <= 0.0] = OPEN
     mode[(np.abs(slip) < max(1.0, 4.0 * sigma_slip)) & (d.gear > 0) & (force > 0.0)] = LOCKED

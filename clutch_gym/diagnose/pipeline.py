@@ -293,7 +293,7 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
     families = {m["family"] for m in members}
     experiment = None
     for key, text in SEPARATING_EXPERIMENTS.items():
-        if key <= families or (len(key) == 1 and key <= families):
+        if key <= families:
             experiment = text
             break
     if experiment is None:

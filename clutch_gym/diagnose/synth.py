@@ -981,14 +981,30 @@ def _pedal(dp: np.ndarray, rng: np.random.Generator) -> None:
     dp[D_WP2] = rng.uniform(0.0, 2.0 * math.pi)
 
 
+def _start_temperatures(rng, i: int, n: int, lo: float, hi: float) -> tuple[float, float]:
+    """Facing temperature of manoeuvre i of n, spread over [lo, hi] C, and the cushion a few
+    degrees below its steady state with the facing and ambient air (eq. 1)."""
+    theta_cm = lo + (hi - lo) * (i + rng.uniform(0.1, 0.9)) / max(n, 1)
+    theta_cs = float(cushion_steady_state_C(theta_cm, AMBIENT_C, pack(_P0))) \
+        - rng.uniform(0.0, 8.0)
+    return theta_cm, theta_cs
+
+
+def _manoeuvre(name: str, kind: int, duration: float, init: np.ndarray, dp: np.ndarray,
+               rng) -> _Manoeuvre:
+    """Ticks, speed-sensor noise and the judder phase drawn for one manoeuvre."""
+    t = _ticks(duration, rng)
+    return _Manoeuvre(name, kind, t, init, dp,
+                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size),
+                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size), rng,
+                      float(rng.uniform(0.0, 2.0 * math.pi)))
+
+
 def _launch(i: int, n: int, seed: int) -> _Manoeuvre:
     rng = np.random.default_rng([seed, 1, i])
     # initial facing temperatures spread over 80-300 C (brief: ~80-320 C; above ~300 C the
     # nominal fade table, 0.35 at 350 C, lets a launch's own heat stop it locking)
-    lo, hi = 80.0, 300.0
-    theta_cm = lo + (hi - lo) * (i + rng.uniform(0.1, 0.9)) / max(n, 1)
-    theta_cs = float(cushion_steady_state_C(theta_cm, AMBIENT_C, pack(_P0))) \
-        - rng.uniform(0.0, 8.0)
+    theta_cm, theta_cs = _start_temperatures(rng, i, n, 80.0, 300.0)
     dp = np.zeros(N_D)
     dp[D_TSTART] = rng.uniform(0.5, 1.0)     # assumption: standstill before the launch
     dp[D_WG] = rng.uniform(185.0, 230.0)     # brief: launch speed ~200-250 rad/s
@@ -1010,19 +1026,12 @@ def _launch(i: int, n: int, seed: int) -> _Manoeuvre:
     idle = _P0.engine.idle_speed_rad_s
     init = np.array([idle, theta_cm, theta_cs, AMBIENT_C, 0.0,
                      _P0.driveline.engine_damping_Nms_rad * idle])
-    t = _ticks(duration, rng)
-    return _Manoeuvre(f"launch_{i + 1:02d}", 0, t, init, dp,
-                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size),
-                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size), rng,
-                      float(rng.uniform(0.0, 2.0 * math.pi)))
+    return _manoeuvre(f"launch_{i + 1:02d}", 0, duration, init, dp, rng)
 
 
 def _upshift(i: int, n: int, seed: int) -> _Manoeuvre:
     rng = np.random.default_rng([seed, 2, i])
-    lo, hi = 80.0, 280.0
-    theta_cm = lo + (hi - lo) * (i + rng.uniform(0.1, 0.9)) / max(n, 1)
-    theta_cs = float(cushion_steady_state_C(theta_cm, AMBIENT_C, pack(_P0))) \
-        - rng.uniform(0.0, 8.0)
+    theta_cm, theta_cs = _start_temperatures(rng, i, n, 80.0, 280.0)
     dp = np.zeros(N_D)
     w0 = rng.uniform(335.0, 365.0)           # brief: ~350 rad/s in 1st (pp §4)
     dp[D_TDRIVE] = rng.uniform(40.0, 80.0)
@@ -1043,11 +1052,7 @@ def _upshift(i: int, n: int, seed: int) -> _Manoeuvre:
     duration = (dp[D_TREQ] + dp[D_TRED] + 0.25 + dp[D_TSLIP] + dp[D_D1] + dp[D_D2]
                 + rng.uniform(3.0, 4.0))
     init = np.array([w0, theta_cm, theta_cs, AMBIENT_C, 1.0, dp[D_TDRIVE]])
-    t = _ticks(duration, rng)
-    return _Manoeuvre(f"upshift_{i + 1:02d}", 1, t, init, dp,
-                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size),
-                      rng.normal(0.0, SPEED_NOISE_RAD_S, t.size), rng,
-                      float(rng.uniform(0.0, 2.0 * math.pi)))
+    return _manoeuvre(f"upshift_{i + 1:02d}", 1, duration, init, dp, rng)
 
 
 @dataclass
