@@ -43,6 +43,10 @@ Beside each data file sits a TOML sidecar with the same stem (``run_01.csv`` ->
     [known]                   # anything known about the run
     road_grade_rad = 0.0
     mass_kg = 1300.0
+    [tolerance]               # how well the [known] / [initial] values are known: the true
+    mass_kg = 26.0            # value lies within value +- tolerance (about 95 %), in the
+    road_grade_rad = 0.003    # key's own unit
+    theta_cm_C = 10.0
 
 =========================  ======  ======================================================
 key                        type    meaning
@@ -54,7 +58,16 @@ key                        type    meaning
 ``initial.theta_a_C``      number  ambient temperature, C
 ``known.road_grade_rad``   number  road grade, rad, positive uphill
 ``known.mass_kg``          number  vehicle mass, kg
+``tolerance.mass_kg``      number  half-width of the ~95 % interval of the run's mass, kg
+``tolerance.road_grade_rad`` number  ... of its road grade, rad
+``tolerance.theta_cm_C``   number  ... of its initial facing temperature, C
 =========================  ======  ======================================================
+
+A tolerance says how far the run's true value may lie from the stated one (a driver, fuel
+and instrumentation change the mass run to run; a test track is surveyed to a few tenths of
+a percent of grade). The diagnosis estimates such per-run quantities as nuisance parameters
+held within the tolerance (``clutch_gym.diagnose.nuisance``); where a run states none, the
+documented defaults there apply.
 
 Any other key is an error (a typo must not silently mean "unknown"). The parameter file must
 exist and load; both are checked when the recording is read.
@@ -101,9 +114,10 @@ POSITION_COLUMNS: tuple[str, ...] = ("x_to_mm", "x_to_ref_mm")
 OPTIONAL: tuple[str, ...] = tuple(c for c in COLUMNS if c not in REQUIRED)
 
 SUFFIXES: dict[str, str] = {".csv": "csv", ".parquet": "parquet"}
-SIDECAR_KEYS: tuple[str, ...] = ("params", "manoeuvre", "initial", "known")
+SIDECAR_KEYS: tuple[str, ...] = ("params", "manoeuvre", "initial", "known", "tolerance")
 INITIAL_KEYS: tuple[str, ...] = ("theta_cm_C", "theta_cs_C", "theta_a_C")
 KNOWN_KEYS: tuple[str, ...] = ("road_grade_rad", "mass_kg")
+TOLERANCE_KEYS: tuple[str, ...] = ("mass_kg", "road_grade_rad", "theta_cm_C")
 
 # ---- plausibility bounds (unit-slip heuristics) ------------------------------------------
 # Speeds: 1200 rad/s is ~11,500 rpm, beyond any road-car engine; a speed column above it is
@@ -223,6 +237,11 @@ class Recording:
     def known(self, key: str, default: float | None = None) -> float | None:
         """``sidecar["known"][key]`` as a float, or ``default`` when the run does not say."""
         return self._table("known", KNOWN_KEYS, key, default)
+
+    def tolerance(self, key: str, default: float | None = None) -> float | None:
+        """``sidecar["tolerance"][key]`` (half-width of the ~95 % interval of a known value,
+        in that value's unit) as a float, or ``default`` when the run does not say."""
+        return self._table("tolerance", TOLERANCE_KEYS, key, default)
 
     def _table(self, table: str, allowed: tuple[str, ...], key: str, default):
         # a misspelt key would otherwise always return the default without a word
@@ -397,7 +416,8 @@ def _check_sidecar(data: dict, label: str) -> None:
     for key in ("params", "manoeuvre"):
         if key in data and not isinstance(data[key], str):
             raise RecordingError(f"{label}: {key} must be a string, got {data[key]!r}")
-    for table, allowed in (("initial", INITIAL_KEYS), ("known", KNOWN_KEYS)):
+    for table, allowed in (("initial", INITIAL_KEYS), ("known", KNOWN_KEYS),
+                           ("tolerance", TOLERANCE_KEYS)):
         sec = data.get(table, {})
         if not isinstance(sec, dict):
             raise RecordingError(f"{label}: [{table}] must be a table, got {sec!r}")
@@ -409,7 +429,9 @@ def _check_sidecar(data: dict, label: str) -> None:
                 raise RecordingError(f"{label}: {table}.{key} must be a finite number, "
                                      f"got {v!r}")
             msg = None
-            if table == "initial":
+            if table == "tolerance":
+                msg = f"{v!r} must be >= 0" if v < 0 else None
+            elif table == "initial":
                 msg = _temperature_problem(key, float(v))
             elif key == "mass_kg" and v <= 0:
                 msg = f"{v!r} must be > 0 kg"
