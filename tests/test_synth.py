@@ -188,3 +188,101 @@ def test_cli_runs(tmp_path, capsys):
     assert lines[1].endswith("answer_key.json")
     key = json.loads((tmp_path / "answer_key.json").read_text())
     assert key["effects"][0]["name"] == "judder"
+
+
+# ---- per-run tolerances -------------------------------------------------------------------
+
+
+def test_tolerances_off_is_unchanged():
+    plain = S.simulate_case([("open_drag", 0.5)], seed=4, n_launch=1, n_upshift=1)
+    off = S.simulate_case([("open_drag", 0.5)], seed=4, n_launch=1, n_upshift=1,
+                          tolerances=False)
+    on = S.simulate_case([("open_drag", 0.5)], seed=4, n_launch=1, n_upshift=1,
+                         tolerances=True)
+    assert off["nuisance"] == {} and plain["effect_to_noise"] == off["effect_to_noise"]
+    for a, b, c in zip(plain["runs"], off["runs"], on["runs"], strict=True):
+        assert a.m.nuisance is None and b.m.nuisance is None and c.m.nuisance is not None
+        for name in ("out", "tcmd", "tfcref", "xref", "reqgear"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+        # the tolerance draws have their own streams: ticks, noise and the driver are the same
+        for name in ("t", "init", "dp", "noise_e", "noise_c"):
+            np.testing.assert_array_equal(getattr(a.m, name), getattr(c.m, name))
+        assert a.m.judder_phase == c.m.judder_phase
+        # ... while the truth speeds are not
+        assert not np.array_equal(a.out[:, [S.O_WE, S.O_WC]], c.out[:, [S.O_WE, S.O_WC]])
+
+
+def test_tolerances_null_case_speeds_differ_and_ecu_gain():
+    off = S.simulate_case([], seed=2, n_launch=1, n_upshift=1)
+    on = S.simulate_case([], seed=2, n_launch=1, n_upshift=1, tolerances=True)
+    assert on["effect_to_noise"] == {} and on["total_effect_to_noise"] == 0.0
+    gains = {u.ecu_torque_gain for u in on["nuisance"].values()}
+    assert len(gains) == 1  # one campaign-wide ECU bias
+    gain = gains.pop()
+    assert 0.98 <= gain <= 1.02 and gain != 1.0
+    for a, b in zip(off["runs"], on["runs"], strict=True):
+        d = np.abs(a.out[:, S.O_WC] - b.out[:, S.O_WC])
+        assert d.max() > 3 * SIGMA, (a.m.name, d.max())
+        # the engine delivers gain x the ECU torque; the logged estimate stays the ECU's
+        te, crank = b.out[:-1, S.O_TEST], b.out[:-1, S.O_TCRANK]
+        np.testing.assert_allclose(crank, gain * te, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(a.out[:-1, S.O_TCRANK], a.out[:-1, S.O_TEST], atol=1e-9)
+
+
+def test_tolerances_compose_with_mass_grade():
+    from clutch_gym import layout as L
+    from clutch_gym.diagnose.synth.effects import _P0, _build, _resolve
+    from clutch_gym.diagnose.synth.tolerances import _apply
+    from clutch_gym.params import pack
+
+    # mass_grade's payload multiplies the run's mass, its grade adds to the run's grade
+    u = S.Nuisance(mass_factor=1.01, road_grade_rad=-0.002, ecu_torque_gain=0.99)
+    ev, pv = _build(_resolve([("mass_grade", 0.5)]), pack(_P0))
+    _apply(u, ev, pv)
+    m0 = _P0.vehicle.mass_kg
+    assert pv[L.VEHICLE_MASS_KG] == pytest.approx(m0 * 1.15 * 1.01)
+    assert pv[L.VEHICLE_ROAD_GRADE_RAD] == pytest.approx(0.03 - 0.002)
+    assert ev[S.E_HILL] == 1.0 and ev[S.E_ENG_GAIN] == pytest.approx(0.99)
+    assert u.mass_kg == pytest.approx(m0 * 1.01)
+
+
+def test_tolerances_sidecars_and_answer_key(tmp_path):
+    key = S.synthesize(tmp_path / "on", [("mass_grade", 0.3)], seed=1, n_launch=2, n_upshift=1,
+                       tolerances=True)
+    recs, _ = read_folder(tmp_path / "on")
+    m0 = S.effects._P0.vehicle.mass_kg
+    for rec in recs:
+        assert rec.known("mass_kg") == m0 and rec.known("road_grade_rad") == 0.0
+        assert rec.tolerance("mass_kg") == pytest.approx(0.02 * m0)
+        assert rec.tolerance("road_grade_rad") == pytest.approx(0.003)
+    assert key["tolerances"] is True
+    assert 0.98 <= key["ecu_torque_gain"] <= 1.02
+    assert sorted(key["nuisance"]) == sorted(key["recordings"])
+    masses = [v["mass_kg"] for v in key["nuisance"].values()]
+    grades = [v["road_grade_rad"] for v in key["nuisance"].values()]
+    assert all(0.98 * m0 <= m <= 1.02 * m0 for m in masses)
+    assert all(abs(g) <= 0.003 for g in grades)
+    assert len(set(masses)) == len(masses) and len(set(grades)) == len(grades)
+    # nuisance is not an effect; the effect's marginal ratio is still computed
+    assert [e["name"] for e in key["effects"]] == ["mass_grade"]
+    assert key["effects"][0]["effect_to_noise"] > 3.0
+    assert json.loads((tmp_path / "on" / "answer_key.json").read_text()) == key
+    # without tolerances: no [tolerance] table, no tolerance keys in the answer key
+    off = S.synthesize(tmp_path / "off", [], seed=1, n_launch=1, n_upshift=0)
+    rec = read_recording(tmp_path / "off" / "launch_01.csv")
+    assert "tolerance" not in rec.sidecar and rec.tolerance("mass_kg") is None
+    assert not {"tolerances", "nuisance", "ecu_torque_gain"} & off.keys()
+
+
+def test_cli_tolerances(tmp_path, capsys):
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest="command")
+    S.add_cli(sub)
+    args = parser.parse_args(["synth-recordings", "--out", "X"])
+    assert args.tolerances is False
+    args = parser.parse_args(["synth-recordings", "--tolerances", "--out", str(tmp_path),
+                              "--launches", "1", "--upshifts", "0"])
+    assert args.func(args) == 0
+    assert "tolerances" in capsys.readouterr().out
+    key = json.loads((tmp_path / "answer_key.json").read_text())
+    assert key["tolerances"] is True and list(key["nuisance"]) == ["launch_01"]
