@@ -13,7 +13,10 @@
                                    diagnosis.json, report.md, fitted_params.toml
     clutch-gym synth-recordings --effect NAME[=SIZE] --out DIR   concealed-effect test
                                    drives from a higher-fidelity plant (+ answer_key.json)
-    clutch-gym evaluate-diagnosis --out DIR   score the diagnosis on the fixed-seed suite
+    clutch-gym synth-proving-ground --effect NAME[=SIZE] --out DIR   the same from a
+                                   second, structurally independent generator
+    clutch-gym evaluate-diagnosis --out DIR [--generator synth|proving_ground]   score the
+                                   diagnosis on a generator's fixed-seed suite
 """
 
 from __future__ import annotations
@@ -113,9 +116,11 @@ def main(argv=None) -> int:
     p_diag.add_argument("--no-plots", action="store_true", help="skip the report's figures")
     p_diag.add_argument("--quiet", action="store_true", help="no progress bars")
     from clutch_gym.diagnose.evaluate import add_cli as add_evaluate_cli
+    from clutch_gym.diagnose.proving_ground import add_cli as add_proving_ground_cli
     from clutch_gym.diagnose.synth import add_cli as add_synth_cli
 
     add_synth_cli(sub)
+    add_proving_ground_cli(sub)
     add_evaluate_cli(sub)
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is not None:

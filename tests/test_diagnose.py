@@ -15,8 +15,9 @@ from clutch_gym.cli import main as cli_main
 from clutch_gym.diagnose import diagnose
 from clutch_gym.diagnose import fit as F
 from clutch_gym.diagnose import library as Lib
+from clutch_gym.diagnose import nuisance as NU
 from clutch_gym.diagnose.data import prepare
-from clutch_gym.diagnose.evaluate import SUITE, summarise
+from clutch_gym.diagnose.evaluate import SUITE, suite, summarise
 from clutch_gym.diagnose.pipeline import align_inputs
 from clutch_gym.diagnose.synth import synthesize
 from clutch_gym.params import ClutchParams
@@ -207,11 +208,71 @@ def test_suite_covers_the_issue_and_the_scorer_counts_right():
             row("single", "a", "explained", "a", "a;b;c"),
             row("single", "b", "explained", "a", "a;b;c"),
             row("single", "c", "no_significant_mismatch", "d", "d;e;f", accepted=""),
+            row("out_of_library", "", "unexplained", "", "", accepted=""),
+            # "unexplained" beside an accepted in-library stand-in is a mislabel
             row("out_of_library", "", "unexplained", "a", "a")]
     s = summarise(rows)
     assert s["false_alarm_rate"] == 0.5
     assert s["detection_rate"] == pytest.approx(3 / 4)
     assert s["family_first_rate"] == pytest.approx(1 / 3)
     assert s["family_top3_rate"] == pytest.approx(2 / 3)
-    assert s["out_of_library_unexplained_rate"] == 1.0
+    assert s["out_of_library_unexplained_rate"] == 0.5
     assert s["targets"]["false_alarm_rate <= 0.05"] is False
+
+
+def test_proving_ground_suite_is_a_full_suite():
+    cases = suite("proving_ground")
+    kinds = [c.kind for c in cases]
+    assert len(cases) >= 50 and kinds.count("null") >= 10
+    assert {"single", "two", "out_of_library"} <= set(kinds)
+    assert len({c.seed for c in cases}) == len(cases)
+    assert not {c.seed for c in cases} & {c.seed for c in SUITE}
+
+
+# ---- per-run nuisance, practical significance, signature checks (issue: generality) ------
+@pytest.fixture(scope="module")
+def tolerance_campaign(tmp_path_factory):
+    """A null campaign with per-run mass and grade and a campaign ECU torque bias."""
+    root = tmp_path_factory.mktemp("tol") / "rec"
+    key = synthesize(root, effects=(), seed=211, n_launch=4, n_upshift=2, tolerances=True)
+    return root, key
+
+
+def test_per_run_mass_and_grade_are_recovered_within_their_intervals(tolerance_campaign):
+    root, key = tolerance_campaign
+    recs = [prepare(r) for r in read_folder(root)[0]]
+    align_inputs(recs)
+    ev = F.evaluate(recs, [])
+    inside, total, errors, priors = 0, 0, [], []
+    for d, nu, half in zip(recs, ev.nuisance, ev.nuisance_half, strict=True):
+        got = NU.describe(d, nu, half)
+        truth = key["nuisance"][d.name]
+        for q in ("mass_kg", "road_grade_rad"):
+            lo, hi = got[q]["ci95"]
+            assert lo < got[q]["value"] < hi
+            inside += lo <= truth[q] <= hi
+            total += 1
+        errors.append(abs(got["mass_kg"]["value"] - truth["mass_kg"]))
+        priors.append(d.nu_sigma[NU.NU_MASS] * got["mass_kg"]["stated"])
+    assert inside >= 0.8 * total, (inside, total)
+    # the data say more than the sidecar's tolerance alone: errors below the prior's sigma
+    assert np.median(errors) < np.median(priors)
+
+
+def test_null_campaign_with_per_run_tolerances_is_clean(tolerance_campaign, tmp_path):
+    root, key = tolerance_campaign
+    result = diagnose(root, tmp_path / "out", progress=False, plots=False)
+    assert result["verdict"] == "no_significant_mismatch", (result["accepted"],
+                                                            result["practical"])
+    assert result["accepted"] == []
+    saved = json.loads((tmp_path / "out" / "diagnosis.json").read_text())
+    for k in ("verdict", "located", "ranked", "accepted", "unexplained", "nrmse", "nuisance",
+              "practical", "minor"):
+        assert k in saved
+    assert set(saved["nuisance"]) == set(key["nuisance"])
+    one = next(iter(saved["nuisance"].values()))
+    assert set(one) >= {"mass_kg", "road_grade_rad", "theta_cm0_C"}
+    assert "rad/s" in saved["practical"]["after_sentence"]
+    assert "N m" in saved["practical"]["after_sentence"]
+    # per-run nuisance never reaches the parameter file
+    assert ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml") == ClutchParams()

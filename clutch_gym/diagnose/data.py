@@ -32,6 +32,7 @@ from clutch_gym.params import pack
 from clutch_gym.physics.cushion import clamp_force
 from clutch_gym.recordings import Recording
 
+from . import nuisance as NU
 from . import replay as R
 
 MODES = ("open", "slipping", "locked", "shifting")
@@ -158,6 +159,10 @@ class Prepared:
     #: base corrections: the input alignment (engine-torque and command delays, s)
     cv: np.ndarray = field(default_factory=lambda: R.NEUTRAL.copy())
     slip: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    #: per-run nuisance: prior sigma of each (``nuisance.NAMES``, physical units), and the
+    #: logged facing temperature as a measurement (None when not logged)
+    nu_sigma: np.ndarray = field(default_factory=lambda: np.zeros(NU.N_NU))
+    theta_log: NU.TemperatureLog | None = None
 
     @property
     def name(self) -> str:
@@ -221,8 +226,13 @@ def _base_pv(rec: Recording) -> np.ndarray:
     return pack(params)
 
 
-def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
-    """Build the replay inputs, windows, noise floors and mode labels of one recording."""
+def prepare(rec: Recording, window_s: float = WINDOW_S, nuisance: bool = True) -> Prepared:
+    """Build the replay inputs, windows, noise floors and mode labels of one recording.
+
+    ``nuisance``: estimate the per-run nuisance parameters (``nuisance.py``); the facing
+    temperature is then a state of the heat balance and its log a measurement. Without, the
+    replay's facing temperature is pulled towards its log (``replay.TEMPERATURE_FUSION_S``).
+    """
     rec.validate()
     n = rec.n
     n_gears = len(rec.params().driveline.gear_ratios)
@@ -296,6 +306,12 @@ def prepare(rec: Recording, window_s: float = WINDOW_S) -> Prepared:
         x_init=_smooth(np.asarray(rec.x_to_mm, float)) if rec.x_to_mm is not None else nan,
         window_start=window_start, free_start=free_start, window_id=window_id,
         channels=channels)
+    logged = rec.theta_cm_C is not None
+    if nuisance:
+        prepared.nu_sigma = NU.prior_sigma(rec, params, logged)
+        prepared.cv[R.CV_THETA_FUSION] = R.NO_FUSION
+        if logged:
+            prepared.theta_log = NU.TemperatureLog(t, rec.theta_cm_C)
     label_modes(prepared)
     return prepared
 

@@ -24,8 +24,8 @@ out_of_library_unexplained_rate        out-of-library effects with verdict "unex
 parameter_error_median                 relative error of the parameters that mean the same
                                        in truth and library (sensor gain, engine gain,
                                        offset and delay, mass, grade)
-heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, strong in-library
-                                       effects (size 0.6) (>= 30 %)
+heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, single in-library
+                                       effects with effect_to_noise >= 5 (>= 30 %)
 heldout_degradations                   cases where an accepted module made the held-out
                                        NRMSE worse by > 2 % (0)
 two_effect_both_found_rate             both families accepted, two-effect cases
@@ -51,8 +51,10 @@ from pathlib import Path
 
 import numpy as np
 
-#: Seeds of the evaluation suite (case i uses EVALUATION_SEEDS[i])
+#: Seeds of the evaluation suites (case i uses EVALUATION_SEEDS[i]; the proving-ground
+#: suite PROVING_GROUND_SEEDS[i])
 EVALUATION_SEEDS = tuple(range(1000, 1100))
+PROVING_GROUND_SEEDS = tuple(range(2000, 2100))
 #: Seeds used while developing the method and freezing the thresholds (and by the tests)
 DEVELOPMENT_SEEDS = tuple(range(1, 1000))
 
@@ -60,6 +62,10 @@ IN_LIBRARY = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
               "cushion_softening_nonlinear", "shaft_compliance", "actuator_deadtime_2nd_order",
               "engine_torque_bias_delay", "mass_grade", "speed_sensor_gain")
 OUT_OF_LIBRARY = ("backlash", "open_drag", "judder")
+
+#: The two independent generators (``synth``: the project's first truth plant;
+#: ``proving_ground``: a structurally different one, see its package docstring)
+GENERATORS = ("synth", "proving_ground")
 
 
 @dataclass(frozen=True)
@@ -70,9 +76,11 @@ class Case:
     seed: int
     position_sensor: bool = True
     temperature_channels: bool = True
+    generator: str = "synth"
 
 
 def _suite() -> tuple[Case, ...]:
+    """The synth suite: every case with per-run tolerances (mass, grade, ECU bias)."""
     cases: list[Case] = []
 
     def add(kind, effects, **kw):
@@ -108,6 +116,44 @@ def _suite() -> tuple[Case, ...]:
 
 SUITE = _suite()
 
+
+def _proving_ground_suite() -> tuple[Case, ...]:
+    """The proving-ground suite (tolerances are always on in that generator)."""
+    from clutch_gym.diagnose.proving_ground import IN_LIBRARY as PG_IN
+    from clutch_gym.diagnose.proving_ground import OUT_OF_LIBRARY as PG_OUT
+
+    cases: list[Case] = []
+
+    def add(kind, effects, **kw):
+        i = len(cases)
+        kw.setdefault("temperature_channels", i % 4 != 3)
+        kw.setdefault("position_sensor", i % 5 != 4)
+        name = "+".join(f"{e}={s:g}" for e, s in effects) or "none"
+        cases.append(Case(f"pg{i:02d}_{kind}_{name}", kind, tuple(effects),
+                          PROVING_GROUND_SEEDS[i], generator="proving_ground", **kw))
+
+    for _ in range(12):
+        add("null", ())
+    for effect in PG_IN:
+        for size in (0.05, 0.2, 0.6):
+            add("single", ((effect, size),))
+    for effect in PG_OUT:
+        for size in (0.6, 1.0):
+            add("out_of_library", ((effect, size),))
+    pairs = [(PG_IN[i], PG_IN[j]) for i, j in ((0, 7), (6, 4), (2, 8), (1, 5))]
+    for pair in pairs:
+        add("two", tuple((e, 0.6) for e in pair))
+    return tuple(cases)
+
+
+def suite(generator: str = "synth") -> tuple[Case, ...]:
+    """The fixed evaluation suite of one generator."""
+    if generator == "synth":
+        return SUITE
+    if generator == "proving_ground":
+        return _proving_ground_suite()
+    raise ValueError(f"unknown generator {generator!r}; choose from {', '.join(GENERATORS)}")
+
 CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
                 "effect_to_noise", "verdict", "accepted", "first_family", "top3_families",
                 "group_families", "heldout_before", "heldout_after", "train_before",
@@ -115,9 +161,13 @@ CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
 
 
 def _first_families(result: dict) -> list[str]:
+    """Families in the order the tool names them: accepted modules, then the ranked ones; a
+    finding the tool called minor (below practical significance) is not a named mismatch."""
     order = [a["family"] for a in result["accepted"]]
     for r in result["ranked"]:
         score = r.get("score")
+        if r.get("minor") and r.get("passed"):
+            continue
         if isinstance(score, (int, float)) and np.isfinite(score) and r["family"] not in order:
             order.append(r["family"])
     return order
@@ -184,15 +234,23 @@ def score_case(case: Case, key: dict, result: dict) -> dict:
 def run_case(case: Case, root: Path) -> dict:
     """Generate (unless present), diagnose (unless present) and score one case."""
     from clutch_gym.diagnose import diagnose
-    from clutch_gym.diagnose.synth import synthesize
 
     case_dir = root / "cases" / case.case_id
     rec_dir = case_dir / "recordings"
     key_path = rec_dir / "answer_key.json"
     if not key_path.exists():
-        synthesize(rec_dir, effects=case.effects, seed=case.seed,
-                   position_sensor=case.position_sensor,
-                   temperature_channels=case.temperature_channels)
+        if case.generator == "proving_ground":
+            from clutch_gym.diagnose.proving_ground import synthesize
+
+            synthesize(rec_dir, effects=case.effects, seed=case.seed,
+                       position_sensor=case.position_sensor,
+                       temperature_channels=case.temperature_channels)
+        else:
+            from clutch_gym.diagnose.synth import synthesize
+
+            synthesize(rec_dir, effects=case.effects, seed=case.seed,
+                       position_sensor=case.position_sensor,
+                       temperature_channels=case.temperature_channels, tolerances=True)
     key = json.loads(key_path.read_text())
     out = case_dir / "diagnosis"
     result_path = out / "diagnosis.json"
@@ -216,7 +274,7 @@ def summarise(rows: list[dict]) -> dict:
 
     effect_rows = [r for r in rows if r["kind"] != "null" and r["effect_to_noise"] >= 3.0]
     single = [r for r in kind("single") if r["effect_to_noise"] >= 3.0]
-    strong = [r for r in kind("single") if abs(float(r["effects"].split("=")[1])) >= 0.6]
+    strong = [r for r in kind("single") if r["effect_to_noise"] >= 5.0]
     param_errors = [v for r in rows for v in json.loads(r["parameter_errors"]).values()]
     reductions = [1.0 - r["heldout_after"] / r["heldout_before"] for r in strong
                   if r["heldout_before"]]
@@ -248,7 +306,9 @@ def summarise(rows: list[dict]) -> dict:
         "family_top3_rate": _rate(r["truth_families"] in r["top3_families"].split(";")
                                   for r in single),
         "family_cases": len(single),
+        # "unexplained" with nothing mislabelled: no in-library module accepted beside it
         "out_of_library_unexplained_rate": _rate(r["verdict"] == "unexplained"
+                                                 and not r["accepted"]
                                                  for r in kind("out_of_library")),
         "parameter_error_median": float(np.median(param_errors)) if param_errors else None,
         "parameter_within_20pct_rate": _rate(v <= 0.2 for v in param_errors),
@@ -296,8 +356,10 @@ def write_outputs(root: Path, rows: list[dict], scores: dict) -> None:
     _atomic(root / "suite_cases.csv", buf.getvalue())
     _atomic(root / "suite_scores.json", json.dumps(scores, indent=2))
     lines = ["# Diagnosis evaluation suite", "",
-             f"{scores['cases']} cases ({scores['null_cases']} null), seeds "
-             f"{EVALUATION_SEEDS[0]}..{EVALUATION_SEEDS[0] + scores['cases'] - 1}.", "",
+             f"{scores['cases']} cases ({scores['null_cases']} null) of the "
+             f"{scores.get('generator', 'synth')} generator, seeds "
+             f"{scores.get('seeds', ['?', '?'])[0]}..{scores.get('seeds', ['?', '?'])[-1]}, "
+             f"per-run tolerances (mass, grade, ECU bias) in every case.", "",
              "| metric | value |", "|---|---|"]
     for k, v in scores.items():
         if k != "targets":
@@ -319,8 +381,8 @@ def _run_one(args):
 
 
 def evaluate_suite(root, workers: int = 2, limit: int | None = None,
-                   progress: bool = True) -> dict:
-    """Run and score the suite (or its first ``limit`` cases) into ``root``."""
+                   progress: bool = True, generator: str = "synth") -> dict:
+    """Run and score a generator's suite (or its first ``limit`` cases) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -328,7 +390,8 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    cases = SUITE[:limit] if limit else SUITE
+    cases = suite(generator)
+    cases = cases[:limit] if limit else cases
     t0 = time.perf_counter()
     jobs = [(c, str(root)) for c in cases]
     if workers > 1:
@@ -340,6 +403,8 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
         rows = [_run_one(j) for j in tqdm(jobs, desc="diagnosis suite", unit="case",
                                           disable=not progress)]
     scores = summarise(rows)
+    scores["generator"] = generator
+    scores["seeds"] = [cases[0].seed, cases[-1].seed] if cases else []
     scores["wall_time_s"] = time.perf_counter() - t0
     write_outputs(root, rows, scores)
     return scores
@@ -351,11 +416,14 @@ def add_cli(subparsers) -> None:
     p.add_argument("--out", type=Path, required=True, help="suite folder (cases, scores)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--limit", type=int, default=None, help="only the first N cases")
+    p.add_argument("--generator", choices=GENERATORS, default="synth",
+                   help="which truth generator's suite (default synth)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
-    scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit)
+    scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit,
+                            generator=args.generator)
     for k, v in scores["targets"].items():
         print(f"{k:45s} {v}")
     print(f"wrote {args.out}/suite_scores.json, suite_scores.md, suite_cases.csv")

@@ -20,8 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.optimize
+import scipy.sparse
 import scipy.stats
 
+from . import nuisance as NU
+from . import replay as R
 from . import thresholds as T
 from .data import Prepared, effective_samples
 from .library import Module, apply_modules
@@ -29,7 +32,12 @@ from .library import Module, apply_modules
 
 @dataclass
 class Evaluation:
-    """Per-recording residual sums of one model on a set of recordings."""
+    """Per-recording residual sums of one model on a set of recordings.
+
+    ``sse`` is the speeds' (and bearing position's) sum of squared standardised residuals;
+    ``prior`` the per-run nuisance terms (their Gaussian priors and the logged temperature
+    as a measurement, ``nuisance.py``); the fit minimises ``sse + prior``, ``total``.
+    """
 
     sse: np.ndarray          # (R,) sum of squared standardised residuals
     n: np.ndarray            # (R,) samples used
@@ -37,34 +45,87 @@ class Evaluation:
     window_sse: list         # per recording: (n_windows,) SSE per window
     residuals: list          # per recording: (n_channels, n) standardised residuals
     outputs: list            # per recording: replay outputs
+    prior: np.ndarray = None          # (R,) nuisance prior + temperature-log terms
+    nuisance: list = None             # per recording: (N_NU,) nuisance values
+    nuisance_half: list = None        # per recording: (N_NU,) 95 % half-widths
+
+    def __post_init__(self):
+        r = self.sse.size
+        if self.prior is None:
+            self.prior = np.zeros(r)
+        if self.nuisance is None:
+            self.nuisance = [np.zeros(NU.N_NU) for _ in range(r)]
+        if self.nuisance_half is None:
+            self.nuisance_half = [np.zeros(NU.N_NU) for _ in range(r)]
+
+    @property
+    def cost(self) -> np.ndarray:
+        """(R,) per-recording objective: data SSE plus nuisance terms."""
+        return self.sse + self.prior
 
     @property
     def total(self) -> float:
-        return float(self.sse.sum())
+        return float(self.cost.sum())
 
 
-def run_model(recs: list[Prepared], fitted, windowed: bool = True) -> tuple[list, list]:
-    """Replay every recording with the (module, values) list; (outputs, residuals)."""
+def _model_rows(d: Prepared, fitted, nu: np.ndarray | None):
+    pv, cv = apply_modules(d.pv, fitted, d.cv)
+    if nu is not None:
+        NU.apply(pv, cv, nu)
+    return pv, cv
+
+
+def run_model(recs: list[Prepared], fitted, windowed: bool = True,
+              nuisance: list | None = None) -> tuple[list, list]:
+    """Replay every recording with the (module, values) list and per-run nuisance values
+    (None: as stated); returns (outputs, residuals)."""
     outs, res = [], []
-    for d in recs:
-        pv, cv = apply_modules(d.pv, fitted, d.cv)
+    for i, d in enumerate(recs):
+        pv, cv = _model_rows(d, fitted, None if nuisance is None else nuisance[i])
         out = d.run(pv, cv, windowed=windowed)
         outs.append(out)
         res.append(d.residuals(out, windowed=windowed))
     return outs, res
 
 
-def evaluate(recs: list[Prepared], fitted, windowed: bool = True) -> Evaluation:
-    outs, res = run_model(recs, fitted, windowed)
-    sse, n, n_eff, wsse = [], [], [], []
-    for d, r in zip(recs, res, strict=True):
+def _prior_terms(d: Prepared, nu: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """Residuals of a recording's nuisance priors and of its logged facing temperature."""
+    if not d.nu_sigma.any():
+        return np.zeros(0)
+    terms = [nu / d.nu_sigma]
+    if d.theta_log is not None:
+        terms.append(d.theta_log.residuals(d.t, out[:, R.O_THETA_CM]))
+    return np.concatenate(terms)
+
+
+def _evaluation(recs, outs, res, nuisance=None, half=None) -> Evaluation:
+    sse, n, n_eff, wsse, prior = [], [], [], [], []
+    for i, (d, r) in enumerate(zip(recs, res, strict=True)):
         used = d.used()
         sse.append(float((r ** 2).sum()))
         n.append(int(used.sum()))
-        n_eff.append(sum(effective_samples(r[i][used[i]]) for i in range(r.shape[0])))
+        n_eff.append(sum(effective_samples(r[c][used[c]]) for c in range(r.shape[0])))
         wsse.append(np.bincount(d.window_id, weights=(r ** 2).sum(axis=0),
                                 minlength=int(d.window_id.max()) + 1))
-    return Evaluation(np.array(sse), np.array(n), np.array(n_eff), wsse, res, outs)
+        if nuisance is not None:
+            p = _prior_terms(d, nuisance[i], outs[i])
+            prior.append(float(p @ p))
+    return Evaluation(np.array(sse), np.array(n), np.array(n_eff), wsse, res, outs,
+                      np.array(prior) if nuisance is not None else None, nuisance, half)
+
+
+def _has_nuisance(recs) -> bool:
+    return any(d.nu_sigma.any() for d in recs)
+
+
+def evaluate(recs: list[Prepared], fitted, windowed: bool = True,
+             start: list | None = None) -> Evaluation:
+    """The model ``fitted`` (campaign-wide modules, values fixed) on ``recs``, with each
+    recording's nuisance parameters fitted (from ``start``, default as stated)."""
+    if windowed and _has_nuisance(recs):
+        return fit_joint(recs, None, fitted, start_nuisance=start).evaluation
+    outs, res = run_model(recs, fitted, windowed)
+    return _evaluation(recs, outs, res)
 
 
 def delta_bic(before_sse: float, after_sse: float, n_eff: float, k: int) -> float:
@@ -101,57 +162,236 @@ class FitResult:
     nfev: int = 0
 
 
-def _residual_vector(recs, fitted) -> np.ndarray:
-    _, res = run_model(recs, fitted)
-    return np.concatenate([r[d.used()] for d, r in zip(recs, res, strict=True)])
+#: Finite-difference steps: module parameters in their [1, 2] scaling, nuisances in prior
+#: sigmas
+_Z_STEP = 2e-3
+_U_STEP = 1e-2
 
 
-def fit_module(recs: list[Prepared], module: Module, base: list) -> FitResult:
-    """Fit ``module`` on top of the accepted ``base`` modules (whose values stay fixed)."""
-    params = module.parameters
+class _Problem:
+    """The joint least-squares problem of one module (k parameters, scaled to [1, 2]) and every
+    recording's nuisance parameters (in prior sigmas): residuals per recording, and a Jacobian
+    by finite differences that perturbs one nuisance slot of *all* recordings at once (a
+    recording's residuals depend on its own nuisance only), so it costs k + N_NU replays."""
 
-    def values_of(z):
-        return np.array([_from_z(p, zi) for p, zi in zip(params, z, strict=True)])
+    def __init__(self, recs, module, base, fixed_nuisance=None):
+        self.recs, self.module, self.base = recs, module, base
+        self.k = module.k if module is not None else 0
+        self.fixed = fixed_nuisance
+        self.slots = [] if fixed_nuisance is not None else [
+            s for s in range(NU.N_NU) if any(d.nu_sigma[s] > 0 for d in recs)]
+        self.m = len(self.slots)
+        self._cache = (None, None)
 
-    def fun(z):
-        return _residual_vector(recs, base + [(module, values_of(z))])
+    def values_of(self, z):
+        return np.array([_from_z(p, zi) for p, zi in
+                         zip(self.module.parameters, z, strict=True)]) if self.k else None
 
-    # starting points: the product of each parameter's starts, screened by one replay each
-    grids = np.meshgrid(*[np.array([_to_z(p, x0) for x0 in p.starts]) for p in params],
-                        indexing="ij")
-    starts = np.stack([g.ravel() for g in grids], axis=1)
-    costs = [float(np.dot(r, r)) for r in (fun(z0) for z0 in starts)]
-    order = np.argsort(costs)[:2]
-    best = None
-    nfev = len(starts)
-    for i in order:
-        sol = scipy.optimize.least_squares(fun, starts[i], bounds=(1.0, 2.0), method="trf",
-                                           diff_step=2e-3, x_scale=1.0, max_nfev=40 * len(params),
-                                           xtol=1e-6, ftol=1e-6)
+    def nuisance_of(self, x) -> list:
+        if self.fixed is not None:
+            return self.fixed
+        u = x[self.k:].reshape(len(self.recs), self.m)
+        out = []
+        for d, ui in zip(self.recs, u, strict=True):
+            nu = np.zeros(NU.N_NU)
+            nu[self.slots] = ui * d.nu_sigma[self.slots]
+            out.append(nu)
+        return out
+
+    def fitted(self, x):
+        return self.base + ([(self.module, self.values_of(x[:self.k]))] if self.k else [])
+
+    def blocks(self, x) -> list:
+        """Per recording: its residual vector (data, then nuisance terms)."""
+        fitted = self.fitted(x)
+        nus = self.nuisance_of(x)
+        out = []
+        for d, nu in zip(self.recs, nus, strict=True):
+            pv, cv = _model_rows(d, fitted, nu)
+            o = d.run(pv, cv)
+            r = d.residuals(o)[d.used()]
+            out.append(np.concatenate([r, _prior_terms(d, nu, o)]))
+        return out
+
+    def fun(self, x):
+        key, cached = self._cache
+        if key is not None and np.array_equal(key, x):
+            return cached
+        blocks = self.blocks(x)
+        self.sizes = [b.size for b in blocks]
+        f = np.concatenate(blocks)
+        self._cache = (x.copy(), f)
+        return f
+
+    def jac(self, x, lb, ub):
+        """Forward-difference Jacobian as a sparse matrix: module columns are dense, each
+        nuisance column lives in its own recording's rows (so lsmr's products cost
+        rows x (k + N_NU), not rows x (k + R N_NU))."""
+        f0 = self.fun(x)
+        starts = np.r_[0, np.cumsum(self.sizes)]
+        rows, cols, vals = [], [], []
+        all_rows = np.arange(f0.size)
+        for j in range(self.k):
+            h = _Z_STEP if x[j] + _Z_STEP <= ub[j] else -_Z_STEP
+            x1 = x.copy()
+            x1[j] += h
+            rows.append(all_rows)
+            cols.append(np.full(f0.size, j))
+            vals.append((np.concatenate(self.blocks(x1)) - f0) / h)
+        for s in range(self.m):
+            x1 = x.copy()
+            idx = self.k + np.arange(len(self.recs)) * self.m + s
+            h = np.where(x[idx] + _U_STEP <= ub[idx], _U_STEP, -_U_STEP)
+            x1[idx] += h
+            f1 = np.concatenate(self.blocks(x1))
+            for i in range(len(self.recs)):
+                a, b = starts[i], starts[i + 1]
+                rows.append(all_rows[a:b])
+                cols.append(np.full(b - a, idx[i]))
+                vals.append((f1[a:b] - f0[a:b]) / h[i])
+        if not self.m:
+            return np.stack(vals, axis=1) if vals else np.zeros((f0.size, x.size))
+        return scipy.sparse.csr_matrix(
+            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(f0.size, x.size))
+
+
+def fit_joint(recs: list[Prepared], module: Module | None, base: list,
+              start_nuisance: list | None = None, max_nfev: int | None = None) -> FitResult:
+    """Fit ``module`` (None: nothing campaign-wide) on top of the accepted ``base`` modules
+    (values fixed) jointly with every recording's nuisance parameters.
+
+    Module parameters start from each of the module's declared starting points (the product
+    over parameters, screened by one replay each, the best two refined); nuisances start from
+    ``start_nuisance`` (default: as stated). Trust-region reflective inside the physical
+    bounds and +-BOUND_SIGMAS prior sigmas.
+    """
+    if module is not None and _has_nuisance(recs):
+        # stage 1: the module alone with the nuisances held (k columns: cheap), then the joint
+        # refinement from there, a few iterations
+        held = start_nuisance if start_nuisance is not None else [
+            np.zeros(NU.N_NU) for _ in recs]
+        first = fit_joint_fixed(recs, module, base, held)
+        return _fit_joint(recs, module, base, held, starts=[first], max_nfev=6)
+    return _fit_joint(recs, module, base, start_nuisance, max_nfev=max_nfev)
+
+
+def fit_joint_fixed(recs, module, base, nuisance) -> np.ndarray:
+    """Module parameters (scaled) fitted with every recording's nuisance held at ``nuisance``."""
+    prob = _Problem(recs, module, base, fixed_nuisance=nuisance)
+    lb, ub, u0 = _bounds(prob, None)
+    best, _ = _solve(prob, lb, ub, _screened_starts(prob, u0), 40 * prob.k, 1e-6)
+    return best.x
+
+
+def _bounds(prob, start_nuisance):
+    """Bounds and the scaled nuisance start of a problem."""
+    k, m, recs = prob.k, prob.m, prob.recs
+    u0 = np.zeros(len(recs) * m)
+    if start_nuisance is not None and m:
+        u0 = np.concatenate([np.asarray(nu)[prob.slots] / np.where(d.nu_sigma[prob.slots] > 0,
+                                                                   d.nu_sigma[prob.slots], 1.0)
+                             for d, nu in zip(recs, start_nuisance, strict=True)])
+        u0 = np.clip(u0, -NU.BOUND_SIGMAS + 0.01, NU.BOUND_SIGMAS - 0.01)
+    # recordings whose nuisance sigma is 0 in a slot keep it at 0 (bounds collapse)
+    sig = np.concatenate([d.nu_sigma[prob.slots] for d in recs]) if m else np.zeros(0)
+    u_lo = np.where(sig > 0, -NU.BOUND_SIGMAS, -1e-12)
+    u_hi = np.where(sig > 0, NU.BOUND_SIGMAS, 1e-12)
+    u0 = np.where(sig > 0, u0, 0.0)
+    return np.r_[np.ones(k), u_lo], np.r_[2.0 * np.ones(k), u_hi], u0
+
+
+def _screened_starts(prob, u0) -> list:
+    """The product of each module parameter's starting points, the best two by one replay."""
+    if not prob.k:
+        return [u0]
+    grids = np.meshgrid(*[np.array([_to_z(p, x0) for x0 in p.starts])
+                          for p in prob.module.parameters], indexing="ij")
+    starts = [np.r_[g, u0] for g in np.stack([g.ravel() for g in grids], axis=1)]
+    if len(starts) == 1:
+        return starts
+    costs = [float(np.dot(f, f)) for f in (prob.fun(x0) for x0 in starts)]
+    return [starts[i] for i in np.argsort(costs)[:2]]
+
+
+def _solve(prob, lb, ub, starts, max_nfev, ftol):
+    best, nfev = None, 0
+    for x0 in starts:
+        if x0.size == 0:
+            break
+        # a few columns: the exact (SVD) trust-region step; many nuisance columns: lsmr on
+        # the sparse Jacobian
+        sol = scipy.optimize.least_squares(prob.fun, x0, jac=lambda x: prob.jac(x, lb, ub),
+                                           bounds=(lb, ub), method="trf", x_scale=1.0,
+                                           tr_solver="lsmr" if prob.m else "exact",
+                                           max_nfev=max_nfev, xtol=1e-6, ftol=ftol)
         nfev += sol.nfev
         if best is None or sol.cost < best.cost:
             best = sol
-    values = values_of(best.x)
-    evaluation = evaluate(recs, base + [(module, values)])
+    return best, nfev
+
+
+def _fit_joint(recs, module, base, start_nuisance, starts=None, max_nfev=None) -> FitResult:
+    prob = _Problem(recs, module, base)
+    k, m = prob.k, prob.m
+    lb, ub, u0 = _bounds(prob, start_nuisance)
+    if starts is not None:
+        starts = [np.r_[np.clip(z, 1.0, 2.0), u0] for z in starts]
+    else:
+        starts = _screened_starts(prob, u0)
+    if max_nfev is None:
+        # nuisance alone: nearly linear and warm-started, a few iterations converge
+        max_nfev = 40 * k + 10 if k else 10
+    best, nfev = _solve(prob, lb, ub, starts, max_nfev, 1e-6 if k else 1e-5)
+    params = module.parameters if k else ()
+    x = best.x if best is not None else np.zeros(0)
+    fitted = prob.fitted(x)
+    nus = prob.nuisance_of(x) if m else [np.zeros(NU.N_NU) for _ in recs]
+    outs, res = run_model(recs, fitted, nuisance=nus)
     # 95 % intervals from the Gauss-Newton covariance, inflated for autocorrelation
-    n_used = float(evaluation.n.sum())
-    n_eff = float(evaluation.n_eff.sum())
-    dof = max(n_used - len(params), 1.0)
-    sigma2 = 2.0 * best.cost / dof
-    try:
-        cov_z = np.linalg.pinv(best.jac.T @ best.jac) * sigma2 * (n_used / max(n_eff, 1.0))
-        half_z = 1.96 * np.sqrt(np.maximum(np.diag(cov_z), 0.0))
-    except np.linalg.LinAlgError:
-        half_z = np.full(len(params), np.inf)
-    lo = np.array([_from_z(p, z - h) for p, z, h in zip(params, best.x, half_z, strict=True)])
-    hi = np.array([_from_z(p, z + h) for p, z, h in zip(params, best.x, half_z, strict=True)])
+    half_x = np.full(x.size, np.inf)
+    evaluation = _evaluation(recs, outs, res, nus)
+    if best is not None:
+        n_used = float(evaluation.n.sum())
+        n_eff = float(evaluation.n_eff.sum())
+        dof = max(n_used - x.size, 1.0)
+        sigma2 = max(2.0 * best.cost / dof, 1.0)
+        try:
+            jac = best.jac.toarray() if scipy.sparse.issparse(best.jac) else best.jac
+            cov = np.linalg.pinv(jac.T @ jac) * sigma2 * (n_used / max(n_eff, 1.0))
+            half_x = 1.96 * np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except np.linalg.LinAlgError:
+            pass
+    halves = []
+    for i, d in enumerate(recs):
+        h = np.zeros(NU.N_NU)
+        if m:
+            h[prob.slots] = half_x[k + i * m: k + (i + 1) * m] * d.nu_sigma[prob.slots]
+        halves.append(h)
+    evaluation.nuisance_half = halves
+    if not k:
+        return FitResult(None, np.zeros(0), evaluation, np.zeros(0), np.zeros(0), [], nfev)
+    z = x[:k]
+    half_z = half_x[:k]
+    values = prob.values_of(z)
+    lo = np.array([_from_z(p, zi - h) for p, zi, h in zip(params, z, half_z, strict=True)])
+    hi = np.array([_from_z(p, zi + h) for p, zi, h in zip(params, z, half_z, strict=True)])
     # at a bound = the data want more than physics allows; a bound that is the neutral
     # value (no play, no dead time, no damping) is a legitimate answer
-    at_bound = [p.name for p, z, v in zip(params, best.x, values, strict=True)
-                if min(z - 1.0, 2.0 - z) < T.BOUND_MARGIN
+    at_bound = [p.name for p, zi, v in zip(params, z, values, strict=True)
+                if min(zi - 1.0, 2.0 - zi) < T.BOUND_MARGIN
                 and not (np.isfinite(p.neutral) and abs(v - p.neutral)
                          <= T.BOUND_MARGIN * (p.hi - p.lo))]
     return FitResult(module, values, evaluation, lo, hi, at_bound, nfev)
+
+
+def fit_module(recs: list[Prepared], module: Module, base: list,
+               start_nuisance: list | None = None) -> FitResult:
+    """Fit ``module`` on top of the accepted ``base`` modules (whose values stay fixed),
+    jointly with the per-run nuisance parameters where the recordings have them."""
+    if _has_nuisance(recs):
+        return fit_joint(recs, module, base, start_nuisance)
+    return fit_joint(recs, module, base)
 
 
 # ---- acceptance tests ---------------------------------------------------------------
@@ -160,8 +400,8 @@ def bootstrap_fraction(before: Evaluation, after: Evaluation, k: int, seed: int 
     rng = np.random.default_rng(seed)
     r = before.sse.size
     idx = rng.integers(0, r, size=(T.BOOTSTRAP_RESAMPLES, r))
-    b0 = before.sse[idx].sum(axis=1)
-    b1 = after.sse[idx].sum(axis=1)
+    b0 = before.cost[idx].sum(axis=1)
+    b1 = after.cost[idx].sum(axis=1)
     ne = after.n_eff[idx].sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         gain = ne * np.log(b0 / b1) - k * np.log(np.maximum(ne, 2.0))

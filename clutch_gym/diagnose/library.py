@@ -44,6 +44,7 @@ how often they are chosen measures false selection (mismatch_tool.md §5.3).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -73,6 +74,9 @@ class Parameter:
     neutral: float = 0.0     # the value that leaves the simulator unchanged
     negligible: float = float("nan")   # |value - neutral| below this is of no practical
     #                                    consequence (NaN: no such judgement)
+    minor: float = float("nan")        # |value - neutral| below this is a finding too small
+    #                                    to act on (``thresholds`` practical significance;
+    #                                    NaN: the negligible distance)
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,8 @@ class Module:
     needs: str = ""                     # "x_to_ref" when it needs the bearing command
     distractor: bool = False
     group: str = ""                     # nested variants share a group: one is accepted
+    #: (domain, variable) pairs of the signature check (``signature.py``)
+    signature_tests: tuple[tuple[str, str], ...] = ()
 
     @property
     def exclusive(self) -> str:
@@ -102,6 +108,17 @@ class Module:
 
     def neutral(self) -> np.ndarray:
         return np.array([p.neutral for p in self.parameters])
+
+    def minor(self, values) -> bool:
+        """True when every judged parameter is within its practical-significance distance of
+        neutral (``Parameter.minor``, else ``Parameter.negligible``): a real but small finding,
+        listed under ``minor`` rather than accepted."""
+        judged = []
+        for p, v in zip(self.parameters, values, strict=True):
+            limit = p.minor if np.isfinite(p.minor) else p.negligible
+            if np.isfinite(limit) and np.isfinite(p.neutral):
+                judged.append(abs(v - p.neutral) < limit)
+        return bool(judged) and all(judged)
 
     def negligible(self, values) -> bool:
         """True when every judged parameter is within its negligible distance of neutral
@@ -289,6 +306,12 @@ def _shaft_apply(pv, cv, v):
     cv[R.CV_SHAFT_C] = v[1]
 
 
+#: An engine-torque error within the accuracy of a production ECU's torque estimate is a
+#: minor finding, not a mismatch to act on (+-3 % of the torque, +-3 N m; SAE J1939 "actual
+#: engine percent torque" resolves 1 %): every real campaign has such a bias
+ECU_TORQUE_GAIN_ACCURACY = 0.03
+ECU_TORQUE_OFFSET_ACCURACY_NM = 3.0
+
 SLIP_MODES = ("slipping",)
 ALL_MODES = ("open", "slipping", "locked", "shifting")
 
@@ -390,8 +413,10 @@ MODULES: tuple[Module, ...] = (
            "the engine delivers a different torque than its ECU reports",
            "all modes, also with the clutch open; omega_e bias correlating with T_e",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01,
+                      minor=ECU_TORQUE_GAIN_ACCURACY),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0,
+                      minor=ECU_TORQUE_OFFSET_ACCURACY_NM)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine delivers {_pct(v[0] - 1)} of the reported torque "
                      f"{v[1]:+.1f} N m", group="engine_torque"),
@@ -399,8 +424,10 @@ MODULES: tuple[Module, ...] = (
            "the engine's torque lags the ECU's report and differs in gain and offset",
            "all modes; omega_e residual cross-correlates with T_e at a positive lag",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01,
+                      minor=ECU_TORQUE_GAIN_ACCURACY),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0,
+                      minor=ECU_TORQUE_OFFSET_ACCURACY_NM),
             Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
                       negligible=0.012)),
            _engine_apply, _engine_to_params,
@@ -462,6 +489,31 @@ MODULES: tuple[Module, ...] = (
            lambda v: f"gearbox viscous drag is {v[0]:+.3f} N m s/rad more than the file's",
            distractor=True),
 )
+
+#: Where and how each module's physics must show (``signature.py``): the domain its physics
+#: changes and the variable that change depends on
+SIGNATURE_TESTS = {
+    "fade_hinge": (("engine_torque", "theta_cm"),),
+    "mu_slip_gradient": (("engine_torque", "slip_speed"),),
+    "mu_slip_curve": (("engine_torque", "slip_speed"),),
+    "kiss_point_offset": (("engine_torque", "x_to"),),
+    "kiss_point_thermal": (("engine_torque", "x_to"), ("engine_torque", "theta_cm")),
+    "cushion_softening": (("engine_torque", "theta_cm"), ("engine_torque", "x_to")),
+    "drive_shaft": (("band", ""),),
+    "actuator_lag": (("position", "x_ref_rate"),),
+    "actuator_lag_dead_time": (("position", "x_ref_rate"),),
+    "engine_torque_gain_offset": (("engine_torque", "abs_te"),),
+    "engine_torque_delay": (("engine_torque", "abs_te"), ("engine_torque", "te_rate")),
+    "vehicle_mass": (("drive_torque", "accel_c"),),
+    "road_grade": (("drive_torque", "omega_c"),),
+    "clutch_speed_sensor_gain": (("drive_torque", "accel_c"),),
+    "engine_speed_sensor_gain": (("engine_torque", "accel_e"),),
+    "friction_level": (("engine_torque", "clutch_torque"),),
+    "engine_inertia": (("engine_torque", "accel_e"),),
+    "gearbox_damping": (("drive_torque", "omega_c"),),
+}
+MODULES = tuple(dataclasses.replace(m, signature_tests=SIGNATURE_TESTS[m.name])
+                for m in MODULES)
 
 BY_NAME = {m.name: m for m in MODULES}
 

@@ -27,7 +27,10 @@ from clutch_gym.recordings import read_folder
 
 from . import fit as F
 from . import locate
+from . import nuisance as NU
+from . import practical as PR
 from . import replay as R
+from . import signature as SG
 from . import thresholds as T
 from .data import MODES, Prepared, label_modes, prepare
 from .library import MODULES, Module, fitted_params
@@ -221,9 +224,11 @@ def _params_dict(fr: F.FitResult) -> dict:
                                     strict=True)}
 
 
-def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> dict:
+def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
+               later_round: bool = False) -> dict:
     """Fit one module on top of the accepted ones and run every acceptance test."""
-    fr = F.fit_module(train, module, [(a["fit"].module, a["fit"].values) for a in accepted])
+    fr = F.fit_module(train, module, [(a["fit"].module, a["fit"].values) for a in accepted],
+                      start_nuisance=e_train.nuisance)
     after = fr.evaluation
     n_eff = float(after.n_eff.sum())
     dbic = F.delta_bic(e_train.total, after.total, n_eff, module.k)
@@ -234,7 +239,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
            "params": _params_dict(fr), "fit": fr, "reasons": []}
     if dbic <= T.MIN_DELTA_BIC:
         row["reasons"].append(f"dBIC {dbic:.1f} <= {T.MIN_DELTA_BIC}")
-    min_reduction = T.MIN_SSE_REDUCTION if not accepted else T.MIN_SSE_REDUCTION_LATER
+    min_reduction = T.MIN_SSE_REDUCTION_LATER if later_round else T.MIN_SSE_REDUCTION
     if reduction <= min_reduction:
         row["reasons"].append(f"SSE reduction {100 * reduction:.1f} % <= "
                               f"{100 * min_reduction:.0f} %")
@@ -242,9 +247,19 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
     if worse:
         row["reasons"].append("makes the fit worse while " + ", ".join(worse))
     row["sse_by_mode"] = _sse_by_mode(train, e_train, after)
-    if module.negligible(fr.values):
-        row["reasons"].append("every parameter within its negligible distance of the "
-                              "nominal value")
+    # a change too small to matter is not rejected: if it passes every test it is a real but
+    # minor finding (listed under "minor", never written to the parameter file)
+    row["negligible"] = module.negligible(fr.values)
+    row["signature"] = SG.check(module, train, e_train, after)
+    if not row["signature"]["passed"]:
+        best_test = max(row["signature"]["tests"], key=lambda t: t.get("removed_fraction", 0))
+        row["reasons"].append(
+            f"signature: removes {100 * best_test.get('removed_fraction', 0.0):.0f} % of the "
+            f"structure in {best_test['domain']}"
+            + (f" binned by {best_test['variable']}" if best_test.get("variable") else "")
+            + f" (needs >= {100 * T.SIGNATURE_MIN_REMOVED:.0f} % and a significant drop): its "
+              f"physics does not explain the residual where it acts")
+    row["minor"] = module.minor(fr.values)
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
     if not row["reasons"]:
@@ -254,7 +269,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held) -> di
                                   f"event bootstrap resamples < "
                                   f"{100 * T.MIN_BOOTSTRAP_FRACTION:.0f} %")
         h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
-                             + [(module, fr.values)])
+                             + [(module, fr.values)], start=e_held.nuisance)
         gain, change = F.heldout_test(e_held, h_after)
         row["heldout_gain"] = gain
         row["heldout_nrmse"] = F.nrmse(held, h_after)
@@ -309,7 +324,7 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
 def _public(row: dict) -> dict:
     keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
-            "reasons",
+            "reasons", "signature", "minor",
             "params", "correlation_with_best", "round")
     return {k: row[k] for k in keep if k in row}
 
@@ -346,15 +361,22 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     structure0 = F.structure_test(recs, e0_all)
     mmap0 = locate.mismatch_map(recs, e0_all.outputs, e0_all.residuals)
 
-    accepted: list[dict] = []
+    accepted: list[dict] = []   # modules taken, in order (the "minor" ones marked)
     ranked: list[dict] = []
     later: list[dict] = []      # candidates of rounds 2.. (on top of the accepted ones)
     e_train, e_held = e0_train, e0_held
     nrmse_held = F.nrmse(held, e0_held)
-    rounds = T.MAX_MODULES
-    for round_no in range(rounds):
+    groups: list[dict] = []
+    round_no = 0
+    # a minor finding (an ECU torque bias within the ECU's accuracy) is taken into the model
+    # so that later rounds fit on top of it, but it neither uses up a module slot nor raises
+    # the bar for the next module
+    while sum(not a.get("minor") for a in accepted) < T.MAX_MODULES \
+            and round_no < T.MAX_MODULES + 2:
         used_groups = {a["fit"].module.exclusive for a in accepted}
         candidates = [m for m in MODULES if m.exclusive not in used_groups]
+        if not candidates:
+            break
         rows = []
         bar = tqdm(candidates, desc=f"diagnose: fitting modules (round {round_no + 1})",
                    unit="module", disable=not progress, leave=False)
@@ -366,7 +388,9 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                                    "score": float("-inf"), "accepted": False,
                                    "reasons": [why_not], "round": 1})
                 continue
-            row = _candidate(train, held, module, accepted, e_train, e_held, nrmse_held)
+            row = _candidate(train, held, module, [a for a in accepted],
+                             e_train, e_held, nrmse_held,
+                             later_round=any(not a.get("minor") for a in accepted))
             row["round"] = round_no + 1
             rows.append(row)
         rows.sort(key=lambda r: -r["score"])
@@ -375,52 +399,48 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
             groups = _groups(rows, e0_train)
         else:
             later.extend(rows)
+        round_no += 1
         passing = [r for r in rows if r["passed"]]
         if not passing:
             break
         best = passing[0]
-        best["accepted"] = True
+        best["accepted"] = not best["minor"]
         accepted.append(best)
         e_train = best["fit"].evaluation
         e_held = best["heldout_eval"]
         nrmse_held = best["heldout_nrmse"]
 
+    minor = [a for a in accepted if a["minor"]]
+    accepted = [a for a in accepted if not a["minor"]]
+    taken = [(a["fit"].module, a["fit"].values) for a in minor + accepted]
     final = [(a["fit"].module, a["fit"].values) for a in accepted]
-    e1_all = F.evaluate(recs, final)
+    e1_all = F.evaluate(recs, taken, start=e0_all.nuisance)
     structure1 = F.structure_test(recs, e1_all)
     mmap1 = locate.mismatch_map(recs, e1_all.outputs, e1_all.residuals)
+    size0 = PR.size(recs, e0_all, structure0)
+    size1 = PR.size(recs, e1_all, structure1)
+    matters0, why0 = PR.matters(size0)
+    matters1, why1 = PR.matters(size1)
 
     s0 = structure0["structure_sigma"]
     s1 = structure1["structure_sigma"]
-    if not structure0["significant"] and not accepted:
-        verdict = "no_significant_mismatch"
-    elif accepted and (not structure1["significant"] or s1 < T.EXPLAINED_FRACTION * s0):
+    practical_note = None
+    if not accepted:
+        if not structure0["significant"] and not minor:
+            verdict = "no_significant_mismatch"
+        elif not structure1["significant"] or not matters1:
+            verdict = "no_significant_mismatch"
+            practical_note = (
+                "what remains is below practical significance ("
+                + PR.sentence(size1) + "); "
+                + ("small findings are listed under 'minor'" if minor else
+                   "no module was needed"))
+        else:
+            verdict = "unexplained"
+    elif not structure1["significant"] or not matters1:
         verdict = "explained"
     else:
         verdict = "unexplained"
-    practical_note = None
-    if verdict == "unexplained" and not accepted:
-        # structure that a module removes with changes too small to matter (a sub-sample
-        # timing offset, a 1 % gain) is statistically visible but not a mismatch to act on
-        for r in ranked:
-            reasons = r.get("reasons", [])
-            if "fit" not in r or not reasons:
-                continue
-            # only the input chain's timing and gain (the logged torque and command against
-            # the speeds) can be "too small to matter": a clutch or vehicle effect that the
-            # data resolve is a mismatch however small its parameters
-            if r["fit"].module.exclusive not in INPUT_CHAIN_GROUPS:
-                break
-            if all("negligible" in x or x.startswith("SSE reduction") for x in reasons):
-                fr = r["fit"]
-                after = F.structure_test(recs, F.evaluate(recs, [(fr.module, fr.values)]))
-                if not after["significant"]:
-                    verdict = "no_significant_mismatch"
-                    practical_note = (
-                        f"the residual structure ({s0:.2f} noise sigmas) disappears with "
-                        f"{fr.module.name}: {fr.module.statement(fr.values)} -- a change "
-                        f"below practical significance, so no mismatch is reported")
-            break
 
     located = {"summary": locate.describe(mmap0, structure0),
                "structure": structure0,
@@ -432,9 +452,14 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         located["note"] = practical_note
     unexplained = []
     if verdict == "unexplained":
+        from .characterise import characterise
+
         unexplained = [{"summary": locate.describe(mmap1, structure1),
                         "structure": structure1,
-                        "cells": locate.significant_cells(mmap1)}]
+                        "size": size1,
+                        "why": why1,
+                        "cells": locate.significant_cells(mmap1),
+                        "candidates": characterise(recs, e1_all.outputs, e1_all.residuals)}]
 
     base_params = recordings[0].params()
     params_out, notes = fitted_params(base_params, final)
@@ -471,8 +496,21 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "groups": groups,
         "later_rounds": [_public(r) for r in later],
         "unexplained": unexplained,
-        "nrmse": _nrmse_block(train, held, e0_train, e0_held,
-                              F.evaluate(train, final), F.evaluate(held, final)),
+        "minor": [{"family": a["family"], "module": a["module"],
+                   "statement": a["fit"].module.statement(a["fit"].values),
+                   "params": a["params"], "score": a["score"],
+                   "why_minor": "every parameter within its practical-significance distance "
+                                "of the nominal value"} for a in minor],
+        "practical": {"before": size0, "after": size1,
+                      "before_sentence": PR.sentence(size0),
+                      "after_sentence": PR.sentence(size1),
+                      "matters_before": why0, "matters_after": why1,
+                      "thresholds": {"structure_sigma": T.PRACTICAL_STRUCTURE_SIGMA,
+                                     "torque_fraction": T.PRACTICAL_TORQUE_FRACTION}},
+        "nuisance": {d.name: NU.describe(d, nu, half) for d, nu, half in
+                     zip(recs, e1_all.nuisance, e1_all.nuisance_half, strict=True)
+                     if d.nu_sigma.any()},
+        "nrmse": _nrmse_block(train, held, e0_train, e0_held, e_train, e_held),
         "input_alignment": alignment,
         "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
                        "split": split_rule, "ignored_files": [str(p.name) for p in others],

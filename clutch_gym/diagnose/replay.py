@@ -13,7 +13,10 @@ mismatch of the environments' physics. It runs
 Candidate physics modules (``library.py``) act through the packed parameter row ``pv`` (the
 environments' own parameters) and through a short correction vector ``cv`` for the effects the
 plant does not represent: a linear fade onset, an engine-torque delay, an actuator dead time
-and play, a torsional drive shaft (two extra states), and speed-sensor gains. With ``cv`` at
+and play, a torsional drive shaft (two extra states), and speed-sensor gains; and through the
+per-run nuisance slots (initial facing temperature offset, the facing's share of the slip
+heat, and whether the facing temperature is pulled towards its log or is a state of the heat
+balance alone, ``nuisance.py``). With ``cv`` at
 :data:`NEUTRAL` and ``pv`` from the vehicle's file the replay *is* the nominal simulator.
 
 Output columns (:data:`OUT_NAMES`): the two speeds as the sensors would read them, the
@@ -53,11 +56,14 @@ CV_NAMES = (
     "shaft_damping_Nms_rad",    # drive-shaft damping at the wheels, N m s/rad
     "omega_c_sensor_gain",      # relative error of the clutch-speed sensor, -
     "omega_e_sensor_gain",      # relative error of the engine-speed sensor, -
+    "theta_cm0_offset_C",       # per-run nuisance: initial facing temperature offset, C
+    "heat_share_change",        # per-run nuisance: facing's share of the slip heat x (1 + .)
+    "theta_cm_fusion_s",        # time constant pulling the facing temperature to its log, s
 )
 N_CV = len(CV_NAMES)
 (CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
- CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN) = range(N_CV)
-NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+ CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN, CV_THETA_CM0_OFFSET, CV_HEAT_SHARE,
+ CV_THETA_FUSION) = range(N_CV)
 
 OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
 N_OUT = len(OUT_NAMES)
@@ -71,6 +77,12 @@ TEMPERATURE_FUSION_S = 5.0
 #: |omega_e - omega_c| below which a (re-)initialised clutch starts locked, rad/s: a few
 #: sensor-noise sigmas of the slip (assumption; a recording's noise floor is ~0.1-0.5 rad/s)
 LOCK_TOLERANCE_RAD_S = 1.5
+
+NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                    TEMPERATURE_FUSION_S])
+#: ``cv[CV_THETA_FUSION]`` that switches the pull to the log off: the facing temperature is
+#: then a state of the heat balance (per-run nuisance estimation, ``nuisance.py``)
+NO_FUSION = np.inf
 
 
 @njit
@@ -202,8 +214,10 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     s[P.THETA_A] = theta_a
     s[P.GEAR_OUT_TIME] = np.nan
     s[P.GEAR_IN_TIME] = np.nan
-    theta_cm = theta_cm0
+    theta_cm = theta_cm0 + cv[CV_THETA_CM0_OFFSET]
     theta_cs = theta_cs0
+    heat_scale = 1.0 + cv[CV_HEAT_SHARE]
+    fusion = min(max(cv[CV_THETA_FUSION], 1e-9), 1e300)
     x_model = x_meas[0] if has_x else (x_ref[0] if has_ref else 0.0)
     y_play = x_model
     k_shaft = cv[CV_SHAFT_K]
@@ -303,9 +317,10 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
         # temperatures: the heat balances on the replay's own slip power, pulled towards
         # the logged estimates (complementary filter): a noisy, lagging TCU estimate must not
         # put its noise into a steep fade curve, and the balance must not drift away
-        theta_cm = facing_temperature_step(theta_cm, theta_a, friction_work / dt, dt, pv)
+        theta_cm = facing_temperature_step(theta_cm, theta_a, heat_scale * friction_work / dt,
+                                           dt, pv)
         theta_cs = cushion_temperature_step(theta_cs, s[P.THETA_CM], theta_a, dt, pv)
         if has_cm:
-            theta_cm += min(dt / TEMPERATURE_FUSION_S, 1.0) * (theta_cm_in[k + 1] - theta_cm)
+            theta_cm += min(dt / fusion, 1.0) * (theta_cm_in[k + 1] - theta_cm)
         if has_cs:
             theta_cs += min(dt / TEMPERATURE_FUSION_S, 1.0) * (theta_cs_in[k + 1] - theta_cs)

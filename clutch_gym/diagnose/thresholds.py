@@ -23,7 +23,7 @@ SEGMENT_SAMPLES = 10
 #: "very strong" evidence on Kass & Raftery's scale.
 MIN_DELTA_BIC = 10.0
 #: Smallest relative reduction of the training SSE a module must bring
-MIN_SSE_REDUCTION = 0.05
+MIN_SSE_REDUCTION = 0.02
 #: ... and a module added on top of accepted ones (what is left after a form-mismatched
 #: first module is partly absorbable by almost anything; a real second effect explains much
 #: more than this of it)
@@ -49,3 +49,21 @@ GROUP_CORRELATION = 0.9
 #: After the accepted modules, the structured residual must fall below this fraction of the
 #: nominal one (or below MIN_STRUCTURE_SIGMA) for the verdict "explained"
 EXPLAINED_FRACTION = 0.6
+#: Practical significance (``practical.py``). A structured speed residual below one noise
+#: sigma of the sensor (the RMS of 0.1 s segment means beyond white noise) is smaller than
+#: what a single reading of the speed sensor resolves.
+PRACTICAL_STRUCTURE_SIGMA = 1.0
+#: ... and an implied clutch-torque (or drive-torque) error below this fraction of the
+#: transmitted torque is inside the accuracy of the ECU torque estimate that a TCU's torque
+#: model is calibrated against (production ECU torque signals: +-3-5 % of the torque; SAE
+#: J1939 "actual engine percent torque" has a 1 % resolution)
+PRACTICAL_TORQUE_FRACTION = 0.03
+#: Signature check (``signature.py``): the share of the binned structure along its own
+#: variable a module must remove, and the significance of that removal (chi-square over the
+#: bins)
+SIGNATURE_MIN_REMOVED = 0.3
+SIGNATURE_ALPHA = 1e-3
+#: ... or: the structure inside the module's own modes is significant (z of its excess
+#: power over white noise) and the module removes at least this share of it
+SIGNATURE_MODE_Z = 5.0
+SIGNATURE_MODE_REMOVED = 0.5

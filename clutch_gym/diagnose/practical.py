@@ -1,0 +1,151 @@
+"""Practical significance: the size of a residual in physical units, beside its statistics.
+
+A test that resolves 0.3 noise sigmas over thousands of samples will call a 1 % torque error
+"significant"; a calibration engineer will not act on it. Every verdict therefore states the
+size of what remains in the units an engineer uses, and a mismatch is reported only when it
+is large enough to matter (:data:`thresholds.PRACTICAL_STRUCTURE_SIGMA`,
+:data:`thresholds.PRACTICAL_TORQUE_FRACTION`):
+
+=========================  ==============================================================
+quantity                   definition
+=========================  ==============================================================
+speed structure            RMS of the 0.1 s segment means of each speed residual beyond
+                           white noise (``fit.structure_test``), in noise sigmas and rad/s
+implied clutch torque      J_e d(r_e)/dt while slipping, r_e the engine-speed residual in
+error                      rad/s (derivative by a Savitzky-Golay filter inside each replay
+                           window): the torque the model would need to add on the engine
+                           side. RMS beyond the noise's own contribution, N m, and as % of
+                           the RMS clutch torque transmitted while slipping
+mean clutch torque error   the mean of the same while slipping, N m and %
+drive torque error         J_v d(r_c)/dt while locked in gear, J_v every inertia behind the
+                           clutch at the primary shaft: RMS beyond noise, N m and % of the
+                           RMS engine torque while locked
+=========================  ==============================================================
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal
+
+from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, total_ratio
+
+from . import replay as R
+from . import thresholds as T
+from .data import LOCKED, SLIPPING, Prepared
+
+#: Savitzky-Golay derivative: samples (0.1 s at 100 Hz) and polynomial order
+_SG_SAMPLES = 11
+_SG_ORDER = 2
+
+
+def _derivative_in_windows(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """(dy/dt, valid mask, noise gain) by a Savitzky-Golay filter run inside each window."""
+    dt = float(np.median(np.diff(d.t)))
+    out = np.zeros_like(y)
+    valid = np.zeros(y.size, bool)
+    for w in np.unique(d.window_id):
+        idx = np.flatnonzero(d.window_id == w)
+        if idx.size < _SG_SAMPLES:
+            continue
+        out[idx] = scipy.signal.savgol_filter(y[idx], _SG_SAMPLES, _SG_ORDER, deriv=1, delta=dt)
+        valid[idx] = True
+    coeffs = scipy.signal.savgol_coeffs(_SG_SAMPLES, _SG_ORDER, deriv=1, delta=dt)
+    return out, valid, float(np.sqrt(np.sum(coeffs ** 2)))
+
+
+def _excess_rms(x: np.ndarray, noise_sd: float) -> float:
+    if x.size == 0:
+        return 0.0
+    return float(np.sqrt(max(np.mean(x ** 2) - noise_sd ** 2, 0.0)))
+
+
+def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
+    """The physical size of a model's residuals (see the module docstring)."""
+    slip_err, slip_tq, lock_err, lock_tq = [], [], [], []
+    slip_noise, lock_noise = [], []
+    sigmas: dict[str, list[float]] = {}
+    for d, out, res in zip(recs, evaluation.outputs, evaluation.residuals, strict=True):
+        for i, ch in enumerate(d.channels):
+            sigmas.setdefault(ch.name, []).append(ch.sigma)
+            if ch.name not in ("omega_e_rad_s", "omega_c_rad_s"):
+                continue
+            deriv, valid, gain = _derivative_in_windows(d, res[i] * ch.sigma)
+            if ch.name == "omega_e_rad_s":
+                sel = valid & (d.mode == SLIPPING) & ch.use
+                j = engine_inertia(d.pv)
+                slip_err.append(j * deriv[sel])
+                slip_tq.append(out[sel, R.O_TFC])
+                slip_noise.append(np.full(int(sel.sum()), j * gain * ch.sigma))
+            else:
+                sel = valid & (d.mode == LOCKED) & (d.gear > 0) & ch.use
+                if not sel.any():
+                    continue
+                gears = d.gear[sel]
+                j = np.array([engine_inertia(d.pv) + clutch_side_inertia(
+                    total_ratio(int(g), d.pv), d.pv) for g in gears])
+                lock_err.append(j * deriv[sel])
+                lock_tq.append(d.te[sel])
+                lock_noise.append(j * gain * ch.sigma)
+
+    def cat(chunks):
+        return np.concatenate(chunks) if chunks else np.zeros(0)
+
+    se, st, sn = cat(slip_err), cat(slip_tq), cat(slip_noise)
+    le, lt, ln = cat(lock_err), cat(lock_tq), cat(lock_noise)
+    slip_rms_tq = float(np.sqrt(np.mean(st ** 2))) if st.size else 0.0
+    lock_rms_tq = float(np.sqrt(np.mean(lt ** 2))) if lt.size else 0.0
+    clutch_err = _excess_rms(se, float(np.sqrt(np.mean(sn ** 2))) if sn.size else 0.0)
+    drive_err = _excess_rms(le, float(np.sqrt(np.mean(ln ** 2))) if ln.size else 0.0)
+    mean_err = float(np.mean(se)) if se.size else 0.0
+    speeds = {}
+    for name, v in structure["channels"].items():
+        sigma = float(np.median(sigmas.get(name, [np.nan])))
+        speeds[name] = {"structure_sigma": v["structure_sigma"],
+                        "structure": v["structure_sigma"] * sigma, "noise_sigma": sigma,
+                        "unit": "mm" if name == "x_to_mm" else "rad/s"}
+
+    def pct(a, b):
+        return 100.0 * a / b if b > 0 else 0.0
+
+    return {
+        "channels": speeds,
+        "clutch_torque_error_Nm": clutch_err,
+        "clutch_torque_error_pct": pct(clutch_err, slip_rms_tq),
+        "clutch_torque_mean_error_Nm": mean_err,
+        "clutch_torque_mean_error_pct": pct(abs(mean_err), slip_rms_tq),
+        "clutch_torque_transmitted_rms_Nm": slip_rms_tq,
+        "drive_torque_error_Nm": drive_err,
+        "drive_torque_error_pct": pct(drive_err, lock_rms_tq),
+        "engine_torque_locked_rms_Nm": lock_rms_tq,
+    }
+
+
+def matters(sz: dict) -> tuple[bool, list[str]]:
+    """Whether a residual of this physical size is worth acting on, and why (sentences)."""
+    why = []
+    for name, v in sz["channels"].items():
+        if v["structure_sigma"] >= T.PRACTICAL_STRUCTURE_SIGMA:
+            why.append(f"{name} structure {v['structure_sigma']:.2f} noise sigmas "
+                       f"({v['structure']:.3g} {v['unit']}) >= "
+                       f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma")
+    for key, label in (("clutch_torque_error_pct", "implied clutch-torque error"),
+                       ("clutch_torque_mean_error_pct", "mean implied clutch-torque error"),
+                       ("drive_torque_error_pct", "implied drive-torque error while locked")):
+        if sz[key] >= 100.0 * T.PRACTICAL_TORQUE_FRACTION:
+            nm = sz[key.replace("_pct", "_Nm")]
+            why.append(f"{label} {abs(nm):.2f} N m = {sz[key]:.1f} % of the transmitted "
+                       f"torque >= {100 * T.PRACTICAL_TORQUE_FRACTION:.0f} %")
+    return bool(why), why
+
+
+def sentence(sz: dict) -> str:
+    """One line stating the size of a residual in physical units."""
+    parts = [f"{n} {v['structure_sigma']:.2f} sigma ({v['structure']:.3g} {v['unit']})"
+             for n, v in sz["channels"].items()]
+    parts.append(f"implied clutch-torque error {sz['clutch_torque_error_Nm']:.2f} N m RMS "
+                 f"({sz['clutch_torque_error_pct']:.1f} % of {sz['clutch_torque_transmitted_rms_Nm']:.0f}"
+                 f" N m), mean {sz['clutch_torque_mean_error_Nm']:+.2f} N m")
+    parts.append(f"drive-torque error while locked {sz['drive_torque_error_Nm']:.2f} N m RMS "
+                 f"({sz['drive_torque_error_pct']:.1f} %)")
+    return "; ".join(parts)

@@ -1,0 +1,237 @@
+"""Signature checks: does a module explain the residual where and how its physics acts?
+
+Lowering the SSE is not enough. A module with one free gradient (mu changing with sliding
+speed) can lower the speed residual of almost any mismatch a little; what a real slip-speed
+dependence must also do is remove the clutch-torque error *binned by sliding speed*. So every
+module declares a **domain** (the quantity its physics changes) and a **variable** (what that
+change depends on), and is accepted only if it removes a significant part of the residual's
+structure along that variable in that domain (mismatch note §5: localisation, then
+hypothesis by signature).
+
+=================  ==========================================================================
+domain             per-sample quantity (from the residual r in rad/s or mm)
+=================  ==========================================================================
+engine_torque      J_e d r_e/dt: the torque error on the engine side (while slipping: the
+                   clutch torque error; with the clutch open: the engine's own)
+drive_torque       J_v d r_c/dt in gear: the torque error behind the clutch (J_v: every
+                   inertia behind the clutch at the primary shaft)
+position           r_x: the bearing-position residual
+band               residual power of both speeds in 2-15 Hz while locked (a ringing mode):
+                   the variable is ignored, the statistic is the band power's excess
+=================  ==========================================================================
+
+Variables: ``slip_speed`` |w_e - w_c| and ``theta_cm`` facing temperature and ``x_to``
+bearing position and ``clutch_torque`` |T_fc| (from the model before the module),
+``abs_te`` |T_e| and ``te_rate`` dT_e/dt (logged torque), ``x_ref_rate`` dx_ref/dt,
+``accel_c`` / ``accel_e`` measured accelerations, ``omega_c`` clutch speed.
+
+**Statistic.** Samples in the module's modes are cut into :data:`BINS` quantile bins of the
+variable; each bin's mean and its standard error (on the effective sample size) give
+chi2 = sum (mean / se)^2, before and after the module. The module must remove at least
+:data:`thresholds.SIGNATURE_MIN_REMOVED` of the before-structure and the reduction must
+exceed the chi-square(BINS) quantile at :data:`thresholds.SIGNATURE_ALPHA`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.signal
+import scipy.stats
+
+from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, total_ratio
+
+from . import replay as R
+from . import thresholds as T
+from .data import LOCKED, MODES, Prepared, effective_samples
+
+BINS = 6
+_SG = 11
+
+
+def _deriv(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dy/dt by a Savitzky-Golay filter inside each replay window; (values, valid)."""
+    dt = float(np.median(np.diff(d.t)))
+    out = np.zeros_like(y)
+    valid = np.zeros(y.size, bool)
+    starts = np.flatnonzero(np.r_[True, np.diff(d.window_id) != 0])
+    ends = np.r_[starts[1:], y.size]
+    for a, b in zip(starts, ends, strict=True):
+        if b - a >= _SG:
+            out[a:b] = scipy.signal.savgol_filter(y[a:b], _SG, 2, deriv=1, delta=dt)
+            valid[a + 2:b - 2] = True
+    return out, valid
+
+
+def _variable(d: Prepared, out: np.ndarray, name: str) -> np.ndarray:
+    dt = float(np.median(np.diff(d.t)))
+    if name == "slip_speed":
+        return np.abs(out[:, R.O_WE] - out[:, R.O_WC])
+    if name == "theta_cm":
+        return out[:, R.O_THETA_CM]
+    if name == "x_to":
+        return out[:, R.O_X_USED]
+    if name == "clutch_torque":
+        return np.abs(out[:, R.O_TFC])
+    if name == "abs_te":
+        return np.abs(d.te)
+    if name == "te_rate":
+        return np.gradient(d.te, d.t)
+    if name == "x_ref_rate":
+        return np.gradient(d.x_ref, d.t) if not np.isnan(d.x_ref[0]) else np.zeros(d.n)
+    if name == "accel_c":
+        return scipy.signal.savgol_filter(d.channels[1].measured, _SG, 2, deriv=1, delta=dt)
+    if name == "accel_e":
+        return scipy.signal.savgol_filter(d.channels[0].measured, _SG, 2, deriv=1, delta=dt)
+    if name == "omega_c":
+        return out[:, R.O_WC]
+    raise ValueError(f"unknown signature variable {name!r}")
+
+
+def _domain(d: Prepared, res: np.ndarray, domain: str, modes: np.ndarray):
+    """(per-sample quantity, mask) of a recording's residual in a domain."""
+    names = [ch.name for ch in d.channels]
+    if domain == "engine_torque":
+        i = names.index("omega_e_rad_s")
+        q, valid = _deriv(d, res[i] * d.channels[i].sigma)
+        return engine_inertia(d.pv) * q, valid & modes & d.channels[i].use
+    if domain == "drive_torque":
+        i = names.index("omega_c_rad_s")
+        q, valid = _deriv(d, res[i] * d.channels[i].sigma)
+        j = np.array([engine_inertia(d.pv) * (m == LOCKED)
+                      + clutch_side_inertia(total_ratio(max(int(g), 1), d.pv), d.pv)
+                      for g, m in zip(d.gear, d.mode, strict=True)])
+        return j * q, valid & modes & (d.gear > 0) & d.channels[i].use
+    if domain == "position":
+        if "x_to_mm" not in names:
+            return np.zeros(d.n), np.zeros(d.n, bool)
+        i = names.index("x_to_mm")
+        return res[i] * d.channels[i].sigma, modes & d.channels[i].use
+    raise ValueError(f"unknown signature domain {domain!r}")
+
+
+def _binned_chi2(q: np.ndarray, v: np.ndarray, edges: np.ndarray, sel_rec) -> float:
+    chi2 = 0.0
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
+        m = (v >= a) & ((v < b) | (b == edges[-1]))
+        x = q[m]
+        if x.size < 10:
+            continue
+        # the standard error on the effective sample size of the bin's samples in time order
+        n_eff = max(sum(effective_samples(q[m & s]) for s in sel_rec if (m & s).sum() > 2), 2.0)
+        sd = float(x.std(ddof=1))
+        if sd > 0:
+            chi2 += (float(x.mean()) / (sd / np.sqrt(n_eff))) ** 2
+    return chi2
+
+
+def _band_power(recs, residuals) -> float:
+    total = 0.0
+    for d, res in zip(recs, residuals, strict=True):
+        fs = 1.0 / float(np.median(np.diff(d.t)))
+        locked = d.mode == LOCKED
+        idx = np.flatnonzero(np.diff(np.r_[0, locked.astype(int), 0]))
+        for a, b in zip(idx[::2], idx[1::2], strict=False):
+            if b - a < 32:
+                continue
+            for i in range(min(2, res.shape[0])):
+                f, p = scipy.signal.welch(res[i][a:b], fs=fs, nperseg=32)
+                band = (f >= 2.0) & (f <= 15.0)
+                # white unit-variance noise has a flat density 2/fs: count the excess only
+                total += float(np.sum(np.maximum(p[band] - 2.0 / fs, 0.0))) * (b - a)
+    return total
+
+
+def check(module, recs: list[Prepared], before, after) -> dict:
+    """The signature tests of ``module`` (``Module.signature_tests``, (domain, variable)
+    pairs); it passes when any of them does (a nested module, e.g. gain, offset and delay,
+    may show through either of its variables)."""
+    tests = [_check_one(domain, variable, module, recs, before, after)
+             for domain, variable in module.signature_tests]
+    where = mode_structure(module, recs, before, after)
+    return {"tests": tests, "own_modes": where,
+            "passed": any(t["passed"] for t in tests) or where["passed"]}
+
+
+def _segment_excess(recs, residuals, modes) -> tuple[float, int]:
+    """Excess power of the 0.1 s segment means beyond white noise (noise sigmas squared,
+    summed over segments) of the speed residuals inside the given modes, and the number of
+    segments: a segment lies in the modes when all its samples do."""
+    s = T.SEGMENT_SAMPLES
+    total, count = 0.0, 0
+    for d, r in zip(recs, residuals, strict=True):
+        inside = np.isin(d.mode, modes)
+        for i, ch in enumerate(d.channels):
+            if ch.name not in ("omega_e_rad_s", "omega_c_rad_s"):
+                continue
+            ok = inside & ch.use
+            for w in np.unique(d.window_id):
+                sel = np.flatnonzero((d.window_id == w) & ok)
+                m = sel.size // s
+                if m < 1:
+                    continue
+                seg = r[i][sel[: m * s]].reshape(m, s).mean(axis=1)
+                total += float(np.sum(seg ** 2 - 1.0 / s))
+                count += m
+    return total, count
+
+
+def mode_structure(module, recs, before, after) -> dict:
+    """Share of the residual structure inside the module's own modes that it removes.
+
+    A module's physics acts in its modes (``Module.acts_in``); if it is the right physics, the
+    structure there (excess power of the speed residuals' 0.1 s segment means over white noise)
+    largely goes. A stand-in lowers the SSE by a small part of a structure it cannot
+    represent, or removes structure outside its modes. Passed when the structure in the modes
+    is significant (z of the excess > SIGNATURE_MODE_Z) and at least SIGNATURE_MODE_REMOVED of
+    it is removed."""
+    modes = [MODES.index(m) for m in module.acts_in]
+    e0, n = _segment_excess(recs, before.residuals, modes)
+    e1, _ = _segment_excess(recs, after.residuals, modes)
+    s = T.SEGMENT_SAMPLES
+    # white noise: each segment mean squared has mean 1/S and sd sqrt(2)/S
+    z = e0 / (np.sqrt(2.0 * max(n, 1)) / s)
+    removed = 1.0 - e1 / e0 if e0 > 0 else 0.0
+    return {"excess_before": e0, "excess_after": e1, "segments": n, "z_before": float(z),
+            "removed_fraction": float(removed),
+            "passed": bool(z > T.SIGNATURE_MODE_Z and removed >= T.SIGNATURE_MODE_REMOVED)}
+
+
+def _check_one(domain, variable, module, recs, before, after) -> dict:
+    if domain == "band":
+        p0 = _band_power(recs, before.residuals)
+        p1 = _band_power(recs, after.residuals)
+        removed = 1.0 - p1 / p0 if p0 > 0 else 0.0
+        return {"domain": domain, "band_power_before": p0, "band_power_after": p1,
+                "removed_fraction": removed, "passed": bool(removed >= T.SIGNATURE_MIN_REMOVED)}
+    modes = [MODES.index(m) for m in module.acts_in]
+    qb, qa, vv, masks, recs_idx = [], [], [], [], []
+    for d, ob, rb, ra in zip(recs, before.outputs, before.residuals, after.residuals,
+                             strict=True):
+        in_modes = np.isin(d.mode, modes)
+        q0, m0 = _domain(d, rb, domain, in_modes)
+        q1, _ = _domain(d, ra, domain, in_modes)
+        v = _variable(d, ob, variable)
+        m0 &= np.isfinite(v)
+        qb.append(q0[m0])
+        qa.append(q1[m0])
+        vv.append(v[m0])
+        recs_idx.append(int(m0.sum()))
+    if sum(recs_idx) < 5 * BINS * 10:
+        return {"domain": domain, "variable": variable, "samples": sum(recs_idx),
+                "passed": False, "why": "too few samples in the module's modes"}
+    qb, qa, vv = np.concatenate(qb), np.concatenate(qa), np.concatenate(vv)
+    starts = np.r_[0, np.cumsum(recs_idx)]
+    sel_rec = []
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        s = np.zeros(qb.size, bool)
+        s[a:b] = True
+        sel_rec.append(s)
+    edges = np.unique(np.quantile(vv, np.linspace(0.0, 1.0, BINS + 1)))
+    c0 = _binned_chi2(qb, vv, edges, sel_rec)
+    c1 = _binned_chi2(qa, vv, edges, sel_rec)
+    removed = 1.0 - c1 / c0 if c0 > 0 else 0.0
+    critical = float(scipy.stats.chi2.isf(T.SIGNATURE_ALPHA, max(edges.size - 1, 1)))
+    passed = removed >= T.SIGNATURE_MIN_REMOVED and (c0 - c1) > critical
+    return {"domain": domain, "variable": variable, "bins": int(edges.size - 1),
+            "chi2_before": c0, "chi2_after": c1, "critical": critical,
+            "removed_fraction": removed, "passed": bool(passed)}
