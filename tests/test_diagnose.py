@@ -198,7 +198,8 @@ def test_suite_covers_the_issue_and_the_scorer_counts_right():
     def row(kind, truth, verdict, first, top3, etn=10.0, effects="x=0.6", accepted="m"):
         return {"case_id": "c", "kind": kind, "effects": effects, "truth_families": truth,
                 "in_library": kind != "out_of_library", "effect_to_noise": etn,
-                "verdict": verdict, "accepted": accepted, "first_family": first,
+                "verdict": verdict, "accepted": accepted, "accepted_beyond_bias": accepted,
+                "ecu_gain_error": float("nan"), "first_family": first,
                 "top3_families": top3, "group_families": "", "heldout_before": 1.0,
                 "heldout_after": 0.5, "train_before": 1.0, "train_after": 0.5,
                 "parameter_errors": "{}", "runtime_s": 1.0}
@@ -213,11 +214,35 @@ def test_suite_covers_the_issue_and_the_scorer_counts_right():
             row("out_of_library", "", "unexplained", "a", "a")]
     s = summarise(rows)
     assert s["false_alarm_rate"] == 0.5
-    assert s["detection_rate"] == pytest.approx(3 / 4)
+    assert s["detection_rate"] == pytest.approx(4 / 5)
     assert s["family_first_rate"] == pytest.approx(1 / 3)
     assert s["family_top3_rate"] == pytest.approx(2 / 3)
     assert s["out_of_library_unexplained_rate"] == 0.5
     assert s["targets"]["false_alarm_rate <= 0.05"] is False
+    # a null case of a campaign with an ECU bias: naming the bias is right, anything else not
+    bias_only = dict(row("null", "", "explained", "", "", etn=0.0,
+                         accepted="engine_torque_gain_offset"), accepted_beyond_bias="")
+    assert summarise([bias_only])["false_alarm_rate"] == 0.0
+    assert summarise([bias_only])["null_no_significant_mismatch_rate"] == 0.0
+
+
+def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():
+    from clutch_gym.diagnose.evaluate import Case, score_case
+
+    key = {"tolerances": True, "ecu_torque_gain": 1.015, "total_effect_to_noise": 10.0,
+           "effects": [{"name": "fade_exponential", "family": "friction_fade",
+                        "in_library": True, "effect_to_noise": 10.0}],
+           "noise": {"sample_period_s": 0.01, "torque_delay_samples": 1}}
+    result = {"verdict": "explained", "groups": [], "minor": [], "runtime_s": 1.0,
+              "accepted": [{"family": "engine_torque_error", "module": "engine_torque_gain_offset",
+                            "params": {"gain": {"value": 1.013}}},
+                           {"family": "friction_fade", "module": "fade_hinge", "params": {}}],
+              "ranked": [], "input_alignment": {},
+              "nrmse": {"heldout_before": 1.0, "heldout_after": 0.5, "train_before": 1.0,
+                        "train_after": 0.5}}
+    row = score_case(Case("c", "single", (("fade_exponential", 0.6),), 1), key, result)
+    assert row["first_family"] == "friction_fade"
+    assert row["accepted_beyond_bias"] == "friction_fade"
 
 
 def test_proving_ground_suite_is_a_full_suite():
@@ -276,3 +301,38 @@ def test_null_campaign_with_per_run_tolerances_is_clean(tolerance_campaign, tmp_
     assert "N m" in saved["practical"]["after_sentence"]
     # per-run nuisance never reaches the parameter file
     assert ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml") == ClutchParams()
+
+
+# ---- the second generator: stand-ins refused, out-of-library physics named ---------------
+@pytest.fixture(scope="module")
+def proving_ground_cases(tmp_path_factory):
+    """Out-of-library cases of the independent generator, diagnosed."""
+    from clutch_gym.diagnose.proving_ground import synthesize as synthesize_pg
+
+    root = tmp_path_factory.mktemp("pg")
+    results = {}
+    for name, size, seed in (("gearbox_backlash", 1.0, 401), ("torque_ripple", 1.0, 402)):
+        rec = root / name / "rec"
+        synthesize_pg(rec, effects=((name, size),), seed=seed, n_launch=4, n_upshift=2)
+        results[name] = diagnose(rec, root / name / "out", progress=False, plots=False)
+    return results
+
+
+@pytest.mark.parametrize("case", ["gearbox_backlash", "torque_ripple"])
+def test_friction_slip_module_is_refused_on_backlash_and_runout(proving_ground_cases, case):
+    result = proving_ground_cases[case]
+    assert "friction_slip_slope" not in [a["family"] for a in result["accepted"]]
+    slip_rows = [r for r in result["ranked"] if r["family"] == "friction_slip_slope"]
+    assert slip_rows and all(not r["accepted"] and r["reasons"] for r in slip_rows)
+
+
+@pytest.mark.parametrize("case,kind", [("gearbox_backlash", "torque_reversal_lash"),
+                                       ("torque_ripple", "clutch_order_ripple")])
+def test_out_of_library_candidates_name_the_right_physics(proving_ground_cases, case, kind):
+    result = proving_ground_cases[case]
+    assert result["verdict"] == "unexplained", (result["accepted"], result["practical"])
+    assert not result["accepted"], result["accepted"]
+    candidates = result["unexplained"][0]["candidates"]
+    strong = [c["kind"] for c in candidates if c["strong"]]
+    assert strong and strong[0] == kind, candidates[:3]
+    assert candidates[0]["physics"] and candidates[0]["evidence"]

@@ -47,6 +47,11 @@ SUBSTEPS = 4
 #: Time after a gear change still counted as shifting, s (assumption: the dog engages and
 #: the gear signal is sampled; two periods at 100 Hz)
 SHIFT_MARGIN_S = 0.05
+#: Clutch-shaft speeds below this are not judged, rad/s: a tooth-wheel speed sensor reads a
+#: speed only once a tooth passes per sample (a 30-tooth wheel logged at 100 Hz: 21 rad/s);
+#: below, its reading is a held or averaged period, not the speed (assumption from the
+#: sensor chain; the launches' first tenths of a second)
+MIN_SENSOR_SPEED_RAD_S = 25.0
 
 
 def noise_floor(y: np.ndarray) -> float:
@@ -341,7 +346,7 @@ def label_modes(d: Prepared) -> None:
     for ch in d.channels:
         ch.use = np.ones(d.n, bool)
         if ch.name == "omega_c_rad_s":
-            ch.use = mode != SHIFTING
+            ch.use = (mode != SHIFTING) & (np.abs(ch.measured) >= MIN_SENSOR_SPEED_RAD_S)
 
 
 def effective_samples(r: np.ndarray) -> float:

@@ -9,18 +9,24 @@ the answer key out of its sight, and scores the outputs:
 =====================================  ====================================================
 metric                                 definition (target, mismatch_tool.md §6.3)
 =====================================  ====================================================
-detection_rate                         verdict not "no_significant_mismatch", effect cases
-                                       with effect_to_noise >= 3 (>= 95 %)
-false_alarm_rate                       verdict not "no_significant_mismatch", null cases
-                                       (<= 5 %)
+detection_rate                         effect cases with effect_to_noise >= 3 whose verdict
+                                       is "unexplained" or that accept a module beyond the
+                                       campaign's ECU bias (>= 95 %)
+false_alarm_rate                       null cases (tolerances and the campaign ECU bias
+                                       only) whose verdict is "unexplained" or that accept
+                                       any family but engine_torque_error (<= 5 %)
+ecu_gain_error_median                  |engine gain named - campaign ECU gain|, cases
+                                       without a concealed engine effect
 family_first_rate                      single in-library effect, effect_to_noise >= 3: the
                                        first accepted module's family (or the best-ranked
-                                       one when none is accepted) is the truth's (>= 80 %)
+                                       one when none is accepted; the campaign's ECU bias,
+                                       engine_torque_error, does not count when the truth is
+                                       another family) is the truth's (>= 80 %)
 family_first_or_group_rate             ... or the truth is in the indistinguishable group the
                                        tool reported together with its first family
 family_top3_rate                       ... among the first three distinct families (>= 95 %)
 out_of_library_unexplained_rate        out-of-library effects with verdict "unexplained"
-                                       (>= 70 %)
+                                       and no in-library module accepted beside it (>= 70 %)
 parameter_error_median                 relative error of the parameters that mean the same
                                        in truth and library (sensor gain, engine gain,
                                        offset and delay, mass, grade)
@@ -155,7 +161,8 @@ def suite(generator: str = "synth") -> tuple[Case, ...]:
     raise ValueError(f"unknown generator {generator!r}; choose from {', '.join(GENERATORS)}")
 
 CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
-                "effect_to_noise", "verdict", "accepted", "first_family", "top3_families",
+                "effect_to_noise", "verdict", "accepted", "accepted_beyond_bias",
+                "ecu_gain_error", "first_family", "top3_families",
                 "group_families", "heldout_before", "heldout_after", "train_before",
                 "train_after", "parameter_errors", "runtime_s")
 
@@ -207,11 +214,30 @@ def _parameter_errors(key: dict, result: dict) -> dict:
     return errors
 
 
+def _ecu_gain_error(key: dict, result: dict) -> float:
+    """|gain found - campaign ECU gain| of a case with tolerances and no concealed engine
+    effect, where the tool named an engine-torque gain (accepted or minor); else NaN."""
+    if "ecu_torque_gain" not in key or any(e["family"] == "engine_torque_error"
+                                           for e in key["effects"]):
+        return float("nan")
+    for a in list(result["accepted"]) + list(result.get("minor", [])):
+        if a["family"] == "engine_torque_error" and "gain" in a["params"]:
+            return abs(a["params"]["gain"]["value"] - float(key["ecu_torque_gain"]))
+    return float("nan")
+
+
 def score_case(case: Case, key: dict, result: dict) -> dict:
     """One row of ``suite_cases.csv`` from a case, its answer key and the tool's output."""
     fams = [e["family"] for e in key["effects"] if e["in_library"]]
     groups = sorted({f for g in result.get("groups", []) for f in g["families"]})
     order = _first_families(result)
+    if key.get("tolerances") and "engine_torque_error" not in fams:
+        # every case of a campaign with tolerances carries a real ECU torque bias (answer key
+        # "ecu_torque_gain"): naming it is right, and it does not take the concealed effect's
+        # place in the order
+        order = [f for f in order if f != "engine_torque_error"]
+    bias_named = [f for f in (a["family"] for a in result["accepted"])
+                  if f != "engine_torque_error" or "engine_torque_error" in fams]
     return {
         "case_id": case.case_id, "kind": case.kind,
         "effects": ";".join(f"{e}={s:g}" for e, s in case.effects),
@@ -221,6 +247,9 @@ def score_case(case: Case, key: dict, result: dict) -> dict:
             [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
         "verdict": result["verdict"],
         "accepted": ";".join(a["module"] for a in result["accepted"]),
+        # accepted modules other than the campaign's ECU bias (a false alarm on a null case)
+        "accepted_beyond_bias": ";".join(bias_named),
+        "ecu_gain_error": _ecu_gain_error(key, result),
         "first_family": order[0] if order else "",
         "top3_families": ";".join(order[:3]),
         "group_families": ";".join(groups),
@@ -262,6 +291,11 @@ def run_case(case: Case, root: Path) -> dict:
     return score_case(case, key, result)
 
 
+def _median(values) -> float | None:
+    v = [float(x) for x in values if x is not None and np.isfinite(float(x))]
+    return float(np.median(v)) if v else None
+
+
 def _rate(flags) -> float | None:
     flags = list(flags)
     return float(np.mean(flags)) if flags else None
@@ -294,10 +328,21 @@ def summarise(rows: list[dict]) -> dict:
     scores = {
         "cases": len(rows),
         "null_cases": len(kind("null")),
-        "detection_rate": _rate(r["verdict"] != "no_significant_mismatch" for r in effect_rows),
+        # detected: "unexplained", or a module accepted beyond the campaign's ECU bias (with
+        # the bias in every case, "explained" by the bias alone is not a detection)
+        "detection_rate": _rate(r["verdict"] == "unexplained"
+                                or bool(r.get("accepted_beyond_bias", r["accepted"]))
+                                for r in effect_rows),
         "detection_cases": len(effect_rows),
-        "false_alarm_rate": _rate(r["verdict"] != "no_significant_mismatch"
+        # a null case carries only per-run tolerances and the campaign ECU bias: saying
+        # "unexplained" or naming any other physics is a false alarm; naming the bias is right
+        "false_alarm_rate": _rate(r["verdict"] == "unexplained"
+                                  or bool(r.get("accepted_beyond_bias", r["accepted"]))
                                   for r in kind("null")),
+        "null_no_significant_mismatch_rate": _rate(r["verdict"] == "no_significant_mismatch"
+                                                   for r in kind("null")),
+        "ecu_gain_error_median": _median([r.get("ecu_gain_error", float("nan"))
+                                          for r in rows]),
         "family_first_rate": _rate(r["first_family"] == r["truth_families"] for r in single),
         "family_first_or_group_rate": _rate(
             r["first_family"] == r["truth_families"]
@@ -307,9 +352,9 @@ def summarise(rows: list[dict]) -> dict:
                                   for r in single),
         "family_cases": len(single),
         # "unexplained" with nothing mislabelled: no in-library module accepted beside it
-        "out_of_library_unexplained_rate": _rate(r["verdict"] == "unexplained"
-                                                 and not r["accepted"]
-                                                 for r in kind("out_of_library")),
+        "out_of_library_unexplained_rate": _rate(
+            r["verdict"] == "unexplained" and not r.get("accepted_beyond_bias", r["accepted"])
+            for r in kind("out_of_library")),
         "parameter_error_median": float(np.median(param_errors)) if param_errors else None,
         "parameter_within_20pct_rate": _rate(v <= 0.2 for v in param_errors),
         "parameter_comparisons": len(param_errors),

@@ -269,10 +269,11 @@ def fit_joint(recs: list[Prepared], module: Module | None, base: list,
     if module is not None and _has_nuisance(recs):
         # stage 1: the module alone with the nuisances held (k columns: cheap), then the joint
         # refinement from there, a few iterations
-        held = start_nuisance if start_nuisance is not None else [
-            np.zeros(NU.N_NU) for _ in recs]
-        first = fit_joint_fixed(recs, module, base, held)
-        return _fit_joint(recs, module, base, held, starts=[first], max_nfev=6)
+        # from the stated values, not from a baseline's nuisances: those may have absorbed a
+        # campaign-wide effect (all runs' masses pushed one way) that the module is to explain
+        stated = [np.zeros(NU.N_NU) for _ in recs]
+        first = fit_joint_fixed(recs, module, base, stated)
+        return _fit_joint(recs, module, base, stated, starts=[first], max_nfev=6)
     return _fit_joint(recs, module, base, start_nuisance, max_nfev=max_nfev)
 
 
@@ -280,7 +281,7 @@ def fit_joint_fixed(recs, module, base, nuisance) -> np.ndarray:
     """Module parameters (scaled) fitted with every recording's nuisance held at ``nuisance``."""
     prob = _Problem(recs, module, base, fixed_nuisance=nuisance)
     lb, ub, u0 = _bounds(prob, None)
-    best, _ = _solve(prob, lb, ub, _screened_starts(prob, u0), 40 * prob.k, 1e-6)
+    best, _ = _solve(prob, lb, ub, _screened_starts(prob, u0)[:1], 25 * prob.k, 1e-6)
     return best.x
 
 
@@ -341,7 +342,7 @@ def _fit_joint(recs, module, base, start_nuisance, starts=None, max_nfev=None) -
         starts = _screened_starts(prob, u0)
     if max_nfev is None:
         # nuisance alone: nearly linear and warm-started, a few iterations converge
-        max_nfev = 40 * k + 10 if k else 10
+        max_nfev = 40 * k + 10 if k else 6
     best, nfev = _solve(prob, lb, ub, starts, max_nfev, 1e-6 if k else 1e-5)
     params = module.parameters if k else ()
     x = best.x if best is not None else np.zeros(0)

@@ -306,12 +306,6 @@ def _shaft_apply(pv, cv, v):
     cv[R.CV_SHAFT_C] = v[1]
 
 
-#: An engine-torque error within the accuracy of a production ECU's torque estimate is a
-#: minor finding, not a mismatch to act on (+-3 % of the torque, +-3 N m; SAE J1939 "actual
-#: engine percent torque" resolves 1 %): every real campaign has such a bias
-ECU_TORQUE_GAIN_ACCURACY = 0.03
-ECU_TORQUE_OFFSET_ACCURACY_NM = 3.0
-
 SLIP_MODES = ("slipping",)
 ALL_MODES = ("open", "slipping", "locked", "shifting")
 
@@ -413,10 +407,8 @@ MODULES: tuple[Module, ...] = (
            "the engine delivers a different torque than its ECU reports",
            "all modes, also with the clutch open; omega_e bias correlating with T_e",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01,
-                      minor=ECU_TORQUE_GAIN_ACCURACY),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0,
-                      minor=ECU_TORQUE_OFFSET_ACCURACY_NM)),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine delivers {_pct(v[0] - 1)} of the reported torque "
                      f"{v[1]:+.1f} N m", group="engine_torque"),
@@ -424,10 +416,8 @@ MODULES: tuple[Module, ...] = (
            "the engine's torque lags the ECU's report and differs in gain and offset",
            "all modes; omega_e residual cross-correlates with T_e at a positive lag",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01,
-                      minor=ECU_TORQUE_GAIN_ACCURACY),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0,
-                      minor=ECU_TORQUE_OFFSET_ACCURACY_NM),
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
             Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
                       negligible=0.012)),
            _engine_apply, _engine_to_params,

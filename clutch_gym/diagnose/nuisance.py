@@ -62,8 +62,9 @@ DEFAULT_HEAT_SHARE = 0.25
 LAG_S = 2.0
 #: Smallest noise sigma assumed for a logged temperature estimate, C (its resolution)
 MIN_TEMPERATURE_SIGMA_C = 0.5
-#: Bound of the optimiser in prior sigmas (a nuisance never leaves +-4 sigma)
-BOUND_SIGMAS = 4.0
+#: Bound of the optimiser in prior sigmas (a nuisance never leaves +-3 sigma: a larger
+#: common shift is a campaign-wide module's to explain)
+BOUND_SIGMAS = 3.0
 #: 95 % half-width -> sigma
 _Z95 = 1.959963984540054
 

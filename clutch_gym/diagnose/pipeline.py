@@ -35,9 +35,6 @@ from . import thresholds as T
 from .data import MODES, Prepared, label_modes, prepare
 from .library import MODULES, Module, fitted_params
 
-#: Module groups that model the input chain (logged torque and command against the speeds)
-INPUT_CHAIN_GROUPS = ("engine_torque", "actuator")
-
 #: Experiments that separate families the data cannot tell apart (mismatch_tool.md §7)
 SEPARATING_EXPERIMENTS = {
     frozenset({"friction_fade", "kiss_point_drift"}):
@@ -117,7 +114,21 @@ def align_inputs(recs: list[Prepared]) -> dict:
     masks = [_windows_without_slip(d) for d in recs]
     if sum(int(m.sum()) for m in masks) < 200:
         masks = [np.ones(d.n, bool) for d in recs]
-    result = {}
+    # the speed sensors: read at the sample instant, or the mean over the period before it
+    # (a tooth-timing sensor); the whole campaign shares one chain, the smaller SSE decides
+    sse = {}
+    for w in (0.0, 1.0):
+        for d in recs:
+            d.cv[R.CV_SPEED_AVERAGE] = w
+        _, res = F.run_model(recs, [])
+        sse[w] = sum(float((r ** 2).sum()) for r in res)
+    best_w = min(sse, key=lambda w: (sse[w], w))
+    for d in recs:
+        d.cv[R.CV_SPEED_AVERAGE] = best_w
+    sensors = {
+        "reading": "mean over the sample period" if best_w else "at the sample instant",
+        "sse_instant": sse[0.0], "sse_period_mean": sse[1.0]}
+    result = {"speed_sensors": sensors}
     for label, slot in (("T_e_Nm", R.CV_ENGINE_DELAY), ("x_to_ref_mm", R.CV_ACT_DEAD_TIME)):
         if label == "x_to_ref_mm" and not any(not np.isnan(d.x_ref[0])
                                               and not np.isnan(d.x_meas[0]) for d in recs):
@@ -210,6 +221,40 @@ def _worse_modes(module: Module, recs, before: F.Evaluation, after: F.Evaluation
         if rise > T.MODE_WORSENING_FRACTION * v["before"] and rise > 3.0 * np.sqrt(2.0 * v["n"]):
             worse.append(f"{name} (SSE +{100 * rise / max(v['before'], 1e-12):.0f} %)")
     return worse
+
+
+#: Modes in which each named out-of-library kind of ``characterise`` acts
+OUT_OF_LIBRARY_MODES = {
+    "clutch_order_ripple": ("slipping",), "engine_order_ripple": ("slipping", "locked"),
+    "judder_band": ("slipping",), "torque_reversal_lash": ("locked", "slipping"),
+    "engine_speed_torque_droop": ("locked",), "open_clutch_drag": ("open",),
+}
+
+
+def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
+    """Accepted modules that stand in for strong out-of-library physics.
+
+    When structure that no module explains is left and ``characterise`` names physics
+    outside the library (a ripple, lash, judder, drag, a torque-curve droop), an accepted
+    module whose training-SSE gain lies mostly (>= STAND_IN_SHARE) in the modes where that
+    physics acts has fitted the neighbour of the missing effect, not its own physics: it is
+    reported as a stand-in, not accepted."""
+    strong = [c for c in candidates if c.get("strong") and c["kind"] in OUT_OF_LIBRARY_MODES]
+    out = []
+    for a in accepted:
+        by_mode = a.get("sse_by_mode", {})
+        gains = {m: v["before"] - v["after"] for m, v in by_mode.items()}
+        total = sum(g for g in gains.values() if g > 0)
+        for c in strong:
+            modes = OUT_OF_LIBRARY_MODES[c["kind"]]
+            share = sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0
+            if share >= T.STAND_IN_SHARE:
+                a["stand_in"] = (f"{100 * share:.0f} % of its gain lies while "
+                                 f"{' or '.join(modes)}, where the unexplained {c['kind']} "
+                                 f"(strength {c['strength']:.1f}) acts")
+                out.append(a)
+                break
+    return out
 
 
 def _prediction_change(before: F.Evaluation, after: F.Evaluation) -> np.ndarray:
@@ -375,6 +420,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
             and round_no < T.MAX_MODULES + 2:
         used_groups = {a["fit"].module.exclusive for a in accepted}
         candidates = [m for m in MODULES if m.exclusive not in used_groups]
+        if round_no > 0:
+            # later rounds refit only what the first found some evidence for: a module that
+            # brought nothing on the nominal model is not what is left after the best one
+            supported = {r["module"] for r in ranked if r.get("score", -np.inf) > T.MIN_DELTA_BIC}
+            candidates = [m for m in candidates if m.name in supported]
         if not candidates:
             break
         rows = []
@@ -422,8 +472,6 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     matters0, why0 = PR.matters(size0)
     matters1, why1 = PR.matters(size1)
 
-    s0 = structure0["structure_sigma"]
-    s1 = structure1["structure_sigma"]
     practical_note = None
     if not accepted:
         if not structure0["significant"] and not minor:
@@ -441,6 +489,25 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         verdict = "explained"
     else:
         verdict = "unexplained"
+    candidates = []
+    stand_ins: list[dict] = []
+    if verdict == "unexplained":
+        from .characterise import characterise
+
+        candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
+        stand_ins = _stand_ins(accepted, candidates)
+        if stand_ins:
+            accepted = [a for a in accepted if a not in stand_ins]
+            taken = [(a["fit"].module, a["fit"].values) for a in minor + accepted]
+            final = [(a["fit"].module, a["fit"].values) for a in accepted]
+            e1_all = F.evaluate(recs, taken, start=e0_all.nuisance)
+            structure1 = F.structure_test(recs, e1_all)
+            mmap1 = locate.mismatch_map(recs, e1_all.outputs, e1_all.residuals)
+            size1 = PR.size(recs, e1_all, structure1)
+            matters1, why1 = PR.matters(size1)
+            candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
+            e_train = F.evaluate(train, taken, start=e_train.nuisance)
+            e_held = F.evaluate(held, taken, start=e_held.nuisance)
 
     located = {"summary": locate.describe(mmap0, structure0),
                "structure": structure0,
@@ -452,14 +519,12 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         located["note"] = practical_note
     unexplained = []
     if verdict == "unexplained":
-        from .characterise import characterise
-
         unexplained = [{"summary": locate.describe(mmap1, structure1),
                         "structure": structure1,
                         "size": size1,
                         "why": why1,
                         "cells": locate.significant_cells(mmap1),
-                        "candidates": characterise(recs, e1_all.outputs, e1_all.residuals)}]
+                        "candidates": candidates}]
 
     base_params = recordings[0].params()
     params_out, notes = fitted_params(base_params, final)
@@ -496,6 +561,9 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "groups": groups,
         "later_rounds": [_public(r) for r in later],
         "unexplained": unexplained,
+        "stand_ins": [{"family": a["family"], "module": a["module"],
+                       "statement": a["fit"].module.statement(a["fit"].values),
+                       "why": a["stand_in"]} for a in stand_ins],
         "minor": [{"family": a["family"], "module": a["module"],
                    "statement": a["fit"].module.statement(a["fit"].values),
                    "params": a["params"], "score": a["score"],

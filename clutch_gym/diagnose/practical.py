@@ -19,7 +19,8 @@ error                      rad/s (derivative by a Savitzky-Golay filter inside e
 mean clutch torque error   the mean of the same while slipping, N m and %
 drive torque error         J_v d(r_c)/dt while locked in gear, J_v every inertia behind the
                            clutch at the primary shaft: RMS beyond noise, N m and % of the
-                           RMS engine torque while locked
+                           RMS engine torque while locked (reported only: the vehicle's
+                           inertia turns sensor quantisation into apparent N m)
 =========================  ==============================================================
 """
 
@@ -54,6 +55,13 @@ def _derivative_in_windows(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.n
     return out, valid, float(np.sqrt(np.sum(coeffs ** 2)))
 
 
+def _white_sd(r: np.ndarray) -> float:
+    d2 = np.diff(r, 2)
+    if d2.size < 3:
+        return 0.0
+    return float(np.median(np.abs(d2 - np.median(d2))) / 0.6744897501960817 / np.sqrt(6.0))
+
+
 def _excess_rms(x: np.ndarray, noise_sd: float) -> float:
     if x.size == 0:
         return 0.0
@@ -71,12 +79,15 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
             if ch.name not in ("omega_e_rad_s", "omega_c_rad_s"):
                 continue
             deriv, valid, gain = _derivative_in_windows(d, res[i] * ch.sigma)
+            # the residual's own white-noise level (second differences), which a quantised or
+            # filtered sensor makes differ from the raw channel's
+            noise = _white_sd(res[i][ch.use] * ch.sigma)
             if ch.name == "omega_e_rad_s":
                 sel = valid & (d.mode == SLIPPING) & ch.use
                 j = engine_inertia(d.pv)
                 slip_err.append(j * deriv[sel])
                 slip_tq.append(out[sel, R.O_TFC])
-                slip_noise.append(np.full(int(sel.sum()), j * gain * ch.sigma))
+                slip_noise.append(np.full(int(sel.sum()), j * gain * noise))
             else:
                 sel = valid & (d.mode == LOCKED) & (d.gear > 0) & ch.use
                 if not sel.any():
@@ -86,7 +97,7 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
                     total_ratio(int(g), d.pv), d.pv) for g in gears])
                 lock_err.append(j * deriv[sel])
                 lock_tq.append(d.te[sel])
-                lock_noise.append(j * gain * ch.sigma)
+                lock_noise.append(j * gain * noise)
 
     def cat(chunks):
         return np.concatenate(chunks) if chunks else np.zeros(0)
@@ -125,13 +136,15 @@ def matters(sz: dict) -> tuple[bool, list[str]]:
     """Whether a residual of this physical size is worth acting on, and why (sentences)."""
     why = []
     for name, v in sz["channels"].items():
-        if v["structure_sigma"] >= T.PRACTICAL_STRUCTURE_SIGMA:
+        floor = T.PRACTICAL_POSITION_MM if v["unit"] == "mm" else T.PRACTICAL_SPEED_RAD_S
+        if v["structure_sigma"] >= T.PRACTICAL_STRUCTURE_SIGMA and v["structure"] >= floor:
             why.append(f"{name} structure {v['structure_sigma']:.2f} noise sigmas "
                        f"({v['structure']:.3g} {v['unit']}) >= "
-                       f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma")
+                       f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma and {floor} {v['unit']}")
+    # the drive-torque error is reported, not judged: behind the clutch the vehicle's inertia
+    # multiplies the clutch-speed sensor's quantisation into several N m of apparent error
     for key, label in (("clutch_torque_error_pct", "implied clutch-torque error"),
-                       ("clutch_torque_mean_error_pct", "mean implied clutch-torque error"),
-                       ("drive_torque_error_pct", "implied drive-torque error while locked")):
+                       ("clutch_torque_mean_error_pct", "mean implied clutch-torque error")):
         if sz[key] >= 100.0 * T.PRACTICAL_TORQUE_FRACTION:
             nm = sz[key.replace("_pct", "_Nm")]
             why.append(f"{label} {abs(nm):.2f} N m = {sz[key]:.1f} % of the transmitted "
@@ -144,8 +157,9 @@ def sentence(sz: dict) -> str:
     parts = [f"{n} {v['structure_sigma']:.2f} sigma ({v['structure']:.3g} {v['unit']})"
              for n, v in sz["channels"].items()]
     parts.append(f"implied clutch-torque error {sz['clutch_torque_error_Nm']:.2f} N m RMS "
-                 f"({sz['clutch_torque_error_pct']:.1f} % of {sz['clutch_torque_transmitted_rms_Nm']:.0f}"
-                 f" N m), mean {sz['clutch_torque_mean_error_Nm']:+.2f} N m")
+                 f"({sz['clutch_torque_error_pct']:.1f} % of "
+                 f"{sz['clutch_torque_transmitted_rms_Nm']:.0f} N m), mean "
+                 f"{sz['clutch_torque_mean_error_Nm']:+.2f} N m")
     parts.append(f"drive-torque error while locked {sz['drive_torque_error_Nm']:.2f} N m RMS "
                  f"({sz['drive_torque_error_pct']:.1f} %)")
     return "; ".join(parts)

@@ -59,11 +59,13 @@ CV_NAMES = (
     "theta_cm0_offset_C",       # per-run nuisance: initial facing temperature offset, C
     "heat_share_change",        # per-run nuisance: facing's share of the slip heat x (1 + .)
     "theta_cm_fusion_s",        # time constant pulling the facing temperature to its log, s
+    "speed_reading_average",    # sensor chain: 0 = speeds read at the sample instant, 1 = the
+    #                             mean over the sample period before it (tooth-period timing)
 )
 N_CV = len(CV_NAMES)
 (CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
  CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN, CV_THETA_CM0_OFFSET, CV_HEAT_SHARE,
- CV_THETA_FUSION) = range(N_CV)
+ CV_THETA_FUSION, CV_SPEED_AVERAGE) = range(N_CV)
 
 OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
 N_OUT = len(OUT_NAMES)
@@ -79,7 +81,7 @@ TEMPERATURE_FUSION_S = 5.0
 LOCK_TOLERANCE_RAD_S = 1.5
 
 NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    TEMPERATURE_FUSION_S])
+                    TEMPERATURE_FUSION_S, 0.0])
 #: ``cv[CV_THETA_FUSION]`` that switches the pull to the log off: the facing temperature is
 #: then a state of the heat balance (per-run nuisance estimation, ``nuisance.py``)
 NO_FUSION = np.inf
@@ -226,6 +228,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     wc_gain = 1.0 + cv[CV_WC_GAIN]
     hint_te = 0
     hint_ref = 0
+    we_mean = 0.0
+    wc_mean = 0.0
     for k in range(n):
         g = gear[k]
         if window_start[k]:
@@ -268,8 +272,11 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.LOCKED] = 0.0
         s[P.THETA_CM] = theta_cm
         s[P.THETA_CS] = theta_cs
-        out[k, O_WE] = s[P.OMEGA_E] * we_gain
-        out[k, O_WC] = s[P.OMEGA_C] * wc_gain
+        # a speed sensor that times teeth reads the mean speed of the period before the
+        # sample (blend weight cv[CV_SPEED_AVERAGE]); after a restart only the instant is known
+        w_avg = cv[CV_SPEED_AVERAGE] if (k > 0 and not window_start[k]) else 0.0
+        out[k, O_WE] = ((1.0 - w_avg) * s[P.OMEGA_E] + w_avg * we_mean) * we_gain
+        out[k, O_WC] = ((1.0 - w_avg) * s[P.OMEGA_C] + w_avg * wc_mean) * wc_gain
         out[k, O_X_MODEL] = x_model
         out[k, O_LOCKED] = s[P.LOCKED]
         out[k, O_TFC] = s[P.T_FC]
@@ -282,6 +289,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
         fade = temperature_factor(s[P.THETA_CM], pv) * fade_extra(s[P.THETA_CM], cv)
         friction_work = 0.0
         x_used_mean = 0.0
+        we_mean = 0.0
+        wc_mean = 0.0
         for j in range(n_sub):
             t_mid = t[k] + (j + 0.5) * h
             # engine torque and bearing command are held between samples (an ECU value and a
@@ -306,6 +315,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 P._substep(s, pv, t_crank, fade, h)
             friction_work += abs(s[P.T_FC]) * abs(
                 0.5 * (slip_before + s[P.OMEGA_E] - s[P.OMEGA_C])) * h
+            we_mean += s[P.OMEGA_E] / n_sub
+            wc_mean += s[P.OMEGA_C] / n_sub
             if s[P.GEAR] < 0.5:
                 s[P.NEUTRAL_TIME] += h
             elif s[P.OMEGA_W] < 0.0:

@@ -152,16 +152,23 @@ def check(module, recs: list[Prepared], before, after) -> dict:
             "passed": any(t["passed"] for t in tests) or where["passed"]}
 
 
-def _segment_excess(recs, residuals, modes) -> tuple[float, int]:
+#: The channels in which each domain's physics shows
+DOMAIN_CHANNELS = {"engine_torque": ("omega_e_rad_s", "omega_c_rad_s"),
+                   "drive_torque": ("omega_e_rad_s", "omega_c_rad_s"),
+                   "band": ("omega_e_rad_s", "omega_c_rad_s"),
+                   "position": ("x_to_mm",)}
+
+
+def _segment_excess(recs, residuals, modes, channels) -> tuple[float, int]:
     """Excess power of the 0.1 s segment means beyond white noise (noise sigmas squared,
-    summed over segments) of the speed residuals inside the given modes, and the number of
-    segments: a segment lies in the modes when all its samples do."""
+    summed over segments) of the given channels' residuals inside the given modes, and the
+    number of segments."""
     s = T.SEGMENT_SAMPLES
     total, count = 0.0, 0
     for d, r in zip(recs, residuals, strict=True):
         inside = np.isin(d.mode, modes)
         for i, ch in enumerate(d.channels):
-            if ch.name not in ("omega_e_rad_s", "omega_c_rad_s"):
+            if ch.name not in channels:
                 continue
             ok = inside & ch.use
             for w in np.unique(d.window_id):
@@ -185,8 +192,9 @@ def mode_structure(module, recs, before, after) -> dict:
     is significant (z of the excess > SIGNATURE_MODE_Z) and at least SIGNATURE_MODE_REMOVED of
     it is removed."""
     modes = [MODES.index(m) for m in module.acts_in]
-    e0, n = _segment_excess(recs, before.residuals, modes)
-    e1, _ = _segment_excess(recs, after.residuals, modes)
+    channels = {c for domain, _ in module.signature_tests for c in DOMAIN_CHANNELS[domain]}
+    e0, n = _segment_excess(recs, before.residuals, modes, channels)
+    e1, _ = _segment_excess(recs, after.residuals, modes, channels)
     s = T.SEGMENT_SAMPLES
     # white noise: each segment mean squared has mean 1/S and sd sqrt(2)/S
     z = e0 / (np.sqrt(2.0 * max(n, 1)) / s)
@@ -204,7 +212,7 @@ def _check_one(domain, variable, module, recs, before, after) -> dict:
         return {"domain": domain, "band_power_before": p0, "band_power_after": p1,
                 "removed_fraction": removed, "passed": bool(removed >= T.SIGNATURE_MIN_REMOVED)}
     modes = [MODES.index(m) for m in module.acts_in]
-    qb, qa, vv, masks, recs_idx = [], [], [], [], []
+    qb, qa, vv, recs_idx = [], [], [], []
     for d, ob, rb, ra in zip(recs, before.outputs, before.residuals, after.residuals,
                              strict=True):
         in_modes = np.isin(d.mode, modes)
