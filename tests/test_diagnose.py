@@ -267,7 +267,10 @@ def test_per_run_mass_and_grade_are_recovered_within_their_intervals(tolerance_c
     root, key = tolerance_campaign
     recs = [prepare(r) for r in read_folder(root)[0]]
     align_inputs(recs)
-    ev = F.evaluate(recs, [])
+    # the campaign-wide ECU bias jointly with the per-run nuisances, as the pipeline fits them
+    fr = F.fit_module(recs, Lib.BY_NAME["engine_torque_gain_offset"], [])
+    assert abs(fr.values[0] - key["ecu_torque_gain"]) < 0.005
+    ev = fr.evaluation
     inside, total, errors, priors = 0, 0, [], []
     for d, nu, half in zip(recs, ev.nuisance, ev.nuisance_half, strict=True):
         got = NU.describe(d, nu, half)
@@ -284,8 +287,16 @@ def test_per_run_mass_and_grade_are_recovered_within_their_intervals(tolerance_c
     assert np.median(errors) < np.median(priors)
 
 
-def test_null_campaign_with_per_run_tolerances_is_clean(tolerance_campaign, tmp_path):
-    root, key = tolerance_campaign
+def test_null_campaign_with_per_run_tolerances_is_clean(tmp_path, monkeypatch):
+    """Per-run mass and grade alone (no campaign bias): nothing to report."""
+    from clutch_gym.diagnose.synth import tolerances
+
+    monkeypatch.setattr(tolerances, "ECU_TORQUE_TOLERANCE", 0.0)
+    root = tmp_path / "rec"
+    key = synthesize(root, effects=(), seed=212, n_launch=4, n_upshift=2, tolerances=True)
+    assert key["ecu_torque_gain"] == 1.0
+    masses = [v["mass_kg"] for v in key["nuisance"].values()]
+    assert max(masses) - min(masses) > 10.0          # the runs really differ
     result = diagnose(root, tmp_path / "out", progress=False, plots=False)
     assert result["verdict"] == "no_significant_mismatch", (result["accepted"],
                                                             result["practical"])
@@ -301,6 +312,19 @@ def test_null_campaign_with_per_run_tolerances_is_clean(tolerance_campaign, tmp_
     assert "N m" in saved["practical"]["after_sentence"]
     # per-run nuisance never reaches the parameter file
     assert ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml") == ClutchParams()
+
+
+def test_campaign_ecu_bias_is_named_and_nothing_else(tolerance_campaign, tmp_path):
+    """The same kind of campaign with its ECU torque bias: the bias is real campaign-wide
+    physics; it is named with the right gain and no other family is."""
+    root, key = tolerance_campaign
+    result = diagnose(root, tmp_path / "out", progress=False, plots=False)
+    assert result["verdict"] != "unexplained"
+    named = result["accepted"] + result["minor"]
+    assert {a["family"] for a in result["accepted"]} <= {"engine_torque_error"}
+    engine = [a for a in named if a["family"] == "engine_torque_error"]
+    assert engine
+    assert abs(engine[0]["params"]["gain"]["value"] - key["ecu_torque_gain"]) < 0.005
 
 
 # ---- the second generator: stand-ins refused, out-of-library physics named ---------------

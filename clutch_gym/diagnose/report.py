@@ -135,6 +135,14 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted) -> 
              ""] + [f"> Warning: {w}" for w in result.get("warnings", [])] + [
              "", "## Where the simulator is wrong", ""]
     lines += [f"- {s}" for s in result["located"]["summary"]] or ["- nowhere beyond the noise"]
+    practical = result.get("practical")
+    if practical:
+        lines += ["", "## Size in physical units", "",
+                  f"- nominal model: {practical['before_sentence']}",
+                  f"- after the accepted physics: {practical['after_sentence']}",
+                  "- practically significant: "
+                  + ("; ".join(practical["matters_after"]) or "no (below the thresholds "
+                     f"{practical['thresholds']})")]
     lines += ["", "## Accepted physics", ""]
     if result["accepted"]:
         for a in result["accepted"]:
@@ -149,9 +157,29 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted) -> 
     for g in result["groups"]:
         lines += ["", f"**Cannot tell apart:** {', '.join(g['modules'])} "
                       f"({', '.join(g['families'])}). Experiment: {g['experiment']}."]
+    for m in result.get("minor", []):
+        lines.append(f"- minor (below practical significance, not in the parameter file): "
+                     f"**{m['module']}**: {m['statement']}")
+    for m in result.get("stand_ins", []):
+        lines.append(f"- stand-in, not accepted: **{m['module']}**: {m['why']}")
     if result["unexplained"]:
         lines += ["", "## Unexplained mismatch", ""]
         lines += [f"- {s}" for s in result["unexplained"][0]["summary"]]
+        candidates = result["unexplained"][0].get("candidates", [])
+        if candidates:
+            lines += ["", "What the remaining residual looks like (strongest first):", ""]
+            for c in candidates[:5]:
+                lines.append(f"- {'**strong** ' if c['strong'] else ''}{c['kind']} "
+                             f"(strength {c['strength']:.1f}): {c['physics']}")
+    nuisance = result.get("nuisance", {})
+    if nuisance:
+        lines += ["", "## Per-run nuisance (not in the parameter file)", "",
+                  "| recording | mass, kg | grade, rad | initial facing, C |", "|---|---|---|---|"]
+        for name, v in nuisance.items():
+            lines.append(
+                f"| {name} | {v['mass_kg']['value']:.0f} ({v['mass_kg']['ci95'][0]:.0f}.."
+                f"{v['mass_kg']['ci95'][1]:.0f}) | {v['road_grade_rad']['value']:+.4f} | "
+                f"{v['theta_cm0_C']['value']:.0f} |")
     n = result["nrmse"]
     lines += ["", "## Fit", "", "| NRMSE | before | after |", "|---|---|---|",
               f"| training | {_fmt(n['train_before'])} | {_fmt(n['train_after'])} |",
