@@ -85,10 +85,8 @@ class Case:
     generator: str = "synth"
 
 
-def _suite() -> tuple[Case, ...]:
-    """The synth suite: every case with per-run tolerances (mass, grade, ECU bias)."""
-    cases: list[Case] = []
-
+def _adder(cases: list[Case], prefix: str, seeds: tuple[int, ...], generator: str):
+    """``add(kind, effects)`` appending the next case of a suite to ``cases``."""
     def add(kind, effects, **kw):
         i = len(cases)
         # every fourth case without temperature channels, every fifth without a position
@@ -96,8 +94,15 @@ def _suite() -> tuple[Case, ...]:
         kw.setdefault("temperature_channels", i % 4 != 3)
         kw.setdefault("position_sensor", i % 5 != 4)
         name = "+".join(f"{e}={s:g}" for e, s in effects) or "none"
-        cases.append(Case(f"{i:02d}_{kind}_{name}", kind, tuple(effects), EVALUATION_SEEDS[i],
-                          **kw))
+        cases.append(Case(f"{prefix}{i:02d}_{kind}_{name}", kind, tuple(effects), seeds[i],
+                          generator=generator, **kw))
+    return add
+
+
+def _suite() -> tuple[Case, ...]:
+    """The synth suite: every case with per-run tolerances (mass, grade, ECU bias)."""
+    cases: list[Case] = []
+    add = _adder(cases, "", EVALUATION_SEEDS, "synth")
 
     for _ in range(12):
         add("null", ())
@@ -129,14 +134,7 @@ def _proving_ground_suite() -> tuple[Case, ...]:
     from clutch_gym.diagnose.proving_ground import OUT_OF_LIBRARY as PG_OUT
 
     cases: list[Case] = []
-
-    def add(kind, effects, **kw):
-        i = len(cases)
-        kw.setdefault("temperature_channels", i % 4 != 3)
-        kw.setdefault("position_sensor", i % 5 != 4)
-        name = "+".join(f"{e}={s:g}" for e, s in effects) or "none"
-        cases.append(Case(f"pg{i:02d}_{kind}_{name}", kind, tuple(effects),
-                          PROVING_GROUND_SEEDS[i], generator="proving_ground", **kw))
+    add = _adder(cases, "pg", PROVING_GROUND_SEEDS, "proving_ground")
 
     for _ in range(12):
         add("null", ())

@@ -231,6 +231,17 @@ OUT_OF_LIBRARY_MODES = {
 }
 
 
+def _final_model(recs, minor, accepted, e0_all):
+    """The model the diagnosis ends with (minor findings and accepted modules) on every
+    recording: (taken, accepted-only, evaluation, structure test, mismatch map, size)."""
+    taken = [(a["fit"].module, a["fit"].values) for a in minor + accepted]
+    final = [(a["fit"].module, a["fit"].values) for a in accepted]
+    evaluation = F.evaluate(recs, taken, start=e0_all.nuisance)
+    structure = F.structure_test(recs, evaluation)
+    mmap = locate.mismatch_map(recs, evaluation.outputs, evaluation.residuals)
+    return taken, final, evaluation, structure, mmap, PR.size(recs, evaluation, structure)
+
+
 def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
     """Accepted modules that stand in for strong out-of-library physics.
 
@@ -462,15 +473,11 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
 
     minor = [a for a in accepted if a["minor"]]
     accepted = [a for a in accepted if not a["minor"]]
-    taken = [(a["fit"].module, a["fit"].values) for a in minor + accepted]
-    final = [(a["fit"].module, a["fit"].values) for a in accepted]
-    e1_all = F.evaluate(recs, taken, start=e0_all.nuisance)
-    structure1 = F.structure_test(recs, e1_all)
-    mmap1 = locate.mismatch_map(recs, e1_all.outputs, e1_all.residuals)
-    size0 = PR.size(recs, e0_all, structure0)
-    size1 = PR.size(recs, e1_all, structure1)
-    matters0, why0 = PR.matters(size0)
+    taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
+                                                                  e0_all)
     matters1, why1 = PR.matters(size1)
+    size0 = PR.size(recs, e0_all, structure0)
+    matters0, why0 = PR.matters(size0)
 
     practical_note = None
     if not accepted:
@@ -498,12 +505,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         stand_ins = _stand_ins(accepted, candidates)
         if stand_ins:
             accepted = [a for a in accepted if a not in stand_ins]
-            taken = [(a["fit"].module, a["fit"].values) for a in minor + accepted]
-            final = [(a["fit"].module, a["fit"].values) for a in accepted]
-            e1_all = F.evaluate(recs, taken, start=e0_all.nuisance)
-            structure1 = F.structure_test(recs, e1_all)
-            mmap1 = locate.mismatch_map(recs, e1_all.outputs, e1_all.residuals)
-            size1 = PR.size(recs, e1_all, structure1)
+            taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
+                                                                          e0_all)
             matters1, why1 = PR.matters(size1)
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
             e_train = F.evaluate(train, taken, start=e_train.nuisance)
