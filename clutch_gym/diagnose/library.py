@@ -74,9 +74,6 @@ class Parameter:
     neutral: float = 0.0     # the value that leaves the simulator unchanged
     negligible: float = float("nan")   # |value - neutral| below this is of no practical
     #                                    consequence (NaN: no such judgement)
-    minor: float = float("nan")        # |value - neutral| below this is a finding too small
-    #                                    to act on (``thresholds`` practical significance;
-    #                                    NaN: the negligible distance)
 
 
 @dataclass(frozen=True)
@@ -108,17 +105,6 @@ class Module:
 
     def neutral(self) -> np.ndarray:
         return np.array([p.neutral for p in self.parameters])
-
-    def minor(self, values) -> bool:
-        """True when every judged parameter is within its practical-significance distance of
-        neutral (``Parameter.minor``, else ``Parameter.negligible``): a real but small finding,
-        listed under ``minor`` rather than accepted."""
-        judged = []
-        for p, v in zip(self.parameters, values, strict=True):
-            limit = p.minor if np.isfinite(p.minor) else p.negligible
-            if np.isfinite(limit) and np.isfinite(p.neutral):
-                judged.append(abs(v - p.neutral) < limit)
-        return bool(judged) and all(judged)
 
     def negligible(self, values) -> bool:
         """True when every judged parameter is within its negligible distance of neutral

@@ -305,7 +305,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     row["sse_by_mode"] = _sse_by_mode(train, e_train, after)
     # a change too small to matter is not rejected: if it passes every test it is a real but
     # minor finding (listed under "minor", never written to the parameter file)
-    row["negligible"] = module.negligible(fr.values)
+    row["minor"] = module.negligible(fr.values)
     row["signature"] = SG.check(module, train, e_train, after)
     if not row["signature"]["passed"]:
         best_test = max(row["signature"]["tests"], key=lambda t: t.get("removed_fraction", 0))
@@ -315,7 +315,6 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
             + (f" binned by {best_test['variable']}" if best_test.get("variable") else "")
             + f" (needs >= {100 * T.SIGNATURE_MIN_REMOVED:.0f} % and a significant drop): its "
               f"physics does not explain the residual where it acts")
-    row["minor"] = module.minor(fr.values)
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
     if not row["reasons"]:
@@ -570,8 +569,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "minor": [{"family": a["family"], "module": a["module"],
                    "statement": a["fit"].module.statement(a["fit"].values),
                    "params": a["params"], "score": a["score"],
-                   "why_minor": "every parameter within its practical-significance distance "
-                                "of the nominal value"} for a in minor],
+                   "why_minor": "every parameter within its negligible distance of the "
+                                "nominal value (Parameter.negligible)"} for a in minor],
         "practical": {"before": size0, "after": size1,
                       "before_sentence": PR.sentence(size0),
                       "after_sentence": PR.sentence(size1),
