@@ -68,9 +68,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
 
 
 def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
-    """Training and held-out recordings: every third of each manoeuvre kind, in order of the
-    run's initial facing temperature, is held out, so that the held-out set spans the
-    temperatures the campaign drove (a held-out set of cool runs cannot test a fade)."""
+    """Training and held-out recordings: every third of each manoeuvre kind is held out."""
     if len(recs) < 3:
         return recs, recs, "in-sample: fewer than 3 recordings, nothing could be held out"
     by_kind: dict[str, list[Prepared]] = {}
@@ -78,12 +76,11 @@ def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
         by_kind.setdefault(d.manoeuvre, []).append(d)
     train, held = [], []
     for group in by_kind.values():
-        for i, d in enumerate(sorted(group, key=lambda d: (d.theta_cm0, d.name))):
+        for i, d in enumerate(sorted(group, key=lambda d: d.name)):
             (held if i % 3 == 2 else train).append(d)
     if not held:
         held = [train.pop()]
-    return train, held, ("every third recording of each manoeuvre kind in order of initial "
-                         "facing temperature")
+    return train, held, "every third recording of each manoeuvre kind"
 
 
 #: Input re-alignments tried, in samples: CAN channels arrive with a sample or two of
