@@ -30,6 +30,7 @@ import numpy as np
 
 from clutch_gym.params import pack
 from clutch_gym.physics.cushion import clamp_force
+from clutch_gym.physics.thermal import cushion_steady_state_C
 from clutch_gym.recordings import Recording
 
 from . import nuisance as NU
@@ -270,10 +271,14 @@ def prepare(rec: Recording, window_s: float = WINDOW_S, nuisance: bool = True) -
     theta_cs0 = rec.initial("theta_cs_C")
     if theta_cs0 is None:
         theta_cs0 = float(rec.theta_cs_C[0]) if rec.theta_cs_C is not None else None
-    if theta_cm0 is None or theta_cs0 is None:
+    if theta_cm0 is None:
         # nothing known: a clutch at rest sits at the steady state of eq. (1)-(3) with air
-        theta_cm0 = float(theta_a) if theta_cm0 is None else theta_cm0
-        theta_cs0 = float(theta_a) if theta_cs0 is None else theta_cs0
+        theta_cm0 = float(theta_a)
+    if theta_cs0 is None:
+        # NaN: the replay starts the cushion at eq. (3)'s steady state for its (fitted)
+        # initial facing temperature; with a 7 s time constant it has followed the facings
+        # (ambient only when they are at ambient themselves)
+        theta_cs0 = np.nan
 
     # windows every window_s, and a fresh one at every gear change: the instant of a gear
     # change is only known to a sample period, so its error must not run into the next gear
@@ -328,7 +333,12 @@ def label_modes(d: Prepared) -> None:
     slip = _smooth(d.channels[0].measured - d.channels[1].measured, 2)
     sigma_slip = np.hypot(d.channels[0].sigma, d.channels[1].sigma)
     x_used = nominal[:, R.O_X_USED]
-    theta_cs = d.theta_cs_in if not np.isnan(d.theta_cs_in[0]) else np.full(d.n, d.theta_cs0)
+    if not np.isnan(d.theta_cs_in[0]):
+        theta_cs = d.theta_cs_in
+    elif not np.isnan(d.theta_cs0):
+        theta_cs = np.full(d.n, d.theta_cs0)
+    else:
+        theta_cs = np.full(d.n, float(cushion_steady_state_C(d.theta_cm0, d.theta_a, d.pv)))
     force = clamp_force(x_used, theta_cs, d.pv)   # the physics functions take arrays too
     mode = np.full(d.n, SLIPPING, np.int64)
     mode[force <= 0.0] = OPEN

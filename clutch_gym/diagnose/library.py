@@ -114,6 +114,21 @@ class Module:
                   if np.isfinite(p.negligible) and np.isfinite(p.neutral)]
         return bool(judged) and all(judged)
 
+    def reduces_to(self, simpler: "Module", values) -> bool:
+        """True when ``simpler`` is a nested variant (same group, a subset of the parameters)
+        and every parameter this module has beyond it is negligible at ``values``: the fit
+        then says no more than the simpler module does (an engine "delay" of a few ms, below
+        a sample period, is a gain error)."""
+        if not self.group or simpler.group != self.group or simpler is self:
+            return False
+        names = {p.name for p in simpler.parameters}
+        if not names < {p.name for p in self.parameters}:
+            return False
+        extra = [(p, v) for p, v in zip(self.parameters, values, strict=True)
+                 if p.name not in names]
+        return all(np.isfinite(p.negligible) and abs(v - p.neutral) < p.negligible
+                   for p, v in extra)
+
 
 def _set(changes: dict, section: str, field: str, value) -> None:
     changes.setdefault(section, {})[field] = value

@@ -464,6 +464,10 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         if not passing:
             break
         best = passing[0]
+        # parsimony: a nested, simpler variant that passed says the same when the extra
+        # parameters are negligible
+        best = next((r for r in passing if best["fit"].module.reduces_to(
+            r["fit"].module, best["fit"].values)), best)
         best["accepted"] = not best["minor"]
         accepted.append(best)
         e_train = best["fit"].evaluation

@@ -43,7 +43,11 @@ from clutch_gym.physics.driveline import (
 )
 from clutch_gym.physics.engine import delivered_torque
 from clutch_gym.physics.friction import temperature_factor
-from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
+from clutch_gym.physics.thermal import (
+    cushion_steady_state_C,
+    cushion_temperature_step,
+    facing_temperature_step,
+)
 
 # ---- correction vector: effects beyond the plant's parameter set ---------------------
 CV_NAMES = (
@@ -217,7 +221,10 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     s[P.GEAR_OUT_TIME] = np.nan
     s[P.GEAR_IN_TIME] = np.nan
     theta_cm = theta_cm0 + cv[CV_THETA_CM0_OFFSET]
-    theta_cs = theta_cs0
+    # an unknown cushion temperature (NaN) starts where eq. (3) settles it for the facings'
+    # initial temperature: its time constant is seconds, so it has followed their history
+    theta_cs = theta_cs0 if not np.isnan(theta_cs0) else cushion_steady_state_C(
+        theta_cm, theta_a, pv)
     heat_scale = 1.0 + cv[CV_HEAT_SHARE]
     fusion = min(max(cv[CV_THETA_FUSION], 1e-9), 1e300)
     x_model = x_meas[0] if has_x else (x_ref[0] if has_ref else 0.0)
