@@ -6,8 +6,10 @@ vector: its native ``CartPoleVectorEnv``) timed in alternation with it, repetiti
 repetition, so machine noise hits both alike. Actions are pre-drawn from a numpy Generator
 (``Box.sample()`` would dominate). The ratios are medians over repetitions, [min - max].
 
+Both fidelities (``fidelity="paper"`` and ``"vehicle"``) are timed in the same alternation.
 Targets (issue 2): single env >= 0.25x CartPole-v1; vector env at N = 1024 >= 0.2x CartPole's
-native vector env.
+native vector env (paper fidelity); issue 10: the vehicle fidelity's step time <= 2x the
+paper fidelity's.
 
     python benchmarks/bench_env.py [--reps 5] [--id ClutchGym/LaunchUpshift-v0]
 """
@@ -55,51 +57,65 @@ def main(argv=None) -> None:
     parser.add_argument("--single-steps", type=int, default=20000)
     args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
+    fidelities = ("paper", "vehicle")
 
-    clutch = gym.make(args.id)
+    clutch = {f: gym.make(args.id, fidelity=f) for f in fidelities}
     cartpole = gym.make("CartPole-v1")
     clutch_actions = rng.uniform(-1, 1, (args.single_steps, 2)).astype(np.float32)
     cart_actions = rng.integers(0, 2, args.single_steps)
-    time_single(clutch, clutch_actions[:200])  # compile / warm up
+    for env in clutch.values():
+        time_single(env, clutch_actions[:200])  # compile / warm up
     time_single(cartpole, cart_actions[:200])
 
-    rows = []
-    ratios, c_rates, p_rates = [], [], []
-    for _ in range(args.reps):
-        c_rates.append(time_single(clutch, clutch_actions))
-        p_rates.append(time_single(cartpole, cart_actions))
-        ratios.append(c_rates[-1] / p_rates[-1])
-    rows.append(("single (gymnasium.make)", "-", summarise(c_rates), summarise(p_rates),
-                 summarise(ratios), np.median(ratios)))
+    def measure(name, run_clutch, run_cart):
+        """Paper, vehicle and CartPole timed in alternation, repetition by repetition."""
+        rates = {f: [] for f in fidelities}
+        cart = []
+        for _ in range(args.reps):
+            for f in fidelities:
+                rates[f].append(run_clutch(f))
+            cart.append(run_cart())
+        ratio = {f: np.asarray(rates[f]) / np.asarray(cart) for f in fidelities}
+        cost = np.asarray(rates["paper"]) / np.asarray(rates["vehicle"])
+        return {"name": name, "rates": rates, "cart": cart, "ratio": ratio, "cost": cost}
 
+    rows = [measure("single (gymnasium.make)",
+                    lambda f: time_single(clutch[f], clutch_actions),
+                    lambda: time_single(cartpole, cart_actions))]
     calls = {1: 20000, 64: 5000, 1024: 500}
     for n, n_calls in calls.items():
-        venv = gym.make_vec(args.id, num_envs=n, vectorization_mode="vector_entry_point")
+        venv = {f: gym.make_vec(args.id, num_envs=n, vectorization_mode="vector_entry_point",
+                                fidelity=f) for f in fidelities}
         cvec = gym.make_vec("CartPole-v1", num_envs=n, vectorization_mode="vector_entry_point")
         a_clutch = rng.uniform(-1, 1, (n_calls, n, 2)).astype(np.float32)
         a_cart = rng.integers(0, 2, (n_calls, n))
-        time_vector(venv, a_clutch[:20])
+        for v in venv.values():
+            time_vector(v, a_clutch[:20])
         time_vector(cvec, a_cart[:20])
-        ratios, c_rates, p_rates = [], [], []
-        for _ in range(args.reps):
-            c_rates.append(time_vector(venv, a_clutch))
-            p_rates.append(time_vector(cvec, a_cart))
-            ratios.append(c_rates[-1] / p_rates[-1])
-        rows.append((f"native vector N={n}", n, summarise(c_rates), summarise(p_rates),
-                     summarise(ratios), np.median(ratios)))
-        venv.close()
+        rows.append(measure(f"native vector N={n}",
+                            lambda f, venv=venv, a=a_clutch: time_vector(venv[f], a),
+                            lambda cvec=cvec, a=a_cart: time_vector(cvec, a)))
+        for v in venv.values():
+            v.close()
         cvec.close()
 
     print(f"clutch env: {args.id}; reference: CartPole-v1; {args.reps} repetitions; "
           f"median [min - max]")
-    print("| variant | clutch steps/s | CartPole steps/s | ratio clutch / CartPole |")
-    print("|---|---|---|---|")
-    for name, _, c, p, r, _ in rows:
-        print(f"| {name} | {c} | {p} | {r} |")
-    single, vec1024 = rows[0][5], rows[-1][5]
+    print("| variant | paper steps/s | vehicle steps/s | CartPole steps/s | paper / CartPole "
+          "| vehicle / CartPole | vehicle step time / paper |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['name']} | {summarise(r['rates']['paper'])} | "
+              f"{summarise(r['rates']['vehicle'])} | {summarise(r['cart'])} | "
+              f"{summarise(r['ratio']['paper'])} | {summarise(r['ratio']['vehicle'])} | "
+              f"{summarise(r['cost'])} |")
+    single = float(np.median(rows[0]["ratio"]["paper"]))
+    vec1024 = float(np.median(rows[-1]["ratio"]["paper"]))
+    worst_cost = max(float(np.median(r["cost"])) for r in rows)
     print(f"target single >= 0.25x: {'met' if single >= 0.25 else 'NOT met'} ({single:.3g}x); "
           f"target vector N=1024 >= 0.2x: {'met' if vec1024 >= 0.2 else 'NOT met'} "
-          f"({vec1024:.3g}x)")
+          f"({vec1024:.3g}x); target vehicle fidelity <= 2x the paper's step time: "
+          f"{'met' if worst_cost <= 2.0 else 'NOT met'} (worst {worst_cost:.3g}x)")
 
 
 if __name__ == "__main__":

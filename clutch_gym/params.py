@@ -121,6 +121,24 @@ class EngineParams:
                                       lo=0.5, hi=1.5)
     delivered_torque_offset_Nm: float = _p(0.0, "N m", "assumption: see delivered_torque_gain",
                                            lo=-50.0, hi=50.0)
+    # ---- vehicle fidelity only (``fidelity="vehicle"``; the paper's engine is ideal) ----
+    torque_delay_s: float = _p(0.03, "s", "assumption: induction-to-power-stroke transport "
+                               "delay, about half an engine cycle at 2000 rpm (a 4-stroke cycle "
+                               "is 60 ms there); vehicle fidelity", lo=0.0, hi=0.15)
+    torque_lag_rise_s: float = _p(0.10, "s", "assumption: intake-manifold filling, the 50-150 "
+                                  "ms of a torque increase (issue 10); vehicle fidelity",
+                                  lo=0.0, hi=1.0)
+    torque_lag_fall_s: float = _p(0.03, "s", "assumption: a torque decrease by spark retard "
+                                  "and fuel cut is faster than the air path; vehicle fidelity",
+                                  lo=0.0, hi=1.0)
+    idle_governor_gain_Nms_rad: float = _p(1.5, "N m s/rad", "assumption: idle-speed "
+                                           "controller, proportional torque per rad/s below "
+                                           "idle; vehicle fidelity", lo=0.0)
+    idle_governor_integral_Nm_rad: float = _p(8.0, "N m/rad", "assumption: its integral "
+                                              "gain, N m per rad of accumulated speed deficit; "
+                                              "vehicle fidelity", lo=0.0)
+    idle_governor_max_Nm: float = _p(40.0, "N m", "assumption: torque reserve the idle "
+                                     "controller may add; vehicle fidelity", lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -176,6 +194,9 @@ class FrictionMap:
                             "pp §2.3 (A), same table", knots=True)
     scale: float = _p(1.0, "-", "vehicle-to-vehicle friction spread (1 = nominal)", lo=0.0,
                       lo_open=True)
+    breakaway_ratio: float = _p(1.0, "-", "assumption: static over zero-speed kinetic mu "
+                                "for the stick test (breakaway; 1 = the paper's map, real "
+                                "facings 1.0-1.2)", lo=1.0, hi=2.0)
 
 
 @dataclass(frozen=True)
@@ -225,12 +246,55 @@ class ThermalParams:
 
 
 @dataclass(frozen=True)
+class ComplianceParams:
+    """Torsional compliance of the driveline, vehicle fidelity only (the paper's is rigid).
+
+    The clutch-disc damper (two-stage springs and their stop, at the disc) and the
+    half-shafts (both together, at the wheels) are in series through a massless node (the
+    gearbox inertias are lumped to its ends, ``clutch_gym.physics.compliance``).
+    Sized for a small/mid car: first shuffle mode about 3.5 Hz in 1st, 5 Hz in 2nd (issue 10:
+    2-6 Hz in 1st; Pettersson & Nielsen, IEEE TCST 8(3) 2000, find the drive shaft the
+    dominant compliance and a 2-8 Hz first mode).
+    """
+
+    damper_stage1_stiffness_Nm_rad: float = _p(20.0, "N m/rad", "assumption: idle stage of "
+                                               "a clutch-disc damper (~0.35 N m/deg)", lo=0.0,
+                                               lo_open=True)
+    damper_stage1_angle_rad: float = _p(0.035, "rad", "assumption: idle-stage travel, +-2 deg",
+                                        lo=0.0)
+    damper_stage2_stiffness_Nm_rad: float = _p(1150.0, "N m/rad", "assumption: drive stage, "
+                                               "~20 N m/deg", lo=0.0, lo_open=True)
+    damper_stop_angle_rad: float = _p(0.26, "rad", "assumption: the stop at +-15 deg, reached "
+                                      "at ~260 N m, 1.04 x the engine's 250 N m", lo=0.0,
+                                      lo_open=True)
+    damper_stop_stiffness_Nm_rad: float = _p(20000.0, "N m/rad", "assumption: steel-on-steel "
+                                             "stop, 17 x the drive stage", lo=0.0, lo_open=True)
+    damper_damping_Nms_rad: float = _p(1.0, "N m s/rad", "assumption: the damper's friction "
+                                       "hysteresis as an equivalent viscous term", lo=0.0,
+                                       lo_open=True)
+    halfshaft_stiffness_Nm_rad: float = _p(14000.0, "N m/rad", "assumption: both half-shafts "
+                                           "with tyre torsion, at the wheels; gives the 3.5 Hz "
+                                           "first mode in 1st", lo=0.0, lo_open=True)
+    halfshaft_damping_Nms_rad: float = _p(80.0, "N m s/rad", "assumption: modal damping ratio "
+                                          "~0.07 of the first mode in 1st", lo=0.0,
+                                          lo_open=True)
+
+
+@dataclass(frozen=True)
 class ActuatorParams:
     """Throwout-bearing actuator, unit-gain first-order lag (paper §VIII; pp §2.4-2.5)."""
 
     time_constant_s: float = _p(0.1, "s", "paper §VIII", lo=0.0, lo_open=True)
     stroke_min_mm: float = _p(0.0, "mm", "pp §2.4 (A): fully open")
     stroke_max_mm: float = _p(8.0, "mm", "pp §2.4 (A): fully closed")
+    # ---- vehicle fidelity only (the paper's actuator is an ideal first-order lag) ------
+    dead_time_s: float = _p(0.01, "s", "assumption: TCU-to-valve/motor transport delay of one "
+                            "control period; vehicle fidelity", lo=0.0, hi=0.15)
+    play_mm: float = _p(0.05, "mm", "assumption: hysteresis (play) of the release linkage, "
+                        "total width; vehicle fidelity", lo=0.0, hi=2.0)
+    rate_limit_mm_s: float = _p(80.0, "mm/s", "assumption: the actuator crosses the 8 mm "
+                                "stroke in no less than 0.1 s; vehicle fidelity",
+                                lo=0.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -279,6 +343,7 @@ SECTIONS: dict[str, type] = {
     "actuator": ActuatorParams,
     "tcu": TCUParams,
     "scenario": ScenarioParams,
+    "compliance": ComplianceParams,
 }
 
 
@@ -296,6 +361,7 @@ class ClutchParams:
     actuator: ActuatorParams = field(default_factory=ActuatorParams)
     tcu: TCUParams = field(default_factory=TCUParams)
     scenario: ScenarioParams = field(default_factory=ScenarioParams)
+    compliance: ComplianceParams = field(default_factory=ComplianceParams)
 
     def __post_init__(self):
         validate(self)
@@ -499,6 +565,10 @@ def validate(p: ClutchParams) -> None:
            f"nominal capacity friction_surfaces * friction.nominal * R_m * cushion.max_force_N "
            f"= {capacity:.1f} N m is below geometry.max_torque_Nm = {g.max_torque_Nm} N m: the "
            f"TCU could not realise the torque bound")
+    cp = p.compliance
+    _check(cp.damper_stage1_angle_rad < cp.damper_stop_angle_rad,
+           f"compliance.damper_stage1_angle_rad ({cp.damper_stage1_angle_rad}) must be < "
+           f"compliance.damper_stop_angle_rad ({cp.damper_stop_angle_rad})")
     _check(p.scenario.substeps == int(p.scenario.substeps),
            f"scenario.substeps must be an integer, got {p.scenario.substeps}")
 

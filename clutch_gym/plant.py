@@ -34,6 +34,13 @@ from clutch_gym._jit import njit, njit_batch
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.actuator import actuator_step
 from clutch_gym.physics.clutch import torque_capacity_faded
+from clutch_gym.physics.compliance import (
+    compliance_potential_J,
+    compliance_relax,
+    compliance_step,
+    damper_twist_for_torque,
+    shaft_torque,
+)
 from clutch_gym.physics.cushion import clamp_force, kiss_point_mm
 from clutch_gym.physics.driveline import (
     clutch_side_inertia,
@@ -43,7 +50,12 @@ from clutch_gym.physics.driveline import (
     total_ratio,
     wheel_side_inertia,
 )
-from clutch_gym.physics.engine import delivered_torque, engine_torque
+from clutch_gym.physics.engine import (
+    delivered_torque,
+    engine_torque,
+    full_load_torque,
+    motoring_torque,
+)
 from clutch_gym.physics.friction import temperature_factor
 from clutch_gym.physics.thermal import cushion_temperature_step, facing_temperature_step
 
@@ -75,13 +87,34 @@ STATE_NAMES = (
     "work_damping",     # cumulative viscous damping dissipation, J
     "work_road",        # cumulative road-load work, J
     "work_sync",        # cumulative synchroniser dissipation, J
+    "t_e_undelivered",  # |command - what the engine's envelope allows| of the last period, N m
+    # ---- vehicle fidelity (constant at the paper fidelity) -------------------------------
+    "phi_damper",       # clutch-disc damper twist, rad (at the disc)
+    "phi_shaft",        # half-shaft twist, rad (at the wheels)
+    "T_shaft",          # torque the compliance transmits at the wheels, N m
+    "T_e_lag",          # engine torque request after the delay and the manifold lag, N m
+    "governor_integral",  # idle governor's accumulated speed deficit, rad
+    "x_play",           # actuator reference after the linkage's play, mm
+    "work_compliance",  # cumulative dissipation in the damper and shaft damping, J
 )
+#: command histories (vehicle fidelity's transport delays): slot 0 is the newest period
+HISTORY = 16
+STATE_NAMES = STATE_NAMES + tuple(f"t_e_cmd_hist_{k}" for k in range(HISTORY)) + tuple(
+    f"x_to_ref_hist_{k}" for k in range(HISTORY))
 N_STATE = len(STATE_NAMES)
 (
     OMEGA_E, OMEGA_C, OMEGA_W, X_TO, X_TO_REF, T_E, T_E_CMD, T_FC, GEAR, TARGET_GEAR, LOCKED,
     NEUTRAL_TIME, THETA_CM, THETA_CS, THETA_A, TIME, ACCEL, LOCK_EVENTS, LURCH, GEAR_OUT_TIME,
-    GEAR_IN_TIME, WORK_ENGINE, WORK_FRICTION, WORK_DAMPING, WORK_ROAD, WORK_SYNC
-) = range(26)
+    GEAR_IN_TIME, WORK_ENGINE, WORK_FRICTION, WORK_DAMPING, WORK_ROAD, WORK_SYNC,
+    T_E_UNDELIVERED, PHI_DAMPER, PHI_SHAFT, T_SHAFT, T_E_LAG, GOVERNOR_INTEGRAL, X_PLAY,
+    WORK_COMPLIANCE,
+) = range(34)
+T_E_CMD_HIST = 34
+X_TO_REF_HIST = T_E_CMD_HIST + HISTORY
+
+#: ``fidelity`` argument of the compiled step: the paper's rigid 2-DOF plant, or the vehicle
+PAPER, VEHICLE = 0, 1
+FIDELITIES = {"paper": PAPER, "vehicle": VEHICLE}
 
 _MAX_EVENTS = 8  # events located inside one substep; past that the rest is integrated plainly
 
@@ -102,6 +135,12 @@ def _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio
                         + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * wc0 * wc_mean) * tau
     s[WORK_ROAD] += t_road * ww_mean * tau
     s[WORK_SYNC] -= t_sync * (wc_mean - sync_ratio * ww_mean) * tau
+
+
+@njit
+def static_capacity(force, fade, pv):
+    """Torque a sticking clutch can hold [N m]: zero-slip capacity times the breakaway ratio."""
+    return torque_capacity_faded(force, 0.0, fade, pv) * pv[L.FRICTION_BREAKAWAY_RATIO]
 
 
 @njit
@@ -139,8 +178,9 @@ def _rates(s, pv, t_e, force, fade):
     if s[LOCKED] > 0.5 or slip == 0.0:
         d_w = (t_primary + t_secondary) / (j_e + j_c)
         t_lock = t_primary - j_e * d_w  # torque the clutch must carry to stay locked
-        # static capacity: mu at zero sliding speed (only needed at stick or at zero slip)
-        if abs(t_lock) <= torque_capacity_faded(force, 0.0, fade, pv):
+        # static capacity: mu at zero sliding speed (only needed at stick or at zero slip),
+        # times the breakaway ratio (static over kinetic; 1 in the paper's map)
+        if abs(t_lock) <= static_capacity(force, fade, pv):
             if s[LOCKED] < 0.5:
                 s[LOCK_EVENTS] += 1.0
             s[LOCKED] = 1.0
@@ -205,19 +245,260 @@ def _engage_gear(s, pv):
     s[GEAR_IN_TIME] = s[TIME]
 
 
+# ---- vehicle fidelity ------------------------------------------------------------------
 @njit
-def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
+def _rates_compliant(s, pv, t_e, force, fade, t_shaft):
+    """:func:`_rates` with the wheels behind the compliance (``t_shaft`` held, at the wheels).
+
+    The disc and primary shaft (J_c + J_a1) carry the clutch torque, the gearbox drag and
+    t_shaft / r; the wheel side (J_a2 + J_w) carries t_shaft and the road load. In neutral
+    the compliance is free (t_shaft = 0) and the synchroniser acts as in the paper plant.
+    """
+    gear = int(s[GEAR])
+    we, wc, ww = s[OMEGA_E], s[OMEGA_C], s[OMEGA_W]
+    j_e = engine_inertia(pv)
+    j_p = primary_side_inertia(pv)
+    j_w = wheel_side_inertia(pv)
+    b_g = pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD]
+    t_road = road_load_torque(ww, pv)
+    t_sync = 0.0
+    sync_ratio = 0.0
+    if gear > 0:
+        ratio = total_ratio(gear, pv)
+        t_secondary = -b_g * wc - t_shaft / ratio
+        d_ww = (t_shaft - t_road) / j_w
+    else:
+        ratio = 0.0
+        target = int(s[TARGET_GEAR])
+        if (target > 0 and s[NEUTRAL_TIME] >= pv[L.DRIVELINE_NEUTRAL_TIME_S]
+                and torque_capacity_faded(force, 0.0, fade, pv)
+                <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]):
+            sync_ratio = total_ratio(target, pv)
+            t_sync = -np.sign(wc - sync_ratio * ww) * pv[L.DRIVELINE_SYNCHRONIZER_TORQUE_NM]
+        t_secondary = -b_g * wc + t_sync
+        d_ww = (-t_road - sync_ratio * t_sync) / j_w
+    t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
+    slip = we - wc
+    if s[LOCKED] > 0.5 or slip == 0.0:
+        d_w = (t_primary + t_secondary) / (j_e + j_p)
+        t_lock = t_primary - j_e * d_w
+        if abs(t_lock) <= static_capacity(force, fade, pv):
+            if s[LOCKED] < 0.5:
+                s[LOCK_EVENTS] += 1.0
+            s[LOCKED] = 1.0
+            return d_w, d_w, d_ww, t_lock, t_road, t_sync, sync_ratio, ratio
+        s[LOCKED] = 0.0
+        direction = np.sign(t_lock)
+    else:
+        direction = np.sign(slip)
+    t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
+    d_we = (t_primary - t_fc) / j_e
+    d_wc = (t_secondary + t_fc) / j_p
+    return d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio
+
+
+@njit
+def _twist(s, pv, ratio, wc0, ww0, tau):
+    """Move the compliance over tau along the segment's mean speeds; book its damping."""
+    phi_d, phi_s = s[PHI_DAMPER], s[PHI_SHAFT]
+    if ratio > 0.0:
+        rel = 0.5 * (wc0 + s[OMEGA_C]) / ratio - 0.5 * (ww0 + s[OMEGA_W])
+        new_d, new_s = compliance_step(phi_d, phi_s, rel, ratio, tau, pv)
+    else:
+        new_d, new_s = compliance_relax(phi_d, phi_s, tau, pv)
+    if tau > 0.0:
+        rate_d = (new_d - phi_d) / tau
+        rate_s = (new_s - phi_s) / tau
+        s[WORK_COMPLIANCE] += (pv[L.COMPLIANCE_DAMPER_DAMPING_NMS_RAD] * rate_d * rate_d
+                               + pv[L.COMPLIANCE_HALFSHAFT_DAMPING_NMS_RAD] * rate_s * rate_s
+                               ) * tau
+    s[PHI_DAMPER] = new_d
+    s[PHI_SHAFT] = new_s
+
+
+@njit
+def _shaft_torque_now(s, pv):
+    gear = int(s[GEAR])
+    if gear == 0:
+        return 0.0
+    ratio = total_ratio(gear, pv)
+    return shaft_torque(s[PHI_DAMPER], s[PHI_SHAFT], s[OMEGA_C] / ratio - s[OMEGA_W], ratio, pv)
+
+
+@njit
+def _shaft_torque_midpoint(s, pv, h):
+    """Shaft torque at the twists predicted half a substep ahead at the current rates: held
+    over the substep, it makes the speed update second order in h (midpoint rule)."""
+    gear = int(s[GEAR])
+    if gear == 0:
+        return 0.0
+    ratio = total_ratio(gear, pv)
+    rel = s[OMEGA_C] / ratio - s[OMEGA_W]
+    phi_d, phi_s = compliance_step(s[PHI_DAMPER], s[PHI_SHAFT], rel, ratio, 0.5 * h, pv)
+    return shaft_torque(phi_d, phi_s, rel, ratio, pv)
+
+
+@njit
+def _substep_compliant(s, pv, t_e, fade, h):
+    """:func:`_substep` for the compliant driveline: the shaft torque is held over the
+    substep (taken at its midpoint), the twists follow each segment's mean speeds."""
+    force = clamp_force(s[X_TO], s[THETA_CS], pv)
+    t_shaft = _shaft_torque_midpoint(s, pv, h)
+    s[T_SHAFT] = t_shaft
+    remaining = h
+    for it in range(_MAX_EVENTS):
+        if remaining <= 0.0:
+            break
+        d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates_compliant(
+            s, pv, t_e, force, fade, t_shaft)
+        tau = remaining
+        event = 0
+        slip = s[OMEGA_E] - s[OMEGA_C]
+        slip_rate = d_we - d_wc
+        if s[LOCKED] < 0.5 and slip * slip_rate < 0.0 and abs(slip) <= abs(slip_rate) * tau:
+            tau = abs(slip / slip_rate)
+            event = 1
+        if t_sync != 0.0:
+            mismatch = s[OMEGA_C] - sync_ratio * s[OMEGA_W]
+            rate = d_wc - sync_ratio * d_ww
+            if mismatch * rate < 0.0 and abs(mismatch) <= abs(rate) * tau:
+                tau = abs(mismatch / rate)
+                event = 2
+        if it == _MAX_EVENTS - 1:
+            tau = remaining
+            event = 0
+        wc0, ww0 = s[OMEGA_C], s[OMEGA_W]
+        _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio)
+        _twist(s, pv, ratio, wc0, ww0, tau)
+        s[T_FC] = t_fc
+        remaining -= tau
+        if event == 1:
+            s[OMEGA_C] = s[OMEGA_E]       # the wheels are behind the compliance: left alone
+            s[LURCH] = abs(slip_rate)
+        elif event == 2:
+            s[GEAR] = s[TARGET_GEAR]      # synchronised: the gear engages, twists relaxed
+            s[NEUTRAL_TIME] = 0.0
+            s[GEAR_IN_TIME] = s[TIME]
+
+
+@njit
+def _delayed(s, first, value, delay, dt):
+    """Push ``value`` into the history at ``first`` (slot 0 newest); the value ``delay`` ago.
+
+    Linear interpolation between periods; the history holds HISTORY - 1 periods.
+    """
+    for k in range(HISTORY - 1, 0, -1):
+        s[first + k] = s[first + k - 1]
+    s[first] = value
+    pos = min(delay / dt, HISTORY - 1.0)
+    i = int(pos)
+    if i >= HISTORY - 1:
+        return s[first + HISTORY - 1]
+    f = pos - i
+    return (1.0 - f) * s[first + i] + f * s[first + i + 1]
+
+
+@njit
+def _engine_vehicle(s, pv, command, dt):
+    """Engine torque of the next period with transport delay, manifold lag and idle
+    governor, then the rate limit and envelope of :func:`engine_torque`. Returns T_e."""
+    cmd = min(max(command, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
+    delayed = _delayed(s, T_E_CMD_HIST, cmd, pv[L.ENGINE_TORQUE_DELAY_S], dt)
+    # idle governor: PI on the speed deficit below idle, never taking torque away
+    deficit = pv[L.ENGINE_IDLE_SPEED_RAD_S] - s[OMEGA_E]
+    k_i = pv[L.ENGINE_IDLE_GOVERNOR_INTEGRAL_NM_RAD]
+    gov_max = pv[L.ENGINE_IDLE_GOVERNOR_MAX_NM]
+    integral = s[GOVERNOR_INTEGRAL] + deficit * dt
+    integral = max(integral, 0.0)
+    if k_i > 0.0:
+        integral = min(integral, gov_max / k_i)      # anti-windup
+    s[GOVERNOR_INTEGRAL] = integral
+    governor = min(max(pv[L.ENGINE_IDLE_GOVERNOR_GAIN_NMS_RAD] * deficit + k_i * integral,
+                       0.0), gov_max)
+    target = delayed + governor
+    tau = (pv[L.ENGINE_TORQUE_LAG_RISE_S] if target > s[T_E_LAG]
+           else pv[L.ENGINE_TORQUE_LAG_FALL_S])
+    lag = target if tau <= 0.0 else target + (s[T_E_LAG] - target) * np.exp(-dt / tau)
+    s[T_E_LAG] = lag
+    return engine_torque(lag, s[T_E], s[OMEGA_E], dt, pv)
+
+
+@njit
+def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
+    """:func:`advance_vehicle` at vehicle fidelity (see the ``fidelity`` table there)."""
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    n_sub = int(pv[L.SCENARIO_SUBSTEPS])
+    h = dt / n_sub
+    t_e = _engine_vehicle(s, pv, engine_torque_cmd, dt)
+    # a command outside the engine's envelope at this speed cannot be delivered (the lag is
+    # the engine's dynamics, not a violation)
+    cmd = min(max(engine_torque_cmd, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
+    feasible = min(max(cmd, motoring_torque(s[OMEGA_E], pv)), full_load_torque(s[OMEGA_E], pv))
+    s[T_E_UNDELIVERED] = abs(engine_torque_cmd - feasible)
+    s[T_E_CMD] = engine_torque_cmd
+    s[T_E] = t_e
+    s[X_TO_REF] = x_to_ref
+    s[LOCK_EVENTS] = 0.0
+    # actuator: dead time, then the linkage's play, then the lag with a rate limit
+    ref = _delayed(s, X_TO_REF_HIST, x_to_ref, pv[L.ACTUATOR_DEAD_TIME_S], dt)
+    half = 0.5 * pv[L.ACTUATOR_PLAY_MM]
+    if ref > s[X_PLAY] + half:
+        s[X_PLAY] = ref - half
+    elif ref < s[X_PLAY] - half:
+        s[X_PLAY] = ref + half
+    max_move = 0.5 * h * pv[L.ACTUATOR_RATE_LIMIT_MM_S]
+    ww_start = s[OMEGA_W]
+    friction_start = s[WORK_FRICTION]
+    fade = temperature_factor(s[THETA_CM], pv)
+    t_crank = delivered_torque(t_e, pv)
+    for _ in range(n_sub):
+        x0 = s[X_TO]
+        s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
+                      x0 + max_move)
+        _substep_compliant(s, pv, t_crank, fade, h)
+        x0 = s[X_TO]
+        s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
+                      x0 + max_move)
+        s[TIME] += h
+        gear = int(s[GEAR])
+        if gear == 0:
+            s[NEUTRAL_TIME] += h
+        elif int(s[TARGET_GEAR]) != gear and abs(s[T_FC]) <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]:
+            # as in the paper plant: the dog clutch comes out once the clutch is open (the
+            # compliance then relaxes, its energy booked as damping)
+            s[GEAR] = 0.0
+            s[NEUTRAL_TIME] = 0.0
+            s[GEAR_OUT_TIME] = s[TIME]
+    s[T_SHAFT] = _shaft_torque_now(s, pv)
+    friction_power = (s[WORK_FRICTION] - friction_start) / dt
+    theta_cm = s[THETA_CM]
+    if thermal_dynamics:
+        s[THETA_CM] = facing_temperature_step(theta_cm, s[THETA_A], friction_power, dt, pv)
+    s[THETA_CS] = cushion_temperature_step(s[THETA_CS], theta_cm, s[THETA_A], dt, pv)
+    s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
+
+
+@njit
+def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics, fidelity=PAPER):
     """Advance one vehicle (state row ``s``, parameter row ``pv``) by one control period.
 
     ``engine_torque_cmd`` [N m] is rate limited and held inside the engine envelope;
     ``x_to_ref`` [mm] is the actuator reference. With ``thermal_dynamics`` the facing
     temperature follows its heat balance, otherwise it stays as imposed; the cushion spring
     always follows eq. (3).
+
+    ``fidelity``: :data:`PAPER` (the paper's rigid 2-DOF driveline with an ideal engine and
+    actuator) or :data:`VEHICLE` (:func:`_advance_compliant`: clutch-disc damper and
+    half-shafts, engine delay / lag / idle governor, actuator dead time / play / rate limit).
     """
+    if fidelity == VEHICLE:
+        _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics)
+        return
     dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
     n_sub = int(pv[L.SCENARIO_SUBSTEPS])
     h = dt / n_sub
     t_e = engine_torque(engine_torque_cmd, s[T_E], s[OMEGA_E], dt, pv)
+    s[T_E_UNDELIVERED] = abs(engine_torque_cmd - t_e)
     s[T_E_CMD] = engine_torque_cmd
     s[T_E] = t_e
     s[X_TO_REF] = x_to_ref
@@ -249,14 +530,15 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
 
 
 @njit_batch
-def step_batch(states, params, engine_torque_cmd, x_to_ref, thermal_dynamics):
+def step_batch(states, params, engine_torque_cmd, x_to_ref, thermal_dynamics, fidelity):
     """Advance every row of ``states`` (N, N_STATE) by one control period, in place."""
     for i in numba.prange(states.shape[0]):
-        advance_vehicle(states[i], params[i], engine_torque_cmd[i], x_to_ref[i], thermal_dynamics)
+        advance_vehicle(states[i], params[i], engine_torque_cmd[i], x_to_ref[i],
+                        thermal_dynamics, fidelity)
 
 
 @njit
-def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a):
+def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a, fidelity=PAPER):
     """Put one vehicle at the start of a manoeuvre.
 
     Launch (``engaged`` False): engine at ``omega_e`` (idle), vehicle at rest in 1st gear,
@@ -284,6 +566,24 @@ def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a):
         s[T_E] = pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
     s[X_TO_REF] = s[X_TO]
     s[T_E_CMD] = s[T_E]
+    s[T_E_LAG] = s[T_E]
+    s[X_PLAY] = s[X_TO_REF]
+    for k in range(HISTORY):
+        s[T_E_CMD_HIST + k] = s[T_E]
+        s[X_TO_REF_HIST + k] = s[X_TO_REF]
+    if fidelity == VEHICLE and engaged:
+        # cruising in 1st: the compliance already carries the road load (no start transient)
+        ratio = total_ratio(1, pv)
+        t_shaft = road_load_torque(s[OMEGA_W], pv)
+        s[PHI_SHAFT] = t_shaft / pv[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD]
+        s[PHI_DAMPER] = damper_twist_for_torque(t_shaft / ratio, pv)
+        s[T_SHAFT] = t_shaft
+        s[T_E] = (pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
+                  + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * omega_e + t_shaft / ratio)
+        s[T_E_CMD] = s[T_E]
+        s[T_E_LAG] = s[T_E]
+        for k in range(HISTORY):
+            s[T_E_CMD_HIST + k] = s[T_E]
 
 
 def kinetic_energy(states: np.ndarray, params: np.ndarray) -> np.ndarray:
@@ -299,6 +599,31 @@ def kinetic_energy(states: np.ndarray, params: np.ndarray) -> np.ndarray:
     return out
 
 
+def potential_energy(states: np.ndarray, params: np.ndarray) -> np.ndarray:
+    """Energy [J] stored in the compliance (damper and half-shaft springs) of each vehicle;
+    zero at the paper fidelity."""
+    states = np.atleast_2d(states)
+    params = np.atleast_2d(params)
+    return np.array([compliance_potential_J(states[i, PHI_DAMPER], states[i, PHI_SHAFT],
+                                            params[i]) for i in range(states.shape[0])])
+
+
+def dissipated_energy(states: np.ndarray) -> np.ndarray:
+    """Energy [J] every loss has taken so far: slip, viscous drag, road load, synchroniser and
+    the compliance's damping (the booked works; engine work minus this minus the stores'
+    change is the energy balance's error)."""
+    states = np.atleast_2d(states)
+    return (states[:, WORK_FRICTION] + states[:, WORK_DAMPING] + states[:, WORK_ROAD]
+            + states[:, WORK_SYNC] + states[:, WORK_COMPLIANCE])
+
+
+def resolve_fidelity(fidelity: str) -> int:
+    """``"paper"`` or ``"vehicle"`` -> the compiled step's code; anything else is an error."""
+    if fidelity not in FIDELITIES:
+        raise ValueError(f"fidelity must be one of {sorted(FIDELITIES)}, got {fidelity!r}")
+    return FIDELITIES[fidelity]
+
+
 class Plant:
     """N vehicles stepped together; the Python face of :func:`step_batch`.
 
@@ -310,9 +635,11 @@ class Plant:
     """
 
     def __init__(self, n: int = 1, params: ClutchParams | str | None = None,
-                 thermal_dynamics: bool = False):
+                 thermal_dynamics: bool = False, fidelity: str = "paper"):
         if int(n) < 1:
             raise ValueError(f"n must be >= 1, got {n}")
+        self.fidelity = fidelity
+        self._fidelity = resolve_fidelity(fidelity)
         self.n = int(n)
         self.params = load_params(params)
         self.thermal_dynamics = bool(thermal_dynamics)
@@ -341,13 +668,13 @@ class Plant:
         theta_a = np.broadcast_to(np.asarray(theta_a, float), (n,))
         for i in range(n):
             init_vehicle(self.states[i], self.param_rows[i], bool(engaged), omega_e[i],
-                         theta_cm[i], theta_cs[i], theta_a[i])
+                         theta_cm[i], theta_cs[i], theta_a[i], self._fidelity)
 
     def step(self, engine_torque_Nm, x_to_ref_mm) -> None:
         """Advance all vehicles by one control period."""
         t_e = np.ascontiguousarray(np.broadcast_to(np.asarray(engine_torque_Nm, float), (self.n,)))
         x = np.ascontiguousarray(np.broadcast_to(np.asarray(x_to_ref_mm, float), (self.n,)))
-        step_batch(self.states, self.param_rows, t_e, x, self.thermal_dynamics)
+        step_batch(self.states, self.param_rows, t_e, x, self.thermal_dynamics, self._fidelity)
 
     def request_gear(self, gear: int) -> None:
         """Ask the gearbox for another gear (the shift starts once the clutch opens)."""

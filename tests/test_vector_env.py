@@ -227,7 +227,8 @@ def test_random_stress_obs_in_bounds():
     assert {0.0, 1.0, 2.0, 3.0} <= phases_seen  # launch, engaged, opening, synchronising
 
 
-def test_parallel_and_serial_kernels_agree():
+@pytest.mark.parametrize("fidelity", ["paper", "vehicle"])
+def test_parallel_and_serial_kernels_agree(fidelity):
     """Batches of >= PARALLEL_MIN_ROWS run on numba's thread pool; the rows must come out
     exactly as the serial build computes them."""
     from clutch_gym._jit import PARALLEL_MIN_ROWS
@@ -235,7 +236,8 @@ def test_parallel_and_serial_kernels_agree():
 
     n = PARALLEL_MIN_ROWS + 7
     rng = np.random.default_rng(11)
-    cores = [EnvCore(n, "launch_upshift", temperatures="random") for _ in range(2)]
+    cores = [EnvCore(n, "launch_upshift", temperatures="random", fidelity=fidelity)
+             for _ in range(2)]
     for core in cores:
         core.reset_indices(np.arange(n), np.random.default_rng(5))
     for _ in range(150):
@@ -243,8 +245,9 @@ def test_parallel_and_serial_kernels_agree():
         for core, kernel in zip(cores, (env_step_batch.serial, env_step_batch.parallel),
                                 strict=True):
             kernel(core.states, core.param_rows, core.env, a, core._all, core.position_mode,
-                   core.thermal_dynamics, core.weights, core.max_episode_steps, core.obs_full,
-                   core.reward, core.terminated, core.truncated, core.cost, core.constraints)
+                   core.thermal_dynamics, core._fidelity, core.weights,
+                   core.max_episode_steps, core.filters, core.obs_full, core.reward,
+                   core.terminated, core.truncated, core.cost, core.constraints)
         np.testing.assert_array_equal(cores[0].states, cores[1].states)
         np.testing.assert_array_equal(cores[0].reward, cores[1].reward)
         np.testing.assert_array_equal(cores[0].obs_full, cores[1].obs_full)

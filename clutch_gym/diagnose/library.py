@@ -114,7 +114,7 @@ class Module:
                   if np.isfinite(p.negligible) and np.isfinite(p.neutral)]
         return bool(judged) and all(judged)
 
-    def reduces_to(self, simpler: "Module", values) -> bool:
+    def reduces_to(self, simpler: Module, values) -> bool:
         """True when ``simpler`` is a nested variant (same group, a subset of the parameters)
         and every parameter this module has beyond it is negligible at ``values``: the fit
         then says no more than the simpler module does (an engine "delay" of a few ms, below

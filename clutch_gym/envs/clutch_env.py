@@ -136,14 +136,15 @@ class ClutchEnv(gym.Env):
 
     def __init__(self, manoeuvre: str = "launch_upshift", params=None, temperatures="random",
                  action_mode: str = "torque", observe_temperature: bool = False,
-                 sensor_noise=0.0, thermal_dynamics: bool = False, vehicle_randomization=None,
-                 reward_weights=None, render_mode: str | None = None):
+                 sensor_noise=0.0, thermal_dynamics: bool | None = None,
+                 vehicle_randomization=None, reward_weights=None,
+                 render_mode: str | None = None, fidelity: str = "paper"):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or "
                              f"None, got {render_mode!r}")
         self.core = EnvCore(1, manoeuvre, params, temperatures, action_mode,
                             observe_temperature, sensor_noise, thermal_dynamics,
-                            vehicle_randomization, reward_weights)
+                            vehicle_randomization, reward_weights, fidelity=fidelity)
         self.render_mode = render_mode
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.observation_space = spaces.Box(self.core.obs_low, self.core.obs_high,

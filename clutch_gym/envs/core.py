@@ -17,6 +17,14 @@ import numpy as np
 from clutch_gym import layout as L
 from clutch_gym import plant as P
 from clutch_gym._jit import njit, njit_batch
+from clutch_gym.comfort import (
+    BANDPASS,
+    SHUFFLE_WINDOW_S,
+    WD_HIGHPASS,
+    WD_TRANSITION,
+    biquad_step,
+    filter_coefficients,
+)
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.scenarios import (
     MANOEUVRES,
@@ -57,7 +65,8 @@ ENV_NAMES = (
     "phase_start", "launch_engaged_time", "upshift_time", "shift_total_time", "engaged_since",
     "prev_accel", "jerk_sq_integral", "jerk_time", "jerk_peak", "lurch_max", "min_omega_e",
     "max_omega_e", "max_theta_cm", "max_theta_cs", "stalled", "violation_steps", "success",
-    "omega_e_sp", "omega_c_sp",
+    "omega_e_sp", "omega_c_sp", "shuffle_z0", "shuffle_z1", "wd_z0", "wd_z1", "wd_z2", "wd_z3",
+    "vdv_sum", "shuffle_until", "shuffle_hi", "shuffle_lo", "shuffle_max",
 )
 N_ENV = len(ENV_NAMES)
 (
@@ -66,8 +75,9 @@ N_ENV = len(ENV_NAMES)
     M_PHASE_START, M_LAUNCH_ENGAGED_TIME, M_UPSHIFT_TIME, M_SHIFT_TOTAL_TIME, M_ENGAGED_SINCE,
     M_PREV_ACCEL, M_JERK_SQ_INTEGRAL, M_JERK_TIME, M_JERK_PEAK, M_LURCH_MAX, M_MIN_OMEGA_E,
     M_MAX_OMEGA_E, M_MAX_THETA_CM, M_MAX_THETA_CS, M_STALLED, M_VIOLATION_STEPS, M_SUCCESS,
-    M_OMEGA_E_SP, M_OMEGA_C_SP
-) = range(30)
+    M_OMEGA_E_SP, M_OMEGA_C_SP, M_SHUFFLE_Z, _M_SHUFFLE_Z1, M_WD_Z, _M_WD_Z1, M_WD_Z2, _M_WD_Z3,
+    M_VDV_SUM, M_SHUFFLE_UNTIL, M_SHUFFLE_HI, M_SHUFFLE_LO, M_SHUFFLE_MAX
+) = range(41)
 
 
 @dataclass(frozen=True)
@@ -172,9 +182,9 @@ def _check_request(s, m):
 
 @njit
 def env_reset_one(s, pv, m, obs, engaged, omega_e, theta_cm, theta_cs, theta_a, request_time,
-                  origin, final_gear, position_mode):
+                  origin, final_gear, position_mode, fidelity):
     """Initial state of one episode; writes the first observation."""
-    P.init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a)
+    P.init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a, fidelity)
     m[:] = 0.0
     t_lo, t_hi = pv[L.ENGINE_TORQUE_MIN_NM], pv[L.ENGINE_TORQUE_MAX_NM]
     m[M_PREV_ACTION_ENGINE] = 2.0 * (s[P.T_E] - t_lo) / (t_hi - t_lo) - 1.0
@@ -202,17 +212,18 @@ def env_reset_one(s, pv, m, obs, engaged, omega_e, theta_cm, theta_cs, theta_a, 
 
 @njit
 def env_reset_batch(states, params, env, obs, rows, engaged, omega_e, theta_cm, theta_cs,
-                    theta_a, request_time, origin, final_gear, position_mode):
+                    theta_a, request_time, origin, final_gear, position_mode, fidelity):
     """:func:`env_reset_one` for the rows ``rows`` (temperatures and origins per row)."""
     for j in range(rows.shape[0]):
         i = rows[j]
         env_reset_one(states[i], params[i], env[i], obs[i], engaged, omega_e, theta_cm[j],
                       theta_cs[j], theta_a[j], request_time, origin[j], final_gear,
-                      position_mode)
+                      position_mode, fidelity)
 
 
 @njit
-def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_steps, obs, cons):
+def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
+                 filters, obs, cons):
     """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
     dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
     t_lo, t_hi = pv[L.ENGINE_TORQUE_MIN_NM], pv[L.ENGINE_TORQUE_MAX_NM]
@@ -225,7 +236,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     friction_start = s[P.WORK_FRICTION]
     slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
     stage_start = _shift_stage(s)
-    P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal)
+    P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal, fidelity)
     m[M_PREV_ACTION_ENGINE] = a_engine
     m[M_PREV_ACTION_CLUTCH] = a_clutch
     m[M_STEPS] += 1.0
@@ -252,7 +263,11 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
             m[M_ENGAGED_SINCE] = t
     else:
         m[M_ENGAGED_SINCE] = np.nan
-    success = final_engaged and t - m[M_ENGAGED_SINCE] >= pv[L.SCENARIO_ENGAGED_HOLD_S] - 1e-9
+    # every manoeuvre of the episode must engage: a launch that never locked and was then
+    # shifted into 2nd is not a success
+    launch_done = m[M_IS_LAUNCH] < 0.5 or not np.isnan(m[M_LAUNCH_ENGAGED_TIME])
+    success = (final_engaged and launch_done
+               and t - m[M_ENGAGED_SINCE] >= pv[L.SCENARIO_ENGAGED_HOLD_S] - 1e-9)
 
     # comfort: jerk of the vehicle and slip acceleration at lock-up (lurch)
     jerk = 0.0
@@ -262,6 +277,19 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
         m[M_JERK_TIME] += dt
         m[M_JERK_PEAK] = max(m[M_JERK_PEAK], abs(jerk))
     m[M_PREV_ACCEL] = s[P.ACCEL]
+    # ride comfort (clutch_gym.comfort): W_d-weighted dose and the first mode's ringing
+    a_w = biquad_step(filters[WD_HIGHPASS], m, M_WD_Z, s[P.ACCEL])
+    a_w = biquad_step(filters[WD_TRANSITION], m, M_WD_Z2, a_w)
+    m[M_VDV_SUM] += a_w * a_w * a_w * a_w * dt
+    a_mode = biquad_step(filters[BANDPASS], m, M_SHUFFLE_Z, s[P.ACCEL])
+    if s[P.LOCK_EVENTS] > 0.0 and int(s[P.GEAR]) > 0:
+        m[M_SHUFFLE_UNTIL] = t + SHUFFLE_WINDOW_S
+        m[M_SHUFFLE_HI] = a_mode
+        m[M_SHUFFLE_LO] = a_mode
+    elif t <= m[M_SHUFFLE_UNTIL] + 1e-9:
+        m[M_SHUFFLE_HI] = max(m[M_SHUFFLE_HI], a_mode)
+        m[M_SHUFFLE_LO] = min(m[M_SHUFFLE_LO], a_mode)
+        m[M_SHUFFLE_MAX] = max(m[M_SHUFFLE_MAX], m[M_SHUFFLE_HI] - m[M_SHUFFLE_LO])
     lurch = 0.0
     if s[P.LOCK_EVENTS] > 0.0:
         lurch = s[P.LURCH]
@@ -275,7 +303,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
     cons[2] = max(0.0, -wc)
     # commanded engine torque the engine could not deliver; below 1e-4 N m is the float32
     # resolution of the action (300 N m span), not a violation
-    undelivered = abs(t_e_cmd - s[P.T_E])
+    undelivered = s[P.T_E_UNDELIVERED]
     cons[3] = undelivered if undelivered > ENGINE_TORQUE_TOLERANCE_NM else 0.0
     cons[4] = max(0.0, abs(s[P.T_FC]) - pv[L.GEOMETRY_MAX_TORQUE_NM])
     cost = 0.0
@@ -317,14 +345,14 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, w, max_st
 
 
 @njit_batch
-def env_step_batch(states, params, env, actions, active, position_mode, thermal, w, max_steps,
-                   obs, reward, terminated, truncated, cost, cons):
+def env_step_batch(states, params, env, actions, active, position_mode, thermal, fidelity, w,
+                   max_steps, filters, obs, reward, terminated, truncated, cost, cons):
     """Step every active environment; inactive rows are left untouched."""
     for i in numba.prange(states.shape[0]):
         if active[i]:
             r, te, tr, c = env_step_one(states[i], params[i], env[i], actions[i, 0],
-                                        actions[i, 1], position_mode, thermal, w, max_steps,
-                                        obs[i], cons[i])
+                                        actions[i, 1], position_mode, thermal, fidelity, w,
+                                        max_steps, filters, obs[i], cons[i])
             reward[i] = r
             terminated[i] = te
             truncated[i] = tr
@@ -340,7 +368,7 @@ METRIC_NAMES = (
     "engagement_time_s", "upshift_time_s", "shift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
     "lurch_rad_s2", "friction_energy_J", "stalled", "success", "max_theta_cm_C",
     "max_theta_cs_C", "min_omega_e_rad_s", "max_omega_e_rad_s", "constraint_violation_steps",
-    "episode_time_s",
+    "episode_time_s", "shuffle_m_s2", "vdv_m_s1_75",
 )
 
 
@@ -349,9 +377,10 @@ class EnvCore:
 
     def __init__(self, num_envs: int, manoeuvre: str, params=None, temperatures="random",
                  action_mode: str = "torque", observe_temperature: bool = False,
-                 sensor_noise=0.0, thermal_dynamics: bool = False,
+                 sensor_noise=0.0, thermal_dynamics: bool | None = None,
                  vehicle_randomization: VehicleRandomization | dict | None = None,
-                 reward_weights: RewardWeights | dict | None = None, max_episode_steps: int = 0):
+                 reward_weights: RewardWeights | dict | None = None, max_episode_steps: int = 0,
+                 fidelity: str = "paper"):
         if manoeuvre not in MANOEUVRES:
             raise ValueError(f"manoeuvre must be one of {MANOEUVRES}, got {manoeuvre!r}")
         if action_mode not in ("torque", "position"):
@@ -365,7 +394,11 @@ class EnvCore:
         self.position_mode = action_mode == "position"
         self.action_mode = action_mode
         self.observe_temperature = bool(observe_temperature)
-        self.thermal_dynamics = bool(thermal_dynamics)
+        self.fidelity = fidelity
+        self._fidelity = P.resolve_fidelity(fidelity)
+        # the vehicle heats its facings by the slip power; the paper imposes the temperatures
+        self.thermal_dynamics = (self._fidelity == P.VEHICLE if thermal_dynamics is None
+                                 else bool(thermal_dynamics))
         self.sensor_noise = _resolve_noise(sensor_noise)
         if isinstance(vehicle_randomization, dict):
             vehicle_randomization = VehicleRandomization(**vehicle_randomization)
@@ -397,6 +430,7 @@ class EnvCore:
         self._omega_start = (self.params.scenario.upshift_start_speed_rad_s
                              if self._engaged_start else self.params.engine.idle_speed_rad_s)
         self._all = np.ones(self.n, dtype=bool)
+        self.filters = filter_coefficients(self.params.scenario.control_period_s)
 
     def reset_indices(self, idx: np.ndarray, rng: np.random.Generator) -> None:
         """Start new episodes in rows ``idx`` with temperatures/vehicles drawn from ``rng``."""
@@ -414,15 +448,15 @@ class EnvCore:
         env_reset_batch(self.states, self.param_rows, self.env, self.obs_full,
                         np.asarray(idx, dtype=np.int64), self._engaged_start,
                         self._omega_start, theta_cm, theta_cs, theta_a, self._request_time,
-                        origin, self._final_gear, self.position_mode)
+                        origin, self._final_gear, self.position_mode, self._fidelity)
 
     def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> None:
         """Advance the active rows one control period (results in the arrays of ``self``)."""
         env_step_batch(self.states, self.param_rows, self.env, actions,
                        self._all if active is None else active, self.position_mode,
-                       self.thermal_dynamics, self.weights, self.max_episode_steps,
-                       self.obs_full, self.reward, self.terminated, self.truncated, self.cost,
-                       self.constraints)
+                       self.thermal_dynamics, self._fidelity, self.weights,
+                       self.max_episode_steps, self.filters, self.obs_full, self.reward,
+                       self.terminated, self.truncated, self.cost, self.constraints)
 
     def observations(self, rng: np.random.Generator) -> np.ndarray:
         obs = self.obs_full[:, :self.n_obs].copy()
@@ -482,6 +516,8 @@ class EnvCore:
             "max_omega_e_rad_s": m[:, M_MAX_OMEGA_E],
             "constraint_violation_steps": m[:, M_VIOLATION_STEPS].astype(np.int64),
             "episode_time_s": s[:, P.TIME],
+            "shuffle_m_s2": m[:, M_SHUFFLE_MAX],
+            "vdv_m_s1_75": m[:, M_VDV_SUM] ** 0.25,
         }
         if mask is None:
             return values

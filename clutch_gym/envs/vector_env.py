@@ -32,10 +32,10 @@ class ClutchVectorEnv(VectorEnv):
     def __init__(self, num_envs: int = 1, manoeuvre: str = "launch_upshift", params=None,
                  temperatures="random", action_mode: str = "torque",
                  observe_temperature: bool = False, sensor_noise=0.0,
-                 thermal_dynamics: bool = False, vehicle_randomization=None,
+                 thermal_dynamics: bool | None = None, vehicle_randomization=None,
                  reward_weights=None, max_episode_steps: int = 1000,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 render_mode: str | None = None):
+                 render_mode: str | None = None, fidelity: str = "paper"):
         if render_mode is not None:
             raise ValueError("ClutchVectorEnv does not render; use the single env's "
                              "render_mode='rgb_array'")
@@ -47,7 +47,8 @@ class ClutchVectorEnv(VectorEnv):
         self.metadata = {**self.metadata, "autoreset_mode": mode}
         self.core = EnvCore(num_envs, manoeuvre, params, temperatures, action_mode,
                             observe_temperature, sensor_noise, thermal_dynamics,
-                            vehicle_randomization, reward_weights, max_episode_steps)
+                            vehicle_randomization, reward_weights, max_episode_steps,
+                            fidelity=fidelity)
         self.num_envs = self.core.n
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = None

@@ -1,0 +1,293 @@
+"""Vehicle fidelity: compliance, engine and actuator dynamics, comfort metrics (issue 10)."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import clutch_gym  # noqa: F401
+from clutch_gym import comfort, plant
+from clutch_gym import layout as L
+from clutch_gym.params import ClutchParams, ParameterError, pack
+from clutch_gym.physics import compliance as C
+from clutch_gym.plant import Plant
+
+PV = pack(ClutchParams())
+
+
+# ---- compliance physics ------------------------------------------------------------------
+def test_damper_curve_is_continuous_odd_and_inverted():
+    a1, a2 = PV[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD], PV[L.COMPLIANCE_DAMPER_STOP_ANGLE_RAD]
+    for corner in (a1, a2):
+        below, above = C.damper_spring_torque(corner - 1e-9, PV), C.damper_spring_torque(
+            corner + 1e-9, PV)
+        assert abs(above - below) < 1e-4
+    phi = np.linspace(-0.4, 0.4, 161)
+    t = np.array([C.damper_spring_torque(x, PV) for x in phi])
+    assert_allclose(t, -t[::-1], atol=1e-12)
+    assert np.all(np.diff(t) > 0)
+    back = np.array([C.damper_twist_for_torque(x, PV) for x in t])
+    assert_allclose(back, phi, atol=1e-12)
+    # the stop stiffens it: past the stop the slope is the stop's
+    assert C.damper_stiffness(a2 + 0.01, PV) == PV[L.COMPLIANCE_DAMPER_STOP_STIFFNESS_NM_RAD]
+
+
+def test_damper_potential_is_the_integral_of_its_torque():
+    phi = np.linspace(0.0, 0.35, 3501)
+    t = np.array([C.damper_spring_torque(x, PV) for x in phi])
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (t[1:] + t[:-1]) * np.diff(phi))])
+    pot = np.array([C.damper_potential_J(x, PV) for x in phi])
+    assert_allclose(pot, integral, rtol=1e-5, atol=1e-6)
+
+
+def test_first_mode_in_the_shuffle_band():
+    """Issue 10: the first shuffle mode of a small/mid car lies at 2-6 Hz in 1st."""
+    f1 = C.first_mode_hz(PV, 1)
+    f2 = C.first_mode_hz(PV, 2)
+    assert 2.0 <= f1 <= 6.0
+    assert f2 > f1        # a smaller ratio refers less engine inertia to the wheels
+
+
+def test_compliance_step_is_stable_on_the_stop_and_splits_the_twist():
+    """A stiff stop and a 2.5 ms step: the linearly implicit split neither oscillates nor
+    diverges; the total twist moves by exactly rel_rate * h; the node's torque balances."""
+    ratio = 12.6
+    phi_d, phi_s = 0.3, 0.0              # damper on its stop, shaft relaxed: far from balance
+    total0 = phi_d / ratio + phi_s
+    for _ in range(400):
+        phi_d, phi_s = C.compliance_step(phi_d, phi_s, 0.0, ratio, 0.0025, PV)
+    assert_allclose(phi_d / ratio + phi_s, total0, rtol=1e-12)
+    # equilibrium: r * K_d(phi_d) = k_s * phi_s
+    assert_allclose(ratio * C.damper_spring_torque(phi_d, PV),
+                    PV[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD] * phi_s, rtol=1e-6)
+    # in neutral nothing holds the node: both relax to zero
+    d, s = 0.3, 0.05
+    for _ in range(400):
+        d, s = C.compliance_relax(d, s, 0.0025, PV)
+    assert abs(d) < 1e-6 and abs(s) < 1e-9
+
+
+def test_compliance_parameters_are_validated():
+    with pytest.raises(ParameterError, match="damper_stage1_angle_rad"):
+        ClutchParams().replace(compliance={"damper_stage1_angle_rad": 0.3})
+    with pytest.raises(ParameterError, match="halfshaft_damping_Nms_rad"):
+        ClutchParams().replace(compliance={"halfshaft_damping_Nms_rad": 0.0})
+
+
+# ---- the plant ---------------------------------------------------------------------------
+def _launch_with_torque_step(fidelity, substeps=4, steps=500):
+    params = ClutchParams().replace(scenario={"substeps": float(substeps)})
+    p = Plant(1, params=params, fidelity=fidelity)
+    p.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+    e0 = plant.kinetic_energy(p.states, p.param_rows)[0]
+    accel, locked = [], []
+    for k in range(steps):
+        t = k * 0.01
+        x_ref = min(4.8 + 2.0 * t, 8.0)
+        t_e = 60.0 + 40.0 * min(t, 1.0) + (60.0 if t >= 3.0 else 0.0)   # tip-in at 3 s
+        p.step(t_e, x_ref)
+        accel.append(p.states[0, plant.ACCEL])
+        locked.append(p.states[0, plant.LOCKED])
+    return p, np.array(accel), np.array(locked), e0
+
+
+def _energy_error(p, e0):
+    s = p.states
+    ke = plant.kinetic_energy(s, p.param_rows)[0]
+    pe = plant.potential_energy(s, p.param_rows)[0]
+    return (s[0, plant.WORK_ENGINE] - (ke - e0) - pe - plant.dissipated_energy(s)[0]) \
+        / s[0, plant.WORK_ENGINE]
+
+
+def test_torque_step_after_lock_up_rings_in_the_shuffle_band():
+    """Locked in 1st, a 60 N m tip-in: the vehicle acceleration oscillates at 2-10 Hz and the
+    oscillation decays; the rigid paper plant shows no such ringing."""
+    p, accel, locked, _ = _launch_with_torque_step("vehicle")
+    assert locked[250:].all(), "the launch must be locked before the tip-in"
+    # from the arrival of the torque (delay + manifold lag), the slow trend taken out
+    t = np.arange(160) * 0.01
+    a = accel[340:500] - np.polyval(np.polyfit(t, accel[340:500], 1), t)
+    spectrum = np.abs(np.fft.rfft(a * np.hanning(a.size)))
+    freqs = np.fft.rfftfreq(a.size, 0.01)
+    peak = freqs[np.argmax(spectrum)]
+    assert 2.0 <= peak <= 10.0
+    first, later = np.ptp(a[0:40]), np.ptp(a[110:160])
+    assert later < 0.5 * first                     # it decays
+    assert first > 0.3                             # and it is there (m/s^2)
+    _, accel_rigid, _, _ = _launch_with_torque_step("paper")
+    b = accel_rigid[340:500] - np.polyval(np.polyfit(t, accel_rigid[340:500], 1), t)
+    assert np.ptp(b) < 0.2 * first
+
+
+@pytest.mark.parametrize("fidelity", ["paper", "vehicle"])
+def test_energy_closes_with_every_store_and_loss(fidelity):
+    """Engine work = kinetic + spring energy + every booked loss (slip, drag, road,
+    synchroniser, compliance damping), to < 0.5 % (issue 10); in fact far better."""
+    p, _, _, e0 = _launch_with_torque_step(fidelity)
+    assert abs(_energy_error(p, e0)) < 1e-3
+    if fidelity == "vehicle":
+        assert p.states[0, plant.WORK_COMPLIANCE] > 0.0
+        assert plant.potential_energy(p.states, p.param_rows)[0] > 0.0
+
+
+def test_engine_delay_and_lag():
+    """A torque step reaches the crank after the transport delay and rises with the manifold
+    lag (63 % after delay + tau_rise); the paper's engine follows at once (rate limited)."""
+    p = Plant(1, fidelity="vehicle")
+    p.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+    x_open = 0.0
+    t_e = []
+    base = p.states[0, plant.T_E]
+    for _ in range(40):
+        p.step(base + 40.0, x_open)
+        t_e.append(p.states[0, plant.T_E] - base)
+    t_e = np.array(t_e)
+    delay = PV[L.ENGINE_TORQUE_DELAY_S]
+    tau = PV[L.ENGINE_TORQUE_LAG_RISE_S]
+    n_delay = int(round(delay / 0.01))
+    assert np.all(np.abs(t_e[:n_delay - 1]) < 1.0)
+    k63 = n_delay + int(round(tau / 0.01))
+    assert 0.5 * 40 < t_e[k63] < 0.75 * 40
+    q = Plant(1, fidelity="paper")
+    q.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+    q.step(q.states[0, plant.T_E] + 40.0, x_open)
+    assert_allclose(q.states[0, plant.T_E] - base, 40.0, atol=1e-9)
+
+
+def test_idle_governor_holds_the_engine_that_the_paper_engine_lets_stall():
+    """Clutch open, zero torque command: engine drag stalls the paper's ideal engine; the
+    vehicle's idle governor adds torque and holds it near idle."""
+    out = {}
+    for fidelity in ("paper", "vehicle"):
+        p = Plant(1, fidelity=fidelity)
+        p.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+        for _ in range(300):
+            p.step(0.0, 0.0)
+        out[fidelity] = p.states[0, plant.OMEGA_E]
+    assert out["paper"] < 80.0
+    assert abs(out["vehicle"] - PV[L.ENGINE_IDLE_SPEED_RAD_S]) < 10.0
+
+
+def test_actuator_dead_time_rate_limit_and_play():
+    p = Plant(1, fidelity="vehicle")
+    p.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
+    x0 = p.states[0, plant.X_TO]
+    x = []
+    for _ in range(30):
+        p.step(p.states[0, plant.T_E], 8.0)
+        x.append(p.states[0, plant.X_TO])
+    x = np.array(x)
+    n_dead = int(round(PV[L.ACTUATOR_DEAD_TIME_S] / 0.01))
+    assert_allclose(x[:n_dead], x0, atol=1e-12)          # nothing moves during the dead time
+    assert np.max(np.diff(np.r_[x0, x])) <= PV[L.ACTUATOR_RATE_LIMIT_MM_S] * 0.01 + 1e-9
+    # play: after a reversal the position settles half the play short of the reference
+    for _ in range(200):
+        p.step(p.states[0, plant.T_E], 6.0)
+    assert_allclose(p.states[0, plant.X_TO], 6.0 + 0.5 * PV[L.ACTUATOR_PLAY_MM], atol=1e-3)
+
+
+def test_breakaway_ratio_raises_what_a_locked_clutch_holds():
+    force, fade = 3000.0, 1.0
+    base = plant.static_capacity(force, fade, PV)
+    pv = pack(ClutchParams().replace(friction={"breakaway_ratio": 1.2}))
+    assert_allclose(plant.static_capacity(force, fade, pv), 1.2 * base)
+
+
+# ---- the environments --------------------------------------------------------------------
+def test_vehicle_env_passes_the_checkers():
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make("clutch_gym:ClutchGym/LaunchUpshift-v0", fidelity="vehicle")
+    check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(env.unwrapped)
+    venv = gym.make_vec("clutch_gym:ClutchGym/LaunchUpshift-v0", num_envs=3,
+                        vectorization_mode="vector_entry_point", fidelity="vehicle")
+    obs, _ = venv.reset(seed=0)
+    for _ in range(50):
+        obs, *_ = venv.step(venv.action_space.sample())
+    assert np.isfinite(obs).all()
+
+
+def test_bad_fidelity_is_refused():
+    with pytest.raises(ValueError, match="fidelity"):
+        gym.make("clutch_gym:ClutchGym/Launch-v0", fidelity="simulink")
+
+
+def _pi_metrics(substeps, temperatures):
+    from baselines.pi import PISlipController
+    from eval.rollout import run_episode
+
+    params = ClutchParams().replace(scenario={"substeps": float(substeps)})
+    ctl = PISlipController(None)
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=temperatures, params=params,
+                   fidelity="vehicle", action_mode=ctl.action_mode)
+    _, info, _ = run_episode(env, ctl, seed=0, record=False)
+    return info["metrics"]
+
+
+@pytest.mark.parametrize("temperatures", ["80_80", "275_213"])
+def test_jerk_and_shuffle_converged_in_substeps(temperatures):
+    """Issue 10: jerk and shuffle change by < 5 % between the default substeps and 4x."""
+    base = _pi_metrics(int(PV[L.SCENARIO_SUBSTEPS]), temperatures)
+    fine = _pi_metrics(4 * int(PV[L.SCENARIO_SUBSTEPS]), temperatures)
+    assert base["success"] and fine["success"]
+    for key in ("jerk_rms_m_s3", "shuffle_m_s2", "vdv_m_s1_75"):
+        assert abs(base[key] / fine[key] - 1.0) < 0.05, key
+
+
+def test_success_needs_every_manoeuvre_engaged():
+    """The paper MPC at (350, 250) never locks the launch; its upshift into 2nd must not make
+    the LaunchUpshift episode a success (it did: success only checked the final gear)."""
+    from baselines.mpc import SwitchedMPC
+    from eval.rollout import run_episode
+
+    ctl = SwitchedMPC(None)
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures="350_250",
+                   action_mode=ctl.action_mode)
+    _, info, _ = run_episode(env, ctl, seed=0, record=False)
+    m = info["metrics"]
+    assert m["engagement_time_s"] is None and m["upshift_time_s"] is not None
+    assert m["success"] is False
+    ctl = SwitchedMPC(None)
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures="80_80",
+                   action_mode=ctl.action_mode)
+    _, info, _ = run_episode(env, ctl, seed=0, record=False)
+    assert info["metrics"]["success"] is True
+
+
+# ---- comfort measures --------------------------------------------------------------------
+def test_vdv_of_a_sine_matches_iso_weighting():
+    """VDV of a 1 m/s^2 sine at 4 Hz: (integral of (W_d a)^4)^(1/4) with |W_d(4 Hz)| from the
+    standard's formula, over 8 s."""
+    dt, f = 0.01, 4.0
+    t = np.arange(0.0, 8.0, dt)
+    a = np.sin(2 * np.pi * f * t)
+    w4 = 2 * np.pi * comfort.WD_TRANSITION_HZ
+    s = 2j * np.pi * f
+    hh = s ** 2 / (s ** 2 + s * (2 * np.pi * comfort.WD_HIGHPASS_HZ) * np.sqrt(2)
+                   + (2 * np.pi * comfort.WD_HIGHPASS_HZ) ** 2)
+    ht = (1 + s / w4) / (1 + s / (comfort.WD_TRANSITION_Q * w4) + (s / w4) ** 2)
+    gain = abs(hh * ht)
+    expected = (gain ** 4 * 3.0 / 8.0 * 8.0) ** 0.25    # mean of sin^4 is 3/8
+    assert_allclose(comfort.vdv(a, dt), expected, rtol=0.05)
+
+
+def test_env_vdv_equals_the_offline_value():
+    """The env's online VDV is the offline computation on its own acceleration record."""
+    from baselines.pi import PISlipController
+    from eval.rollout import run_episode
+
+    ctl = PISlipController(None)
+    env = gym.make("ClutchGym/Launch-v0", temperatures="80_80", fidelity="vehicle",
+                   action_mode=ctl.action_mode)
+    traj, info, _ = run_episode(env, ctl, seed=0)
+    accel = traj[1:, list(plant_columns()).index("accel")]
+    assert_allclose(info["metrics"]["vdv_m_s1_75"], comfort.vdv(accel, 0.01), rtol=1e-9)
+    assert info["metrics"]["shuffle_m_s2"] > 0.0
+
+
+def plant_columns():
+    from clutch_gym.envs.core import TRAJECTORY_COLUMNS
+
+    return TRAJECTORY_COLUMNS
