@@ -2,6 +2,7 @@
 
     clutch-gym benchmark --out DIR [--controllers mpc_paper,mpc_thermal,pi,ppo=PATH]
                          [--seeds 5] [--workers 2] [--backend process|serial|ray] [--resume]
+                         [--fidelity paper|vehicle|both]
 
 Every controller (paper MPC, temperature-aware MPC, the PI baseline, PPO policies by path)
 runs ``ClutchGym/LaunchUpshift-v0`` at each facing temperature of the grid with its paired
@@ -43,11 +44,15 @@ CSV_COLUMNS = (
     "upshift_engaged", "upshift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3", "lurch_rad_s2",
     "min_omega_e_rad_s", "stalled", "violations", "friction_energy_J", "max_theta_cm_C",
     "compute_us_per_step", "violation_magnitude", "compute_p99_us", "success",
-    "mass_kg", "road_grade_rad", "sensor_noise_rad_s",
+    "mass_kg", "road_grade_rad", "sensor_noise_rad_s", "fidelity", "shuffle_m_s2",
+    "vdv_m_s1_75",
 )
+#: Columns a CSV of an earlier version lacks, with the value they had implicitly there
+OPTIONAL_COLUMNS = {"fidelity": "paper", "shuffle_m_s2": None, "vdv_m_s1_75": None}
+FIDELITIES = ("paper", "vehicle")
 #: Columns that measure time on this machine (excluded when comparing runs for identity).
 TIMING_COLUMNS = ("compute_us_per_step", "compute_p99_us")
-KEY_COLUMNS = ("controller", "theta_cm", "theta_cs", "seed")
+KEY_COLUMNS = ("controller", "fidelity", "theta_cm", "theta_cs", "seed")
 
 #: Per-seed randomisation of the vehicle and the sensors.
 MASS_RANGE_KG = (1150.0, 1500.0)
@@ -98,8 +103,12 @@ def controller_name(spec: str) -> str:
     return spec.split("=", 1)[0]
 
 
-def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
-    """One benchmark row (and optionally the trajectory)."""
+def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
+            fidelity: str = "paper"):
+    """One benchmark row (and optionally the trajectory) on the plant of ``fidelity``.
+
+    The model-based controllers keep their paper (rigid 2-state) model at either fidelity:
+    what they meet on the vehicle plant is what they were not designed for."""
     import gymnasium as gym
 
     import clutch_gym  # noqa: F401
@@ -115,7 +124,7 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
-                   sensor_noise=cond["sensor_noise_rad_s"])
+                   sensor_noise=cond["sensor_noise_rad_s"], fidelity=fidelity)
     traj, info, _ = run_episode(env, ctl, seed=seed, record=trajectory)
     magnitude = info["violation_magnitude"]
     m = info["metrics"]
@@ -133,6 +142,8 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False):
         "friction_energy_J": m["friction_energy_J"], "max_theta_cm_C": m["max_theta_cm_C"],
         "compute_us_per_step": timing["median_us"], "violation_magnitude": magnitude,
         "compute_p99_us": timing["p99_us"], "success": m["success"], **cond,
+        "fidelity": fidelity, "shuffle_m_s2": m["shuffle_m_s2"],
+        "vdv_m_s1_75": m["vdv_m_s1_75"],
     }
     if trajectory:
         return row, (TRAJECTORY_COLUMNS, traj)
@@ -151,8 +162,8 @@ def _worker_init() -> None:
 
 
 def _key(row: dict) -> tuple:
-    return (str(row["controller"]), float(row["theta_cm"]), float(row["theta_cs"]),
-            int(row["seed"]))
+    return (str(row["controller"]), str(row.get("fidelity") or "paper"),
+            float(row["theta_cm"]), float(row["theta_cs"]), int(row["seed"]))
 
 
 def _format(value) -> str:
@@ -182,14 +193,18 @@ def read_csv(path: Path) -> list[dict]:
     rows = []
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)
-        missing = set(CSV_COLUMNS) - set(reader.fieldnames or [])
+        present = set(reader.fieldnames or [])
+        missing = set(CSV_COLUMNS) - present - set(OPTIONAL_COLUMNS)
         if missing:
             raise ValueError(f"{path}: missing column(s) {sorted(missing)}")
         for line, raw in enumerate(reader, start=2):
             row = {}
             for k in CSV_COLUMNS:
+                if k not in present:
+                    row[k] = OPTIONAL_COLUMNS[k]
+                    continue
                 v = raw[k]
-                if k == "controller":
+                if k in ("controller", "fidelity"):
                     row[k] = v
                 elif v == "":
                     row[k] = None
@@ -207,7 +222,7 @@ def read_csv(path: Path) -> list[dict]:
 
 def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GRID,
              workers: int = 2, backend: str = "process", resume: bool = False,
-             progress: bool = True) -> list[dict]:
+             progress: bool = True, fidelities=("paper",)) -> list[dict]:
     """Run the missing rows of the grid, writing the CSV after each finished row."""
     from tqdm import tqdm
 
@@ -215,8 +230,9 @@ def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GR
     csv_path = out / "benchmark.csv"
     rows = read_csv(csv_path) if resume and csv_path.exists() else []
     done = {_key(r) for r in rows}
-    jobs = [(spec, float(t), int(s)) for spec in specs for t in theta_cm for s in seeds
-            if (controller_name(spec), float(t), paired_theta_cs(t), int(s)) not in done]
+    jobs = [(spec, float(t), int(s), False, f) for f in fidelities for spec in specs
+            for t in theta_cm for s in seeds
+            if (controller_name(spec), f, float(t), paired_theta_cs(t), int(s)) not in done]
     bar = tqdm(total=len(jobs), desc="benchmark", unit="run", disable=not progress)
     if backend == "serial" or workers <= 1:
         for job in jobs:
@@ -258,8 +274,13 @@ def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GR
 
 
 SUMMARY_METRICS = ("launch_time_s", "upshift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
-                   "lurch_rad_s2", "min_omega_e_rad_s", "friction_energy_J",
-                   "violations", "compute_us_per_step")
+                   "shuffle_m_s2", "vdv_m_s1_75", "lurch_rad_s2", "min_omega_e_rad_s",
+                   "friction_energy_J", "violations", "compute_us_per_step")
+
+
+def _label(row: dict, several: bool) -> str:
+    """Controller name, with the plant's fidelity when the rows hold more than one."""
+    return f"{row['controller']} ({row['fidelity']})" if several else row["controller"]
 
 
 def _mean_std(values) -> str:
@@ -270,13 +291,18 @@ def _mean_std(values) -> str:
 
 
 def summary_markdown(rows: list[dict]) -> str:
+    several = len({r["fidelity"] for r in rows}) > 1
+    rows = [{**r, "controller": _label(r, several)} for r in rows]
     controllers = sorted({r["controller"] for r in rows})
     temps = sorted({r["theta_cm"] for r in rows})
     seeds = sorted({r["seed"] for r in rows})
     lines = ["# Benchmark: launch + 1st-2nd upshift", "",
              f"{len(rows)} runs: {len(controllers)} controllers x {len(temps)} temperatures x "
-             f"{len(seeds)} seeds (vehicle mass, grade and sensor noise drawn per seed). "
-             "Times over engaged runs only; failures counted separately.", "",
+             f"{len(seeds)} seeds (vehicle mass, grade and sensor noise drawn per seed) on "
+             f"the {' and '.join(sorted({r['fidelity'] for r in rows}))} plant. "
+             "Times over engaged runs only; failures counted separately. Shuffle: "
+             "peak-to-peak 2-10 Hz acceleration after a lock-up; VDV: ISO 2631-1 W_d "
+             "vibration dose (clutch_gym.comfort).", "",
              "| controller | runs | launch not engaged | upshift not engaged | stalled | "
              + " | ".join(SUMMARY_METRICS) + " |",
              "|---|---|---|---|---|" + "---|" * len(SUMMARY_METRICS)]
@@ -288,8 +314,8 @@ def summary_markdown(rows: list[dict]) -> str:
             " | " + " | ".join(_mean_std(r[k] for r in rs) for k in SUMMARY_METRICS) + " |")
     lines += ["", "## Per facing temperature (mean over seeds)", "",
               "| controller | theta_cm C | theta_cs C | launch engaged | launch s | upshift s | "
-              "jerk rms m/s^3 | jerk peak m/s^3 | min w_e rad/s | stalled |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "jerk rms m/s^3 | jerk peak m/s^3 | shuffle m/s^2 | min w_e rad/s | stalled |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for c in controllers:
         for t in temps:
             rs = [r for r in rows if r["controller"] == c and r["theta_cm"] == t]
@@ -302,6 +328,7 @@ def summary_markdown(rows: list[dict]) -> str:
                 f"{_mean_std(r['upshift_time_s'] for r in rs)} | "
                 f"{_mean_std(r['jerk_rms_m_s3'] for r in rs)} | "
                 f"{_mean_std(r['jerk_peak_m_s3'] for r in rs)} | "
+                f"{_mean_std(r['shuffle_m_s2'] for r in rs)} | "
                 f"{_mean_std(r['min_omega_e_rad_s'] for r in rs)} | "
                 f"{sum(bool(r['stalled']) for r in rs)} |")
     return "\n".join(lines) + "\n"
@@ -311,6 +338,8 @@ def plot_metrics(rows: list[dict], out: Path) -> list[Path]:
     from matplotlib.figure import Figure
 
     written = []
+    several = len({r["fidelity"] for r in rows}) > 1
+    rows = [{**r, "controller": _label(r, several)} for r in rows]
     controllers = sorted({r["controller"] for r in rows})
     temps = sorted({r["theta_cm"] for r in rows})
     for metric in SUMMARY_METRICS:
@@ -377,9 +406,13 @@ def plot_trajectories(specs: list[str], out: Path) -> Path | None:
 
 
 def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="process",
-              resume=False, progress=True, plots=True) -> list[dict]:
+              resume=False, progress=True, plots=True, fidelities=("paper",)) -> list[dict]:
+    for f in fidelities:
+        if f not in FIDELITIES:
+            raise ValueError(f"fidelity must be one of {FIDELITIES}, got {f!r}")
     out = Path(out)
-    rows = run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress)
+    rows = run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
+                    tuple(fidelities))
     md = out / "benchmark.md"
     tmp = md.with_name("benchmark.md.tmp")
     tmp.write_text(summary_markdown(rows))
@@ -402,13 +435,18 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--fidelity", choices=("paper", "vehicle", "both"), default="paper",
+                        help="plant the controllers drive: the paper's rigid 2-DOF model, the "
+                             "vehicle-fidelity one (compliance, engine and actuator dynamics), "
+                             "or both")
     args = parser.parse_args(argv)
     specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
     for spec in specs:  # fail before running anything
         make_controller(spec)
     theta = [float(t) for t in args.theta_cm.split(",")]
+    fidelities = FIDELITIES if args.fidelity == "both" else (args.fidelity,)
     benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers, args.backend,
-              args.resume, plots=not args.no_plots)
+              args.resume, plots=not args.no_plots, fidelities=fidelities)
     print((args.out / "benchmark.md").read_text())
     return 0
 

@@ -81,3 +81,35 @@ def test_ray_backend_runs_a_tiny_grid(tmp_path):
     finally:
         ray.shutdown()
     assert len(rows) == 1 and rows[0]["controller"] == "pi"
+
+
+def test_both_fidelities_and_an_old_csv(serial_rows, tmp_path):
+    """--fidelity both: one row per fidelity, labelled in the summary; the MPC keeps its
+    rigid model and rings on the compliant plant (shuffle far above the PI's). A CSV written
+    before the fidelity columns existed resumes as paper-fidelity rows."""
+    rows = B.benchmark(tmp_path, ["pi", "mpc_paper"], [0], theta_cm=(80.0,),
+                       backend="serial", progress=False, plots=False,
+                       fidelities=B.FIDELITIES)
+    assert sorted((r["controller"], r["fidelity"]) for r in rows) == [
+        ("mpc_paper", "paper"), ("mpc_paper", "vehicle"), ("pi", "paper"), ("pi", "vehicle")]
+    by = {(r["controller"], r["fidelity"]): r for r in rows}
+    assert by[("mpc_paper", "vehicle")]["shuffle_m_s2"] > 3 * by[("pi", "vehicle")]["shuffle_m_s2"]
+    md = (tmp_path / "benchmark.md").read_text()
+    assert "| mpc_paper (vehicle) | 1 |" in md and "| pi (paper) | 1 |" in md
+    old = tmp_path / "old"
+    old.mkdir()
+    legacy = [c for c in B.CSV_COLUMNS if c not in B.OPTIONAL_COLUMNS]
+    src = serial_rows[0] / "benchmark.csv"
+    with open(src, newline="") as fh, open(old / "benchmark.csv", "w", newline="") as dst:
+        reader = csv.DictReader(fh)
+        writer = csv.DictWriter(dst, fieldnames=legacy, lineterminator="\n")
+        writer.writeheader()
+        n = 0
+        for r in reader:
+            writer.writerow({k: r[k] for k in legacy})
+            n += 1
+    back = B.read_csv(old / "benchmark.csv")
+    assert {r["fidelity"] for r in back} == {"paper"} and len(back) == n > 0
+    with pytest.raises(ValueError, match="fidelity"):
+        B.benchmark(tmp_path, ["pi"], [0], theta_cm=(80.0,), backend="serial",
+                    progress=False, plots=False, fidelities=("rigid",))
