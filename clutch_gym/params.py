@@ -79,8 +79,17 @@ class DrivelineParams:
                                           lo=0.0, lo_open=True)
     final_drive_ratio: float = _p(3.50, "-", "pp §2.1 (A, gives r1 = 12.6, r2 = 7.35)",
                                   lo=0.0, lo_open=True)
-    engine_damping_Nms_rad: float = _p(0.03, "N m s/rad", "pp §2.1 (S, Bemporad be)", lo=0.0)
-    gearbox_damping_Nms_rad: float = _p(0.03, "N m s/rad", "pp §2.1 (S, Bemporad bv)", lo=0.0)
+    engine_damping_Nms_rad: float = _p(0.005, "N m s/rad", "assumption (issue 10): the ECU's "
+                                       "torque is brake torque, engine friction is already "
+                                       "out of it; 1.5 N m at 300 rad/s of flywheel windage "
+                                       "and accessories left (Bemporad's be = 0.03 gave 9 N m)",
+                                       lo=0.0)
+    gearbox_damping_Nms_rad: float = _p(0.005, "N m s/rad", "assumption (issue 10): manual-"
+                                        "gearbox no-load churning and bearing losses of 1-3 N m "
+                                        "at the input shaft at 2000-4000 rpm (Changenet & "
+                                        "Velex, ASME J. Mech. Des. 129, 2007); 1.5 N m at 300 "
+                                        "rad/s (Bemporad's bv = 0.03 took 3.2 kW at 28 km/h, "
+                                        "2.2x the road load)", lo=0.0)
     synchronizer_torque_Nm: float = _p(15.0, "N m",
                                        "assumption: cone torque at the primary shaft that "
                                        "synchronises 350 -> 204 rad/s in ~0.15 s",
@@ -315,15 +324,20 @@ class ScenarioParams:
                          "actuator's mid-substep position: 4 substeps put lock-up within "
                          "~1 ms and friction energy within 0.01 % of 200 substeps "
                          "(tests/test_plant.py)", lo=1.0, hi=1000.0)
-    launch_lock_time_s: float = _p(2.6, "s", "pp §4 shape; t_lock calibrated so the paper MPC "
+    launch_lock_time_s: float = _p(2.70, "s", "pp §4 shape; t_lock CALIBRATED so the paper MPC "
                                    "(baselines/mpc.py) launches in the paper's 2.46 s at (80, 80)"
-                                   " (pp §4: the times are set by the references)",
-                                   lo=0.0, lo_open=True)
+                                   " (pp §4: the times are set by the references); "
+                                   "re-calibrated from 2.6 s for the physically sized drag "
+                                   "(issue 10)", lo=0.0, lo_open=True)
     launch_lock_speed_rad_s: float = _p(200.0, "rad/s", "pp §4: w_lock", lo=0.0, lo_open=True)
     upshift_request_s: float = _p(6.0, "s", "paper §IX-A: gear-shift request at 6 s", lo=0.0)
-    upshift_duration_s: float = _p(1.25, "s", "pp §4 shape; T_sh calibrated so the paper MPC "
-                                   "upshifts in ~1.13 s at (80, 80) (paper: 1.16 s)",
-                                   lo=0.0, lo_open=True)
+    upshift_duration_s: float = _p(1.16, "s", "pp §4 shape; T_sh CALIBRATED (issue 10, "
+                                   "re-calibrated from 1.25 s for the physically sized drag): "
+                                   "the paper MPC upshifts in 1.23 s at (80, 80) (paper 1.16 s, "
+                                   "inside the +-10 % target) and 4.9 % faster at (275, 213); "
+                                   "at T_sh = 1.04 s it takes exactly 1.16 s, but the hot "
+                                   "upshift is then 5.2 % faster, outside the paper's "
+                                   "'insensitive' (+-5 %)", lo=0.0, lo_open=True)
     upshift_start_speed_rad_s: float = _p(350.0, "rad/s", "pp §4: w_e at 6 s of the launch",
                                           lo=0.0, lo_open=True)
     engagement_slip_rad_s: float = _p(1.0, "rad/s", "paper §VII: engaged when slip < 1 rad/s",

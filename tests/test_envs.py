@@ -240,7 +240,9 @@ def test_pi_baseline_completes_launch_upshift():
     m = infos[-1]["metrics"]
     assert m["success"] is True
     assert m["stalled"] is False
-    assert 1.5 <= m["engagement_time_s"] <= 3.5
+    # the PI closes the last 1-2 rad/s of slip slowly (its integral action): 4.0 s with the
+    # physically sized drag of issue 10 (2.3 s with the old 0.03 N m s/rad viscous drag)
+    assert 1.5 <= m["engagement_time_s"] <= 4.5
     assert m["upshift_time_s"] is not None and m["upshift_time_s"] > 0.0
     assert m["shift_time_s"] >= m["upshift_time_s"]
     assert obs[:, 0].min() >= 80.0
