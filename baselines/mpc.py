@@ -277,6 +277,9 @@ class SwitchedMPC:
         self._origin: float | None = None
         self._request: tuple[float, float, float] | None = None
         self._engaged_gear = 0  # gear MPC2 holds; latched until the next shift request
+        #: (omega_e, omega_c) references the active controller tracked at each step's next
+        #: sample (overshoot included while slipping): what the paper's figures draw dashed
+        self.tracked_references: list[tuple[float, float]] = []
 
     def act(self, observation: np.ndarray, info: dict) -> np.ndarray:
         start = time.perf_counter()
@@ -311,6 +314,7 @@ class SwitchedMPC:
             mpc = self.mpc1 if phase == LAUNCH else self.mpc3
             ref = self._references(t, self.overshoot, mpc.p)
             u = mpc.solve(np.array([we, wc]), self._u_prev, ref, t_w)
+        self.tracked_references.append((float(ref[0, 0]), float(ref[0, 1])))
         if mpc.last_status != "solved":
             self.inexact_solves[mpc.last_status] = self.inexact_solves.get(mpc.last_status, 0) + 1
         # OSQP meets the hard bounds only to its (relative) tolerance: project onto them

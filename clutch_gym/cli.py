@@ -103,6 +103,8 @@ def main(argv=None) -> int:
     p_paper = sub.add_parser("paper", help="reproduce the paper's results (JSON, table, figures)")
     p_paper.add_argument("--out", type=Path, default=Path("out/paper"))
     p_paper.add_argument("--params", help="parameter file (TOML)")
+    p_paper.add_argument("--no-sensitivity", action="store_true",
+                         help="skip the sensitivity of the conclusions (~1 min)")
     sub.add_parser("train", help="train PPO from a YAML config (see training/train.py)")
     sub.add_parser("benchmark", help="benchmark controllers (see eval/benchmark.py)")
     p_params = sub.add_parser("params", help="write the default parameter file")
@@ -141,7 +143,7 @@ def main(argv=None) -> int:
     elif args.command == "paper":
         from eval.paper import check_targets, reproduce
 
-        rows = reproduce(args.out, args.params)
+        rows = reproduce(args.out, args.params, with_sensitivity=not args.no_sensitivity)
         print((args.out / "paper_results.md").read_text())
         missed = [d for d, met, _ in check_targets(rows) if not met]
         print(f"wrote {args.out}/paper_results.json, paper_results.md and figures; "

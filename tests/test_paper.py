@@ -46,3 +46,29 @@ def test_paper_outputs_and_targets(paper_dir):
     results = check_targets(rows)
     assert len(results) == 5
     assert all(met for _, met, _ in results), results
+
+
+def test_paper_sensitivity_section(paper_dir):
+    """Issue 10: per assumed quantity and conclusion, the range over which it holds; every
+    conclusion holds at the nominal values (the reproduction), and the known fragility shows:
+    the hot launch is faster only with enough kiss-point expansion, and no engagement at
+    (350, 250) needs a deep fade."""
+    from eval.paper import CONCLUSIONS, SENSITIVITY_PARAMETERS
+
+    data = json.loads((paper_dir / "paper_results.json").read_text())
+    assert "scenario.launch_lock_time_s" in data["calibrated"]
+    sens = data["sensitivity"]
+    assert len(sens) == len(SENSITIVITY_PARAMETERS) * len(CONCLUSIONS)
+    for r in sens:
+        assert {"parameter", "nominal", "range_tested", "conclusion", "holds_from",
+                "holds_to"} <= set(r)
+        assert r["holds_at_nominal"], r
+        assert r["holds_from"] <= r["nominal"] <= r["holds_to"]
+        assert r["range_tested"][0] <= r["holds_from"] and r["holds_to"] <= r["range_tested"][1]
+    by = {(r["parameter"], r["conclusion"]): r for r in sens}
+    expansion = by[("cushion.expansion_mm_per_K", "hot_launch_faster")]
+    assert expansion["holds_from"] > 0.0          # without expansion the hot launch is slower
+    fade = by[("friction.fade_factor at 350 C", "no_engagement_350_250")]
+    assert fade["holds_to"] < 0.9                 # a mild fade engages
+    md = (paper_dir / "paper_results.md").read_text()
+    assert "## Sensitivity of the conclusions" in md and "calibrated, not predicted" in md
