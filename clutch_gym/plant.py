@@ -32,7 +32,7 @@ import numpy as np
 from clutch_gym import layout as L
 from clutch_gym._jit import njit, njit_batch
 from clutch_gym.params import ClutchParams, load_params, pack
-from clutch_gym.physics.actuator import actuator_step
+from clutch_gym.physics.actuator import actuator_step, play_operator
 from clutch_gym.physics.clutch import torque_capacity_faded
 from clutch_gym.physics.compliance import (
     compliance_potential_J,
@@ -441,11 +441,7 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     s[LOCK_EVENTS] = 0.0
     # actuator: dead time, then the linkage's play, then the lag with a rate limit
     ref = _delayed(s, X_TO_REF_HIST, x_to_ref, pv[L.ACTUATOR_DEAD_TIME_S], dt)
-    half = 0.5 * pv[L.ACTUATOR_PLAY_MM]
-    if ref > s[X_PLAY] + half:
-        s[X_PLAY] = ref - half
-    elif ref < s[X_PLAY] - half:
-        s[X_PLAY] = ref + half
+    s[X_PLAY] = play_operator(s[X_PLAY], ref, pv[L.ACTUATOR_PLAY_MM])
     max_move = 0.5 * h * pv[L.ACTUATOR_RATE_LIMIT_MM_S]
     ww_start = s[OMEGA_W]
     friction_start = s[WORK_FRICTION]

@@ -276,8 +276,9 @@ def _engine_to_params(changes, base, v):
     _set(changes, "engine", "delivered_torque_offset_Nm",
          float(v[0]) * e.delivered_torque_offset_Nm + float(v[1]))
     if len(v) > 2:
-        return [f"engine torque delay {v[2] * 1e3:.0f} ms: the plant has no engine delay; "
-                f"not in the parameter file"]
+        return [f"engine torque delay {v[2] * 1e3:.0f} ms between the ECU's report and the "
+                f"crank: not in the parameter file (the vehicle-fidelity engine delays the "
+                f"torque command, engine.torque_delay_s, and reports what it delivers)"]
     return []
 
 
@@ -291,8 +292,11 @@ def _actuator_apply(pv, cv, v):
 def _actuator_to_params(changes, base, v):
     _set(changes, "actuator", "time_constant_s", float(v[0]))
     if len(v) > 1:
-        return [f"actuator dead time {v[1] * 1e3:.0f} ms and play {v[2]:.2f} mm: the plant's "
-                f"actuator is a pure first-order lag; not in the parameter file"]
+        _set(changes, "actuator", "dead_time_s", float(v[1]))
+        _set(changes, "actuator", "play_mm", float(v[2]))
+        return [f"actuator dead time {v[1] * 1e3:.0f} ms and play {v[2]:.2f} mm: in the file, "
+                f"used by the environments at fidelity='vehicle' (the paper fidelity's "
+                f"actuator is a pure first-order lag)"]
     return []
 
 
@@ -303,8 +307,24 @@ def _not_in_plant(what):
 
 
 def _shaft_apply(pv, cv, v):
+    # the vehicle-fidelity plant's compliant driveline: half-shafts k, c in series with the
+    # file's damper, whose soft idle stage is taken out (it would add a lash-like zone at
+    # torque reversals that a drive-shaft fit has not asked for)
+    pv[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD] = v[0]
+    pv[L.COMPLIANCE_HALFSHAFT_DAMPING_NMS_RAD] = v[1]
+    pv[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD] = 0.0
     cv[R.CV_SHAFT_K] = v[0]
     cv[R.CV_SHAFT_C] = v[1]
+
+
+def _shaft_to_params(changes, base, v):
+    _set(changes, "compliance", "halfshaft_stiffness_Nm_rad", float(v[0]))
+    _set(changes, "compliance", "halfshaft_damping_Nms_rad", float(v[1]))
+    _set(changes, "compliance", "damper_stage1_angle_rad", 0.0)
+    return [f"drive shaft {v[0]:.0f} N m/rad, {v[1]:.0f} N m s/rad: in the file's compliance "
+            f"section (half-shafts, in series with the damper's drive stage; no idle stage), "
+            f"used by the environments at fidelity='vehicle' (the paper fidelity's driveline "
+            f"is rigid)"]
 
 
 SLIP_MODES = ("slipping",)
@@ -380,10 +400,8 @@ MODULES: tuple[Module, ...] = (
            ("locked", "slipping"),
            (Parameter("stiffness_Nm_rad", "N m/rad", 2.0e3, 2.0e5, (5.0e3, 2.0e4, 8.0e4),
                       log=True, neutral=0.0),
-            Parameter("damping_Nms_rad", "N m s/rad", 0.0, 3000.0, (100.0,), neutral=0.0)),
-           _shaft_apply,
-           _not_in_plant(lambda v: f"drive shaft {v[0]:.0f} N m/rad, {v[1]:.0f} N m s/rad: the "
-                                   f"environments' driveline is rigid; not in the file"),
+            Parameter("damping_Nms_rad", "N m s/rad", 1.0, 3000.0, (100.0,), neutral=0.0)),
+           _shaft_apply, _shaft_to_params,
            lambda v: f"a drive-shaft compliance of {v[0]:.0f} N m/rad at the wheels (damping "
                      f"{v[1]:.0f} N m s/rad) rings after lock-up"),
     Module("actuator_lag", "actuator_dynamics",
@@ -397,7 +415,7 @@ MODULES: tuple[Module, ...] = (
            "the bearing actuator has a dead time and play besides its lag",
            "while the command moves; fixed delay, direction-dependent error", ALL_MODES,
            (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),
-            Parameter("dead_time_s", "s", 0.0, 0.2, (0.02, 0.08), neutral=0.0,
+            Parameter("dead_time_s", "s", 0.0, 0.15, (0.02, 0.08), neutral=0.0,
                       negligible=0.005),
             Parameter("play_mm", "mm", 0.0, 1.5, (0.05,), neutral=0.0, negligible=0.02)),
            _actuator_apply, _actuator_to_params,

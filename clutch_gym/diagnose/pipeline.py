@@ -508,6 +508,9 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         stand_ins = _stand_ins(accepted, candidates)
         if stand_ins:
             accepted = [a for a in accepted if a not in stand_ins]
+            for a in stand_ins:   # the ranked row says why it is out after all
+                a["accepted"] = False
+                a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
             taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                           e0_all)
             matters1, why1 = PR.matters(size1)

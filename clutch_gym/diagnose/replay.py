@@ -12,8 +12,12 @@ mismatch of the environments' physics. It runs
 
 Candidate physics modules (``library.py``) act through the packed parameter row ``pv`` (the
 environments' own parameters) and through a short correction vector ``cv`` for the effects the
-plant does not represent: a linear fade onset, an engine-torque delay, an actuator dead time
-and play, a torsional drive shaft (two extra states), and speed-sensor gains; and through the
+plant does not represent: a linear fade onset, an engine-torque delay (between the ECU's
+report and the crank), an actuator dead time and play on the recorded command (the
+vehicle-fidelity plant's :func:`~clutch_gym.physics.actuator.play_operator`), the switch to
+the vehicle-fidelity plant's compliant driveline (:func:`clutch_gym.plant._substep_compliant`:
+clutch-disc damper and half-shafts, whose parameters are the file's ``compliance`` section),
+and speed-sensor gains; and through the
 per-run nuisance slots (initial facing temperature offset, the facing's share of the slip
 heat, and whether the facing temperature is pulled towards its log or is a state of the heat
 balance alone, ``nuisance.py``). With ``cv`` at
@@ -28,18 +32,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from clutch_gym import layout as L
 from clutch_gym import plant as P
 from clutch_gym._jit import njit
-from clutch_gym.physics.actuator import actuator_step
-from clutch_gym.physics.clutch import torque_capacity_faded
-from clutch_gym.physics.cushion import clamp_force
+from clutch_gym.physics.actuator import actuator_step, play_operator
 from clutch_gym.physics.driveline import (
     engine_inertia,
     primary_side_inertia,
-    road_load_torque,
     total_ratio,
-    wheel_side_inertia,
 )
 from clutch_gym.physics.engine import delivered_torque
 from clutch_gym.physics.friction import temperature_factor
@@ -56,8 +55,8 @@ CV_NAMES = (
     "engine_delay_s",           # delivered torque lags the recorded torque by this, s
     "actuator_dead_time_s",     # bearing follows the command delayed by this, s
     "actuator_play_mm",         # width of a play (backlash) operator on the command, mm
-    "shaft_stiffness_Nm_rad",   # drive-shaft torsional stiffness at the wheels (0 = rigid)
-    "shaft_damping_Nms_rad",    # drive-shaft damping at the wheels, N m s/rad
+    "shaft_stiffness_Nm_rad",   # > 0: the compliant driveline is on (pv holds k and c)
+    "shaft_damping_Nms_rad",    # the drive shafts' damping the module fitted, N m s/rad
     "omega_c_sensor_gain",      # relative error of the clutch-speed sensor, -
     "omega_e_sensor_gain",      # relative error of the engine-speed sensor, -
     "theta_cm0_offset_C",       # per-run nuisance: initial facing temperature offset, C
@@ -122,85 +121,6 @@ def fade_extra(theta_cm, cv):
 
 
 @njit
-def _substep_shaft(s, shaft, pv, t_e, fade, h, k_shaft, c_shaft):
-    """One explicit step of the driveline with a torsional drive shaft, in gear.
-
-    The shaft (stiffness k, damping c at the wheels) sits between the gearbox output
-    (J_c + J_a1 + J_a2 / r^2 at the primary shaft) and the vehicle (J_wheels + m R_w^2).
-    ``s[OMEGA_W]`` is the vehicle-side wheel speed, ``shaft[0]`` the twist [rad]. Stick/slip
-    follows the plant's rule (static capacity against the torque needed to stay locked);
-    a slip crossing zero inside the step merges the speeds with momentum conserved.
-    """
-    gear = int(s[P.GEAR])
-    ratio = total_ratio(gear, pv)
-    j_e = engine_inertia(pv)
-    j_a2 = pv[L.DRIVELINE_SECONDARY_INERTIA_KG_M2]
-    j_p = primary_side_inertia(pv) + j_a2 / (ratio * ratio)
-    j_v = wheel_side_inertia(pv) - j_a2
-    force = clamp_force(s[P.X_TO], s[P.THETA_CS], pv)
-    we, wc, ww = s[P.OMEGA_E], s[P.OMEGA_C], s[P.OMEGA_W]
-    # the spring explicitly; the damper implicitly (below), so any damping is stable
-    t_shaft = k_shaft * shaft[0]
-    t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
-    t_secondary = -pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * wc - t_shaft / ratio
-    slip = we - wc
-    locked = False
-    direction = 0.0
-    t_fc = 0.0
-    d_we = 0.0
-    d_wc = 0.0
-    if s[P.LOCKED] > 0.5 or slip == 0.0:
-        d_w = (t_primary + t_secondary) / (j_e + j_p)
-        t_lock = t_primary - j_e * d_w
-        if abs(t_lock) <= torque_capacity_faded(force, 0.0, fade, pv):
-            locked = True
-            d_we = d_w
-            d_wc = d_w
-            t_fc = t_lock
-        else:
-            direction = np.sign(t_lock)
-    else:
-        direction = np.sign(slip)
-    if not locked:
-        t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
-        d_we = (t_primary - t_fc) / j_e
-        d_wc = (t_secondary + t_fc) / j_p
-    d_ww = (t_shaft - road_load_torque(ww, pv)) / j_v
-    # implicit damper on the twist rate v = w_c / r - w_w: clutch side (with the engine when
-    # locked) against the vehicle, inertias seen at the wheels
-    j_side = (j_p + j_e if locked else j_p) * ratio * ratio
-    v_pred = (wc + h * d_wc) / ratio - (ww + h * d_ww)
-    t_damp = c_shaft * v_pred / (1.0 + h * c_shaft * (1.0 / j_side + 1.0 / j_v))
-    d_clutch_side = -t_damp * ratio / j_side   # rad/s^2 at the primary shaft
-    d_wc += d_clutch_side
-    if locked:
-        d_we += d_clutch_side
-    d_ww += t_damp / j_v
-    s[P.LOCKED] = 1.0 if locked else 0.0
-    s[P.OMEGA_E] = we + h * d_we
-    s[P.OMEGA_C] = wc + h * d_wc
-    s[P.OMEGA_W] = ww + h * d_ww
-    if not locked and slip * (s[P.OMEGA_E] - s[P.OMEGA_C]) < 0.0:
-        merged = (j_e * s[P.OMEGA_E] + j_p * s[P.OMEGA_C]) / (j_e + j_p)
-        s[P.OMEGA_E] = merged
-        s[P.OMEGA_C] = merged
-    # semi-implicit (symplectic) Euler for the spring: twist from the updated speeds
-    shaft[0] += h * (s[P.OMEGA_C] / ratio - s[P.OMEGA_W])
-    s[P.T_FC] = t_fc
-
-
-@njit
-def _play(y, u, width):
-    """Play (backlash) operator of total width ``width`` on input u; returns the output."""
-    half = 0.5 * width
-    if u > y + half:
-        return u - half
-    if u < y - half:
-        return u + half
-    return y
-
-
-@njit
 def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta_cm_in,
            theta_cs_in, theta_a, theta_cm0, theta_cs0, we_init, wc_init, x_init, window_start,
            n_sub, out):
@@ -216,7 +136,6 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     has_cm = not np.isnan(theta_cm_in[0])
     has_cs = not np.isnan(theta_cs_in[0])
     s = np.zeros(P.N_STATE)
-    shaft = np.zeros(1)
     s[P.THETA_A] = theta_a
     s[P.GEAR_OUT_TIME] = np.nan
     s[P.GEAR_IN_TIME] = np.nan
@@ -229,8 +148,7 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     fusion = min(max(cv[CV_THETA_FUSION], 1e-9), 1e300)
     x_model = x_meas[0] if has_x else (x_ref[0] if has_ref else 0.0)
     y_play = x_model
-    k_shaft = cv[CV_SHAFT_K]
-    c_shaft = cv[CV_SHAFT_C]
+    k_shaft = cv[CV_SHAFT_K]     # > 0: the drive_shaft module is on (pv holds k and c)
     we_gain = 1.0 + cv[CV_WE_GAIN]
     wc_gain = 1.0 + cv[CV_WC_GAIN]
     hint_te = 0
@@ -271,7 +189,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.GEAR] = 0.0
                 s[P.TARGET_GEAR] = next_gear[k]
                 s[P.NEUTRAL_TIME] = 0.0
-                shaft[0] = 0.0
+                s[P.PHI_DAMPER] = 0.0
+                s[P.PHI_SHAFT] = 0.0
             else:                               # gear in: the synchroniser matched speeds
                 s[P.GEAR] = g
                 s[P.TARGET_GEAR] = g
@@ -307,7 +226,7 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
             # the actuator model runs on the command (dead time, play, first-order lag)
             if has_ref:
                 ref, hint_ref = _held_at(t, x_ref, t_mid - cv[CV_ACT_DEAD_TIME], h, hint_ref)
-                y_play = _play(y_play, ref, cv[CV_ACT_PLAY])
+                y_play = play_operator(y_play, ref, cv[CV_ACT_PLAY])
                 x_model = actuator_step(x_model, y_play, h, pv)
             if has_x:
                 w = (j + 0.5) / n_sub
@@ -317,7 +236,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
             x_used_mean += s[P.X_TO] / n_sub
             slip_before = s[P.OMEGA_E] - s[P.OMEGA_C]
             if k_shaft > 0.0 and s[P.GEAR] > 0.5:
-                _substep_shaft(s, shaft, pv, t_crank, fade, h, k_shaft, c_shaft)
+                # the vehicle-fidelity plant's own compliant driveline (damper and shafts)
+                P._substep_compliant(s, pv, t_crank, fade, h)
             else:
                 P._substep(s, pv, t_crank, fade, h)
             friction_work += abs(s[P.T_FC]) * abs(

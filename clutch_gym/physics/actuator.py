@@ -11,3 +11,15 @@ def actuator_step(x_to_mm, x_to_ref_mm, dt, pv):
     """Exact step of tau dx/dt = x_ref - x over dt [s]; the stroke ends are hard stops."""
     x = x_to_ref_mm + (x_to_mm - x_to_ref_mm) * np.exp(-dt / pv[L.ACTUATOR_TIME_CONSTANT_S])
     return np.minimum(np.maximum(x, pv[L.ACTUATOR_STROKE_MIN_MM]), pv[L.ACTUATOR_STROKE_MAX_MM])
+
+
+@njit
+def play_operator(y, u, width):
+    """Play (backlash) of total width [mm] between input u and output y: the output follows
+    only once the input has crossed half the play; returns the new output."""
+    half = 0.5 * width
+    if u > y + half:
+        return u - half
+    if u < y - half:
+        return u + half
+    return y
