@@ -83,3 +83,32 @@ def test_bad_configs_name_the_problem(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "missing.yaml")
+
+
+def test_init_from_starts_at_a_policys_weights(run_dir, tmp_path):
+    """``init_from``: fine-tuning starts from a policy folder's weights and normalisation
+    statistics (here the tiny run's own, on the vehicle plant), recorded in the metadata; a
+    folder without a model is refused by name."""
+    import torch
+    import yaml
+    from stable_baselines3 import PPO
+
+    cfg = yaml.safe_load(CONFIG.read_text())
+    cfg["init_from"] = str(run_dir)
+    cfg["n_timesteps"] = 128
+    cfg["hyperparams"]["learning_rate"] = 0.0       # no update: the weights must be the source's
+    cfg["env_kwargs"]["fidelity"] = "vehicle"
+    cfg.pop("eval")
+    path = tmp_path / "ft.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    out = train(path, tmp_path / "ft", progress=False)
+    meta = json.loads((out / "metadata.json").read_text())
+    assert meta["initialised_from"] == str(run_dir)
+    a = PPO.load(run_dir / "model.zip").policy.state_dict()
+    b = PPO.load(out / "model.zip").policy.state_dict()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    cfg["init_from"] = str(tmp_path / "nowhere")
+    path.write_text(yaml.safe_dump(cfg))
+    with pytest.raises(ConfigError, match="init_from"):
+        load_config(path)

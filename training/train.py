@@ -34,7 +34,7 @@ import yaml
 
 REQUIRED_KEYS = {"env_id", "n_envs", "n_timesteps", "hyperparams"}
 KNOWN_KEYS = REQUIRED_KEYS | {"seed", "policy", "normalize", "env_kwargs", "eval",
-                              "checkpoint_freq", "torch_threads"}
+                              "checkpoint_freq", "torch_threads", "init_from"}
 
 
 class ConfigError(ValueError):
@@ -65,6 +65,9 @@ def load_config(path: str | os.PathLike) -> dict:
     for key in ("n_envs", "n_timesteps"):
         if not (isinstance(cfg[key], (int, float)) and cfg[key] >= 1):
             raise ConfigError(f"{path}: {key} must be a positive number, got {cfg[key]!r}")
+    init = cfg.get("init_from")
+    if init is not None and not (Path(init) / "model.zip").is_file():
+        raise ConfigError(f"{path}: init_from {init!r} is not a policy folder with a model.zip")
     cfg = copy.deepcopy(cfg)
     cfg["_path"] = str(path)
     return cfg
@@ -200,8 +203,20 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         model = PPO.load(str(zip_path), env=venv, device="cpu")
         print(f"resuming from {zip_path} at {model.num_timesteps} timesteps")
     else:
+        init = cfg.get("init_from")
+        if init:
+            # warm start (fine-tuning): a shipped policy's weights and normalisation statistics
+            # as the starting point, this config's hyperparameters and schedule from step 0
+            init = Path(init)
+            stats = init / "vecnormalize.pkl"
+            if isinstance(venv, VecNormalize) and stats.exists():
+                venv = VecNormalize.load(str(stats), venv.venv)
+                venv.training = True
         model = PPO(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
                     tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
+        if init:
+            model.set_parameters(str(init / "model.zip"), exact_match=True, device="cpu")
+            print(f"starting from the weights of {init}")
     evaluations_path = out / "evaluations.json"
     evaluations = json.loads(evaluations_path.read_text()) if (
         resume and evaluations_path.exists()) else []
@@ -292,6 +307,7 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         "env_step_time_s": timing.env_time,
         "env_time_fraction": timing.env_time / wall if wall > 0 else None,
         "resumed_from": str(latest[1]) if latest else None,
+        "initialised_from": cfg.get("init_from"),
         "versions": _versions(),
     }
     _atomic_json(meta_path, meta)

@@ -16,6 +16,27 @@ the clutch it drives.
 | `ClutchGym/Upshift-v0`       | engaged in 1st at 350 rad/s; upshift at 0.2 s | 300 (3 s) |
 | `ClutchGym/LaunchUpshift-v0` | the paper's: launch, upshift request at 6 s | 1000 (10 s) |
 
+## Fidelity
+
+``fidelity="paper"`` (default) is the paper's plant: a rigid 2-DOF driveline (paper eq. 5-8),
+an ideal engine (rate limited, eq. 13) and a first-order actuator; it reproduces the paper.
+``fidelity="vehicle"`` drives a car instead, in the same compiled batched step
+(:mod:`clutch_gym.plant`, parameters with unit and source in :mod:`clutch_gym.params`):
+
+* torsional compliance (``compliance.*``): the clutch-disc damper (idle and drive stage,
+  stop) in series with the half-shafts; first shuffle mode 3.5 Hz in 1st, 5.2 Hz in 2nd;
+* engine dynamics (``engine.torque_delay_s``, ``torque_lag_rise_s``, ``torque_lag_fall_s``,
+  ``idle_governor_*``): 30 ms transport delay, manifold lag of 100 ms rising and 30 ms
+  falling, an idle governor (PI, up to 40 N m);
+* actuator (``actuator.dead_time_s``, ``play_mm``, ``rate_limit_mm_s``): 10 ms dead time,
+  0.05 mm play and an 80 mm/s rate limit before the first-order lag;
+* facing heat (``thermal.facing_heat_share``): the facings heat by their share of the slip
+  power (the rest goes to flywheel and pressure plate); ``thermal_dynamics`` is on by default;
+* breakaway (``friction.breakaway_ratio``, both fidelities, 1 by default): static mu above
+  kinetic at the stick test.
+
+The model-based baselines keep the paper's 2-state model at either fidelity.
+
 ## Action Space
 
 `Box(-1, 1, (2,), float32)`; values outside [-1, 1] raise ``ValueError`` (never clipped).
@@ -100,15 +121,34 @@ an episode also ``metrics``: engagement_time_s (launch, from t = 0 to |slip| < 1
 upshift_time_s (from the gear-out to |slip| < 1 rad/s in 2nd, the paper's convention),
 shift_time_s (from the request), jerk_rms_m_s3, jerk_peak_m_s3, lurch_rad_s2,
 friction_energy_J, stalled, success, max_theta_cm_C, max_theta_cs_C, min/max_omega_e_rad_s,
-constraint_violation_steps, episode_time_s. Times are None when not reached. "The end" is
+constraint_violation_steps, episode_time_s, shuffle_m_s2, vdv_m_s1_75. Times are None when
+not reached. "The end" is
 termination or the registered ``max_episode_steps``; with another limit passed to
 ``gymnasium.make``, read ``env.unwrapped.episode_metrics()`` when it truncates.
+
+Metric definitions:
+
+* engagement_time_s: launch, from t = 0 to the first abs(slip) < 1 rad/s in 1st;
+* upshift_time_s: from the gear-out to abs(slip) < 1 rad/s in 2nd (the paper's convention);
+  shift_time_s: the same from the gear-shift request;
+* jerk_rms_m_s3, jerk_peak_m_s3: RMS and peak of j = (a_k - a_{k-1}) / dt, a_k the vehicle's
+  acceleration at the wheel contact averaged over period k (after the compliance at vehicle
+  fidelity);
+* shuffle_m_s2: peak-to-peak of a band-passed to 2-10 Hz (the first driveline mode) within
+  1 s after each lock-up in gear, the largest of the episode (:mod:`clutch_gym.comfort`);
+* vdv_m_s1_75: vibration dose value (integral of a_w^4 dt)^(1/4), a_w = a weighted with
+  ISO 2631-1 W_d;
+* lurch_rad_s2: the largest abs(d slip / dt) just before a lock-up;
+* friction_energy_J: energy dissipated by clutch slip;
+* success: every manoeuvre of the episode engaged (a launch that never locked is no
+  success) and the final gear held engaged for ``scenario.engaged_hold_s``.
 
 ## Arguments
 
 ``params`` (ClutchParams or TOML path), ``temperatures``, ``action_mode``,
 ``observe_temperature``, ``sensor_noise``, ``thermal_dynamics`` (facing temperature heated by
-slip power instead of imposed), ``vehicle_randomization``, ``reward_weights``,
+slip power instead of imposed; default: on at vehicle fidelity, off at paper fidelity),
+``fidelity`` (``"paper"`` or ``"vehicle"``), ``vehicle_randomization``, ``reward_weights``,
 ``render_mode`` (``"rgb_array"``: a plot of the episode so far).
 """
 
