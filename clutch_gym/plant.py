@@ -144,8 +144,13 @@ def static_capacity(force, fade, pv):
 
 
 @njit
-def _rates(s, pv, t_e, force, fade):
+def _rates(s, pv, t_e, force, fade, t_shaft=0.0, compliant=False):
     """Decide stick or slip at the current state and return the speed derivatives.
+
+    Rigid (the paper): in gear the wheels turn with the primary shaft (eq. 6-8). Compliant
+    (vehicle fidelity): the disc and primary shaft (J_c + J_a1) carry the clutch torque, the
+    gearbox drag and ``t_shaft`` / r, the wheel side (J_a2 + J_w) carries ``t_shaft`` and the
+    road load (``t_shaft`` at the wheels, held over the step). In neutral both are the same.
 
     Returns (d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio); sets ``locked``.
     """
@@ -159,8 +164,12 @@ def _rates(s, pv, t_e, force, fade):
     sync_ratio = 0.0
     if gear > 0:
         ratio = total_ratio(gear, pv)
-        j_c = clutch_side_inertia(ratio, pv)
-        t_secondary = -b_g * wc - t_road / ratio
+        if compliant:
+            j_c = primary_side_inertia(pv)
+            t_secondary = -b_g * wc - t_shaft / ratio
+        else:
+            j_c = clutch_side_inertia(ratio, pv)
+            t_secondary = -b_g * wc - t_road / ratio
     else:
         ratio = 0.0
         j_c = primary_side_inertia(pv)
@@ -184,8 +193,9 @@ def _rates(s, pv, t_e, force, fade):
             if s[LOCKED] < 0.5:
                 s[LOCK_EVENTS] += 1.0
             s[LOCKED] = 1.0
-            d_ww = d_w / ratio if gear > 0 else (-t_road - sync_ratio * t_sync) / j_w
-            return d_w, d_w, d_ww, t_lock, t_road, t_sync, sync_ratio, ratio
+            return (d_w, d_w, _wheel_rate(gear, ratio, d_w, t_shaft, t_road, t_sync,
+                                          sync_ratio, j_w, compliant),
+                    t_lock, t_road, t_sync, sync_ratio, ratio)
         s[LOCKED] = 0.0
         direction = np.sign(t_lock)
     else:
@@ -193,8 +203,43 @@ def _rates(s, pv, t_e, force, fade):
     t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
     d_we = (t_primary - t_fc) / j_e
     d_wc = (t_secondary + t_fc) / j_c
-    d_ww = d_wc / ratio if gear > 0 else (-t_road - sync_ratio * t_sync) / j_w
+    d_ww = _wheel_rate(gear, ratio, d_wc, t_shaft, t_road, t_sync, sync_ratio, j_w, compliant)
     return d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio
+
+
+@njit
+def _wheel_rate(gear, ratio, d_wc, t_shaft, t_road, t_sync, sync_ratio, j_w, compliant):
+    """d omega_w / dt: with the primary shaft (rigid, in gear), behind the compliance, or
+    coasting in neutral with the synchroniser's reaction."""
+    if gear == 0:
+        return (-t_road - sync_ratio * t_sync) / j_w
+    if compliant:
+        return (t_shaft - t_road) / j_w
+    return d_wc / ratio
+
+
+@njit
+def _next_event(s, d_we, d_wc, d_ww, t_sync, sync_ratio, remaining, last):
+    """Length of the next segment of a substep and the event that ends it: 1 the slip
+    reaches zero, 2 the synchroniser has matched the speeds, 0 neither (or the last
+    segment allowed). Returns (tau, event, slip_rate)."""
+    tau = remaining
+    event = 0
+    slip = s[OMEGA_E] - s[OMEGA_C]
+    slip_rate = d_we - d_wc
+    if s[LOCKED] < 0.5 and slip * slip_rate < 0.0 and abs(slip) <= abs(slip_rate) * tau:
+        tau = abs(slip / slip_rate)
+        event = 1
+    if t_sync != 0.0:
+        mismatch = s[OMEGA_C] - sync_ratio * s[OMEGA_W]
+        rate = d_wc - sync_ratio * d_ww
+        if mismatch * rate < 0.0 and abs(mismatch) <= abs(rate) * tau:
+            tau = abs(mismatch / rate)
+            event = 2
+    if last:
+        tau = remaining
+        event = 0
+    return tau, event, slip_rate
 
 
 @njit
@@ -207,22 +252,8 @@ def _substep(s, pv, t_e, fade, h):
             break
         d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates(
             s, pv, t_e, force, fade)
-        tau = remaining
-        event = 0
-        slip = s[OMEGA_E] - s[OMEGA_C]
-        slip_rate = d_we - d_wc
-        if s[LOCKED] < 0.5 and slip * slip_rate < 0.0 and abs(slip) <= abs(slip_rate) * tau:
-            tau = abs(slip / slip_rate)
-            event = 1
-        if t_sync != 0.0:
-            mismatch = s[OMEGA_C] - sync_ratio * s[OMEGA_W]
-            rate = d_wc - sync_ratio * d_ww
-            if mismatch * rate < 0.0 and abs(mismatch) <= abs(rate) * tau:
-                tau = abs(mismatch / rate)
-                event = 2
-        if it == _MAX_EVENTS - 1:
-            tau = remaining
-            event = 0
+        tau, event, slip_rate = _next_event(s, d_we, d_wc, d_ww, t_sync, sync_ratio,
+                                            remaining, it == _MAX_EVENTS - 1)
         _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio)
         s[T_FC] = t_fc
         remaining -= tau
@@ -245,58 +276,35 @@ def _engage_gear(s, pv):
     s[GEAR_IN_TIME] = s[TIME]
 
 
-# ---- vehicle fidelity ------------------------------------------------------------------
 @njit
-def _rates_compliant(s, pv, t_e, force, fade, t_shaft):
-    """:func:`_rates` with the wheels behind the compliance (``t_shaft`` held, at the wheels).
-
-    The disc and primary shaft (J_c + J_a1) carry the clutch torque, the gearbox drag and
-    t_shaft / r; the wheel side (J_a2 + J_w) carries t_shaft and the road load. In neutral
-    the compliance is free (t_shaft = 0) and the synchroniser acts as in the paper plant.
-    """
+def _gearbox_after_substep(s, pv, h):
+    """Clock and gear actuator after a substep: the dog clutch comes out once a new gear is
+    requested and the clutch is open (at vehicle fidelity the compliance then relaxes, its
+    energy booked as damping); in neutral the shift's time runs."""
+    s[TIME] += h
     gear = int(s[GEAR])
-    we, wc, ww = s[OMEGA_E], s[OMEGA_C], s[OMEGA_W]
-    j_e = engine_inertia(pv)
-    j_p = primary_side_inertia(pv)
-    j_w = wheel_side_inertia(pv)
-    b_g = pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD]
-    t_road = road_load_torque(ww, pv)
-    t_sync = 0.0
-    sync_ratio = 0.0
-    if gear > 0:
-        ratio = total_ratio(gear, pv)
-        t_secondary = -b_g * wc - t_shaft / ratio
-        d_ww = (t_shaft - t_road) / j_w
-    else:
-        ratio = 0.0
-        target = int(s[TARGET_GEAR])
-        if (target > 0 and s[NEUTRAL_TIME] >= pv[L.DRIVELINE_NEUTRAL_TIME_S]
-                and torque_capacity_faded(force, 0.0, fade, pv)
-                <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]):
-            sync_ratio = total_ratio(target, pv)
-            t_sync = -np.sign(wc - sync_ratio * ww) * pv[L.DRIVELINE_SYNCHRONIZER_TORQUE_NM]
-        t_secondary = -b_g * wc + t_sync
-        d_ww = (-t_road - sync_ratio * t_sync) / j_w
-    t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
-    slip = we - wc
-    if s[LOCKED] > 0.5 or slip == 0.0:
-        d_w = (t_primary + t_secondary) / (j_e + j_p)
-        t_lock = t_primary - j_e * d_w
-        if abs(t_lock) <= static_capacity(force, fade, pv):
-            if s[LOCKED] < 0.5:
-                s[LOCK_EVENTS] += 1.0
-            s[LOCKED] = 1.0
-            return d_w, d_w, d_ww, t_lock, t_road, t_sync, sync_ratio, ratio
-        s[LOCKED] = 0.0
-        direction = np.sign(t_lock)
-    else:
-        direction = np.sign(slip)
-    t_fc = direction * torque_capacity_faded(force, abs(slip), fade, pv)
-    d_we = (t_primary - t_fc) / j_e
-    d_wc = (t_secondary + t_fc) / j_p
-    return d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio
+    if gear == 0:
+        s[NEUTRAL_TIME] += h
+    elif (int(s[TARGET_GEAR]) != gear
+          and abs(s[T_FC]) <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]):
+        s[GEAR] = 0.0  # dog clutch out: the primary shaft is free, the vehicle coasts
+        s[NEUTRAL_TIME] = 0.0
+        s[GEAR_OUT_TIME] = s[TIME]
 
 
+@njit
+def _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics):
+    """Temperatures on the period's slip power (facings only with ``thermal_dynamics``;
+    the cushion by eq. 3) and the vehicle acceleration averaged over the period."""
+    friction_power = (s[WORK_FRICTION] - friction_start) / dt
+    theta_cm = s[THETA_CM]
+    if thermal_dynamics:
+        s[THETA_CM] = facing_temperature_step(theta_cm, s[THETA_A], friction_power, dt, pv)
+    s[THETA_CS] = cushion_temperature_step(s[THETA_CS], theta_cm, s[THETA_A], dt, pv)
+    s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
+
+
+# ---- vehicle fidelity ------------------------------------------------------------------
 @njit
 def _twist(s, pv, ratio, wc0, ww0, tau):
     """Move the compliance over tau along the segment's mean speeds; book its damping."""
@@ -349,24 +357,10 @@ def _substep_compliant(s, pv, t_e, fade, h):
     for it in range(_MAX_EVENTS):
         if remaining <= 0.0:
             break
-        d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates_compliant(
-            s, pv, t_e, force, fade, t_shaft)
-        tau = remaining
-        event = 0
-        slip = s[OMEGA_E] - s[OMEGA_C]
-        slip_rate = d_we - d_wc
-        if s[LOCKED] < 0.5 and slip * slip_rate < 0.0 and abs(slip) <= abs(slip_rate) * tau:
-            tau = abs(slip / slip_rate)
-            event = 1
-        if t_sync != 0.0:
-            mismatch = s[OMEGA_C] - sync_ratio * s[OMEGA_W]
-            rate = d_wc - sync_ratio * d_ww
-            if mismatch * rate < 0.0 and abs(mismatch) <= abs(rate) * tau:
-                tau = abs(mismatch / rate)
-                event = 2
-        if it == _MAX_EVENTS - 1:
-            tau = remaining
-            event = 0
+        d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio = _rates(
+            s, pv, t_e, force, fade, t_shaft, True)
+        tau, event, slip_rate = _next_event(s, d_we, d_wc, d_ww, t_sync, sync_ratio,
+                                            remaining, it == _MAX_EVENTS - 1)
         wc0, ww0 = s[OMEGA_C], s[OMEGA_W]
         _advance(s, pv, t_e, tau, d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio)
         _twist(s, pv, ratio, wc0, ww0, tau)
@@ -455,23 +449,9 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
         x0 = s[X_TO]
         s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
                       x0 + max_move)
-        s[TIME] += h
-        gear = int(s[GEAR])
-        if gear == 0:
-            s[NEUTRAL_TIME] += h
-        elif int(s[TARGET_GEAR]) != gear and abs(s[T_FC]) <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]:
-            # as in the paper plant: the dog clutch comes out once the clutch is open (the
-            # compliance then relaxes, its energy booked as damping)
-            s[GEAR] = 0.0
-            s[NEUTRAL_TIME] = 0.0
-            s[GEAR_OUT_TIME] = s[TIME]
+        _gearbox_after_substep(s, pv, h)
     s[T_SHAFT] = _shaft_torque_now(s, pv)
-    friction_power = (s[WORK_FRICTION] - friction_start) / dt
-    theta_cm = s[THETA_CM]
-    if thermal_dynamics:
-        s[THETA_CM] = facing_temperature_step(theta_cm, s[THETA_A], friction_power, dt, pv)
-    s[THETA_CS] = cushion_temperature_step(s[THETA_CS], theta_cm, s[THETA_A], dt, pv)
-    s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
+    _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics)
 
 
 @njit
@@ -509,20 +489,8 @@ def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics, fideli
         s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
         _substep(s, pv, t_crank, fade, h)
         s[X_TO] = actuator_step(s[X_TO], x_to_ref, 0.5 * h, pv)
-        s[TIME] += h
-        gear = int(s[GEAR])
-        if gear == 0:
-            s[NEUTRAL_TIME] += h
-        elif int(s[TARGET_GEAR]) != gear and abs(s[T_FC]) <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]:
-            s[GEAR] = 0.0  # dog clutch out: the primary shaft is free, the vehicle coasts
-            s[NEUTRAL_TIME] = 0.0
-            s[GEAR_OUT_TIME] = s[TIME]
-    friction_power = (s[WORK_FRICTION] - friction_start) / dt
-    theta_cm = s[THETA_CM]
-    if thermal_dynamics:
-        s[THETA_CM] = facing_temperature_step(theta_cm, s[THETA_A], friction_power, dt, pv)
-    s[THETA_CS] = cushion_temperature_step(s[THETA_CS], theta_cm, s[THETA_A], dt, pv)
-    s[ACCEL] = pv[L.VEHICLE_WHEEL_RADIUS_M] * (s[OMEGA_W] - ww_start) / dt
+        _gearbox_after_substep(s, pv, h)
+    _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics)
 
 
 @njit_batch

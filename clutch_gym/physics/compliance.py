@@ -25,13 +25,19 @@ from clutch_gym._jit import njit
 
 
 @njit
+def _damper_curve(pv):
+    """(idle, drive, stop stiffness [N m/rad], idle-stage and stop angles [rad])."""
+    return (pv[L.COMPLIANCE_DAMPER_STAGE1_STIFFNESS_NM_RAD],
+            pv[L.COMPLIANCE_DAMPER_STAGE2_STIFFNESS_NM_RAD],
+            pv[L.COMPLIANCE_DAMPER_STOP_STIFFNESS_NM_RAD],
+            pv[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD],
+            pv[L.COMPLIANCE_DAMPER_STOP_ANGLE_RAD])
+
+
+@njit
 def damper_spring_torque(phi, pv):
     """Spring torque of the clutch-disc damper [N m] at twist ``phi`` [rad] (odd in phi)."""
-    k1 = pv[L.COMPLIANCE_DAMPER_STAGE1_STIFFNESS_NM_RAD]
-    k2 = pv[L.COMPLIANCE_DAMPER_STAGE2_STIFFNESS_NM_RAD]
-    k3 = pv[L.COMPLIANCE_DAMPER_STOP_STIFFNESS_NM_RAD]
-    a1 = pv[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD]
-    a2 = pv[L.COMPLIANCE_DAMPER_STOP_ANGLE_RAD]
+    k1, k2, k3, a1, a2 = _damper_curve(pv)
     x = abs(phi)
     if x <= a1:
         t = k1 * x
@@ -56,11 +62,7 @@ def damper_stiffness(phi, pv):
 @njit
 def damper_twist_for_torque(torque, pv):
     """Inverse of :func:`damper_spring_torque`: the twist [rad] that carries ``torque``."""
-    k1 = pv[L.COMPLIANCE_DAMPER_STAGE1_STIFFNESS_NM_RAD]
-    k2 = pv[L.COMPLIANCE_DAMPER_STAGE2_STIFFNESS_NM_RAD]
-    k3 = pv[L.COMPLIANCE_DAMPER_STOP_STIFFNESS_NM_RAD]
-    a1 = pv[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD]
-    a2 = pv[L.COMPLIANCE_DAMPER_STOP_ANGLE_RAD]
+    k1, k2, k3, a1, a2 = _damper_curve(pv)
     t = abs(torque)
     t1 = k1 * a1
     t2 = t1 + k2 * (a2 - a1)
@@ -76,11 +78,7 @@ def damper_twist_for_torque(torque, pv):
 @njit
 def damper_potential_J(phi, pv):
     """Energy stored in the damper spring [J] at twist ``phi`` (the integral of its torque)."""
-    k1 = pv[L.COMPLIANCE_DAMPER_STAGE1_STIFFNESS_NM_RAD]
-    k2 = pv[L.COMPLIANCE_DAMPER_STAGE2_STIFFNESS_NM_RAD]
-    k3 = pv[L.COMPLIANCE_DAMPER_STOP_STIFFNESS_NM_RAD]
-    a1 = pv[L.COMPLIANCE_DAMPER_STAGE1_ANGLE_RAD]
-    a2 = pv[L.COMPLIANCE_DAMPER_STOP_ANGLE_RAD]
+    k1, k2, k3, a1, a2 = _damper_curve(pv)
     x = abs(phi)
     if x <= a1:
         return 0.5 * k1 * x * x
