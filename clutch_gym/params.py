@@ -101,6 +101,14 @@ class DrivelineParams:
                                        "the synchroniser", lo=0.0)
     neutral_time_s: float = _p(0.03, "s", "assumption: selector travel from gear-out to the "
                                "synchronizer cone touching", lo=0.0)
+    # ---- vehicle fidelity only (the paper plant's cone torque is constant from the start) --
+    sync_torque_rise_s: float = _p(0.05, "s", "assumption: the shift actuator's fork force, and "
+                                   "the cone torque with it, builds over ~50 ms in the "
+                                   "blocking phase; vehicle fidelity", lo=0.0)
+    sync_engage_time_s: float = _p(0.015, "s", "assumption: after synchronism the sleeve turns "
+                                   "the blocker ring and meshes the dog teeth before the gear "
+                                   "carries torque (no cone torque meanwhile); vehicle "
+                                   "fidelity", lo=0.0)
 
 
 @dataclass(frozen=True)

@@ -96,6 +96,7 @@ STATE_NAMES = (
     "governor_integral",  # idle governor's accumulated speed deficit, rad
     "x_play",           # actuator reference after the linkage's play, mm
     "work_compliance",  # cumulative dissipation in the damper and shaft damping, J
+    "sync_engage_left",  # after synchronism: time until the dog teeth mesh, s (0: not yet)
 )
 #: command histories (vehicle fidelity's transport delays): slot 0 is the newest period
 HISTORY = 16
@@ -107,9 +108,9 @@ N_STATE = len(STATE_NAMES)
     NEUTRAL_TIME, THETA_CM, THETA_CS, THETA_A, TIME, ACCEL, LOCK_EVENTS, LURCH, GEAR_OUT_TIME,
     GEAR_IN_TIME, WORK_ENGINE, WORK_FRICTION, WORK_DAMPING, WORK_ROAD, WORK_SYNC,
     T_E_UNDELIVERED, PHI_DAMPER, PHI_SHAFT, T_SHAFT, T_E_LAG, GOVERNOR_INTEGRAL, X_PLAY,
-    WORK_COMPLIANCE,
-) = range(34)
-T_E_CMD_HIST = 34
+    WORK_COMPLIANCE, SYNC_ENGAGE_LEFT,
+) = range(35)
+T_E_CMD_HIST = 35
 X_TO_REF_HIST = T_E_CMD_HIST + HISTORY
 
 #: ``fidelity`` argument of the compiled step: the paper's rigid 2-DOF plant, or the vehicle
@@ -181,6 +182,8 @@ def _rates(s, pv, t_e, force, fade, t_shaft=0.0, compliant=False):
                 <= pv[L.DRIVELINE_GEAR_RELEASE_TORQUE_NM]):
             sync_ratio = total_ratio(target, pv)
             t_sync = -np.sign(wc - sync_ratio * ww) * pv[L.DRIVELINE_SYNCHRONIZER_TORQUE_NM]
+            if compliant:
+                t_sync *= _cone_torque_share(s, pv)
         t_secondary = -b_g * wc + t_sync
     t_primary = t_e - pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * we
     slip = we - wc
@@ -205,6 +208,19 @@ def _rates(s, pv, t_e, force, fade, t_shaft=0.0, compliant=False):
     d_wc = (t_secondary + t_fc) / j_c
     d_ww = _wheel_rate(gear, ratio, d_wc, t_shaft, t_road, t_sync, sync_ratio, j_w, compliant)
     return d_we, d_wc, d_ww, t_fc, t_road, t_sync, sync_ratio, ratio
+
+
+@njit
+def _cone_torque_share(s, pv):
+    """Vehicle fidelity's blocking phase: the cone torque builds with the fork force over
+    ``sync_torque_rise_s`` after the fork has travelled (``neutral_time_s``), and is gone
+    once the speeds have matched and the sleeve indexes through the blocker ring."""
+    if s[SYNC_ENGAGE_LEFT] > 0.0:
+        return 0.0
+    rise = pv[L.DRIVELINE_SYNC_TORQUE_RISE_S]
+    if rise <= 0.0:
+        return 1.0
+    return min(max((s[NEUTRAL_TIME] - pv[L.DRIVELINE_NEUTRAL_TIME_S]) / rise, 0.0), 1.0)
 
 
 @njit
@@ -370,9 +386,9 @@ def _substep_compliant(s, pv, t_e, fade, h):
             s[OMEGA_C] = s[OMEGA_E]       # the wheels are behind the compliance: left alone
             s[LURCH] = abs(slip_rate)
         elif event == 2:
-            s[GEAR] = s[TARGET_GEAR]      # synchronised: the gear engages, twists relaxed
-            s[NEUTRAL_TIME] = 0.0
-            s[GEAR_IN_TIME] = s[TIME]
+            # synchronised: the sleeve indexes through the blocker ring; the dog teeth mesh
+            # sync_engage_time_s later (_advance_compliant), whatever the speeds do meanwhile
+            s[SYNC_ENGAGE_LEFT] = max(pv[L.DRIVELINE_SYNC_ENGAGE_TIME_S], 1e-12)
 
 
 @njit
@@ -450,6 +466,14 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
         s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
                       x0 + max_move)
         _gearbox_after_substep(s, pv, h)
+        if s[SYNC_ENGAGE_LEFT] > 0.0:
+            s[SYNC_ENGAGE_LEFT] -= h
+            if s[SYNC_ENGAGE_LEFT] <= 1e-12:
+                # the dog teeth mesh: a speed difference left is the compliance's to take
+                s[SYNC_ENGAGE_LEFT] = 0.0
+                s[GEAR] = s[TARGET_GEAR]
+                s[NEUTRAL_TIME] = 0.0
+                s[GEAR_IN_TIME] = s[TIME]
     s[T_SHAFT] = _shaft_torque_now(s, pv)
     _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics)
 

@@ -355,3 +355,39 @@ def test_replay_drive_shaft_is_the_vehicle_plants_driveline():
         outs[name] = out
     err = {k: np.max(np.abs(o[:, R.O_WC] - rows[:, plant.OMEGA_C])) for k, o in outs.items()}
     assert err["compliant"] < 0.2 * err["rigid"]
+
+
+def _neutral_duration(fidelity, **driveline):
+    """Upshift from 1st locked at 350 rad/s, clutch opened and engine torque cut: time from
+    the gear-out to the gear-in [s]."""
+    params = ClutchParams().replace(driveline=driveline) if driveline else ClutchParams()
+    p = Plant(1, params=params, fidelity=fidelity)
+    p.reset(engaged=True, theta_cm=80.0, theta_cs=80.0)
+    e0 = plant.kinetic_energy(p.states, p.param_rows)[0] + plant.potential_energy(
+        p.states, p.param_rows)[0]
+    p.request_gear(2)
+    for _ in range(150):
+        p.step(0.0, 0.0)
+        if p.states[0, plant.GEAR] == 2.0:
+            break
+    for _ in range(30):             # and close the clutch in 2nd: the dog meshed with a
+        p.step(40.0, 8.0)           # small speed difference, which the compliance takes
+    s = p.states[0]
+    assert s[plant.GEAR] == 2.0, fidelity
+    stored = plant.kinetic_energy(p.states, p.param_rows)[0] + plant.potential_energy(
+        p.states, p.param_rows)[0]
+    balance = s[plant.WORK_ENGINE] - (stored - e0) - plant.dissipated_energy(p.states)[0]
+    assert abs(balance) < 1e-3 * plant.dissipated_energy(p.states)[0], (fidelity, balance)
+    return s[plant.GEAR_IN_TIME] - s[plant.GEAR_OUT_TIME]
+
+
+def test_synchroniser_blocking_phase_and_sleeve_travel():
+    """Vehicle fidelity: the cone torque builds over sync_torque_rise_s and the dog teeth
+    mesh sync_engage_time_s after synchronism: the shift through neutral takes about
+    rise / 2 + engage longer than with the paper's constant-torque synchroniser (both on the
+    vehicle plant, which opens its clutch through the actuator's dead time and rate limit)."""
+    plain = _neutral_duration("vehicle", sync_torque_rise_s=0.0, sync_engage_time_s=0.0)
+    assert abs(plain - _neutral_duration("paper")) < 0.02
+    full = _neutral_duration("vehicle")
+    extra = 0.5 * PV[L.DRIVELINE_SYNC_TORQUE_RISE_S] + PV[L.DRIVELINE_SYNC_ENGAGE_TIME_S]
+    assert full - plain == pytest.approx(extra, abs=0.006)

@@ -30,6 +30,10 @@ an ideal engine (rate limited, eq. 13) and a first-order actuator; it reproduces
   falling, an idle governor (PI, up to 40 N m);
 * actuator (``actuator.dead_time_s``, ``play_mm``, ``rate_limit_mm_s``): 10 ms dead time,
   0.05 mm play and an 80 mm/s rate limit before the first-order lag;
+* synchroniser (``driveline.sync_torque_rise_s``, ``sync_engage_time_s``): after the fork's
+  travel the cone torque builds with the fork force (50 ms, blocking phase); after
+  synchronism the sleeve indexes through the blocker ring and the dog teeth mesh 15 ms
+  later, whatever speed difference is left going into the compliance (clunk);
 * facing heat (``thermal.facing_heat_share``): the facings heat by their share of the slip
   power (the rest goes to flywheel and pressure plate); ``thermal_dynamics`` is on by default;
 * breakaway (``friction.breakaway_ratio``, both fidelities, 1 by default): static mu above
