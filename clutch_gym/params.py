@@ -186,8 +186,12 @@ class FrictionMap:
     mu_a(p) = clip(mu_ref + slope * (p - p_ref), mu_a_min, mu_a_max).
     """
 
-    nominal: float = _p(0.30, "-", "pp §2.3 (S~): mu_0 of the TCU inversion (paper §VIII)",
-                        lo=0.0, lo_open=True)
+    nominal: float = _p(0.30, "-", "pp §2.3 (S~): mu_0 of the TCU inversion (paper §VIII). "
+                        "A stated mismatch, kept as the paper has it: at launch operating "
+                        "points (x_to 5.6-7.4 mm, slip 10-150 rad/s) the plant's mu at 80 C is "
+                        "8-25 % below it (the map's pressure slope and static ratio), so the "
+                        "'cold' reference is itself mismatched; clutch-gym paper's "
+                        "sensitivity varies it as friction.scale", lo=0.0, lo_open=True)
     asymptote_ref: float = _p(0.30, "-", "pp §2.3 (A): asymptotic mu at p_ref", lo=0.0,
                               lo_open=True)
     pressure_ref_MPa: float = _p(0.24, "MPa", "paper Fig. 3, lower tribometer pressure", lo=0.0)
