@@ -236,8 +236,9 @@ class CushionSpring:
                                  "at theta_ref (x_to,kiss = 4.8 mm)", lo=0.0)
     travel_mm: float = _p(0.8, "mm", "pp §2.4 (A): cushion travel delta_max", lo=0.0,
                           lo_open=True)
-    progressivity: float = _p(2.5, "-", "pp §2.4 (A): a of the exponential curve",
-                              lo=0.0, lo_open=True)
+    progressivity: float = _p(2.5, "-", "pp §2.4 (A): a of the exponential curve; at most "
+                              "50 (exp(a) must stay finite, and beyond a ~ 50 the curve is a "
+                              "step at full travel)", lo=0.0, hi=50.0, lo_open=True)
     max_force_N: float = _p(5483.1, "N", "derived as pp §2.3: n mu_0 R_m F_max = 315 N m with "
                             "the uniform-wear R_m = 0.09575 m (pp rounds R_m to 0.096: 5470)",
                             lo=0.0, lo_open=True)
@@ -256,7 +257,9 @@ class ThermalParams:
     """Cushion-spring eq. (1)-(3) and the optional facing heat balance (pp §2.3, §2.5, §5)."""
 
     conductance_facing_cushion_W_K: float = _p(0.1, "W/K", "paper eq. 1, U", lo=0.0)
-    conductance_cushion_air_W_K: float = _p(0.04, "W/K", "paper eq. 1, H", lo=0.0)
+    conductance_cushion_air_W_K: float = _p(0.04, "W/K", "paper eq. 1, H (> 0: the ambient "
+                                            "a fixed temperature pair implies divides by it)",
+                                            lo=0.0, lo_open=True)
     cushion_heat_capacity_J_K: float = _p(1.0, "J/K", "paper eq. 1, C", lo=0.0, lo_open=True)
     ambient_C: float = _p(25.0, "C", "pp §2.5 (A): reproduces the (144, 110) pair")
     facing_heat_capacity_J_K: float = _p(190.0, "J/K", "pp §2.3: 2 facings, c_p 542, "
@@ -591,12 +594,57 @@ def validate(p: ClutchParams) -> None:
            f"nominal capacity friction_surfaces * friction.nominal * R_m * cushion.max_force_N "
            f"= {capacity:.1f} N m is below geometry.max_torque_Nm = {g.max_torque_Nm} N m: the "
            f"TCU could not realise the torque bound")
+    _check_friction_floor(p)
     cp = p.compliance
     _check(cp.damper_stage1_angle_rad < cp.damper_stop_angle_rad,
            f"compliance.damper_stage1_angle_rad ({cp.damper_stage1_angle_rad}) must be < "
            f"compliance.damper_stop_angle_rad ({cp.damper_stop_angle_rad})")
     _check(p.scenario.substeps == int(p.scenario.substeps),
            f"scenario.substeps must be an integer, got {p.scenario.substeps}")
+
+
+#: Smallest friction coefficient the map may reach anywhere in the operating range (about
+#: 2 % of the nominal 0.3): a mu at or below zero would make the friction drive the slip
+#: and create energy (issue 11)
+MU_FLOOR = 0.005
+#: Sliding speeds the plant can reach: mean radius x (engine overspeed limit + 10 %)
+_SLIDING_SPEED_MARGIN = 1.1
+
+
+def _check_friction_floor(p: ClutchParams) -> None:
+    """mu >= MU_FLOOR for every sliding speed, pressure and temperature the plant reaches.
+
+    The map is a product of factors (``FrictionMap``), each monotone or bounded, so its
+    minimum is the product of their minima: scale x the smallest fade factor x
+    asymptote_min x static_ratio (the rise at rest) x the slip gradient's factor at the
+    fastest sliding speed (below 1 only for a negative gradient).
+    """
+    fr = p.friction
+    v_max = p.geometry.mean_radius_m * p.engine.max_speed_rad_s * _SLIDING_SPEED_MARGIN
+    gradient = min(1.0, 1.0 + fr.slip_gradient_s_per_m * v_max)
+    mu_min = (fr.scale * min(fr.fade_factor) * fr.asymptote_min * fr.static_ratio
+              * gradient)
+    if gradient <= 0.0 or mu_min < MU_FLOOR:
+        culprit = ("friction.slip_gradient_s_per_m" if gradient < 0.5 else
+                   "friction.fade_factor / friction.asymptote_min / friction.static_ratio / "
+                   "friction.scale")
+        raise ParameterError(
+            f"{culprit}: the friction map falls to mu = {mu_min:.4g} (< {MU_FLOOR}) in the "
+            f"operating range (sliding speeds up to {v_max:.1f} m/s, every pressure and "
+            f"temperature): scale {fr.scale} x smallest fade factor {min(fr.fade_factor)} x "
+            f"asymptote_min {fr.asymptote_min} x static_ratio {fr.static_ratio} x slip-gradient "
+            f"factor {gradient:.4g} (1 + {fr.slip_gradient_s_per_m} s/m x {v_max:.1f} m/s); "
+            f"a slip gradient must be >= {min_slip_gradient(p):.4g} s/m here")
+
+
+def min_slip_gradient(p: ClutchParams) -> float:
+    """Most negative ``friction.slip_gradient_s_per_m`` that keeps mu >= MU_FLOOR [s/m]."""
+    fr = p.friction
+    v_max = p.geometry.mean_radius_m * p.engine.max_speed_rad_s * _SLIDING_SPEED_MARGIN
+    base = fr.scale * min(fr.fade_factor) * fr.asymptote_min * fr.static_ratio
+    if base <= MU_FLOOR:
+        return 0.0
+    return -(1.0 - MU_FLOOR / base) / v_max
 
 
 # --------------------------------------------------------------------------------------

@@ -130,6 +130,38 @@ def resolve_temperatures(temperatures) -> tuple[float, float] | TemperatureRange
     return theta_cm, theta_cs
 
 
+def check_temperatures(spec, params) -> None:
+    """Refuse temperatures the parameters cannot describe (issue 11).
+
+    Every temperature the episode can start from (facing, cushion and the ambient a fixed
+    pair implies through eq. 1) must be above absolute zero and inside the range the
+    friction fade table covers (``friction.fade_temperature_C``: outside it the map is
+    extrapolated flat, which no source supports). The message names the value and the bound.
+    """
+    from clutch_gym.params import ABSOLUTE_ZERO_C
+
+    temps = params.friction.fade_temperature_C
+    lo, hi = temps[0], temps[-1]
+    th = params.thermal
+    u, h = th.conductance_facing_cushion_W_K, th.conductance_cushion_air_W_K
+    if isinstance(spec, TemperatureRange):
+        checks = [("TemperatureRange.theta_cm_C", v) for v in spec.theta_cm_C]
+        checks += [("TemperatureRange.theta_a_C", v) for v in spec.theta_a_C]
+    else:
+        theta_cm, theta_cs = spec
+        ambient = ((u + h) * theta_cs - u * theta_cm) / h
+        checks = [("theta_cm", theta_cm), ("theta_cs", theta_cs),
+                  (f"the ambient the pair ({theta_cm:g}, {theta_cs:g}) implies by eq. (1)",
+                   ambient)]
+    for name, value in checks:
+        if not value > ABSOLUTE_ZERO_C:
+            raise ValueError(f"temperatures: {name} = {value:.1f} C is below absolute zero")
+        if not lo <= value <= hi:
+            raise ValueError(f"temperatures: {name} = {value:.1f} C lies outside the range "
+                             f"the parameters describe, friction.fade_temperature_C "
+                             f"[{lo:g}, {hi:g}] C")
+
+
 def sample_temperatures(spec, n: int, rng: np.random.Generator, pv: np.ndarray):
     """(theta_cm, theta_cs, theta_a) arrays of length n for a resolved temperature spec."""
     from clutch_gym.physics.thermal import cushion_steady_state_C, implied_ambient_C

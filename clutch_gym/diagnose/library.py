@@ -13,7 +13,7 @@ module                     family                  change (parameters, physical 
 =========================  ======================  =============================================
 fade_hinge                 friction_fade           mu x (1 - s max(theta_cm - theta_on, 0)/100)
                                                    s in [-0.5, 1] per 100 K, theta_on 80-350 C
-mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.04, 0.04] s/m
+mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.01, 0.04] s/m
 mu_slip_curve              friction_slip_slope     the Fig. 3 rise refitted: level 0.5-1.5,
                                                    ratio at rest 0.3-1, speed scale 0.2-10 m/s
 kiss_point_offset          kiss_point_drift        kiss point + dx, dx in [-2, 2] mm
@@ -157,8 +157,17 @@ def _fade_to_params(changes, base: ClutchParams, v):
     knots = knots[:MAX_KNOTS]
     old = np.interp(knots, temps, factors)
     extra = np.clip(1.0 - v[0] * np.maximum(np.asarray(knots) - v[1], 0.0) / 100.0, 0.0, 2.0)
+    folded = old * extra
+    # the table's own floor (0.10 in the default, pp §2.3) bounds the folded hinge too: a
+    # linear hinge extrapolated to 600 C would reach mu = 0, which params.validate refuses
+    floor = min(factors)
+    below = [k for k, f in zip(knots, folded, strict=True) if f < floor]
+    folded = np.maximum(folded, floor)
     _set(changes, "friction", "fade_temperature_C", [float(x) for x in knots])
-    _set(changes, "friction", "fade_factor", [float(x) for x in old * extra])
+    _set(changes, "friction", "fade_factor", [float(x) for x in folded])
+    if below:
+        return [f"fade hinge: the folded table is held at its floor {floor:g} from "
+                f"{min(below):.0f} C up (the linear hinge would fall below it there)"]
     return []
 
 
@@ -349,7 +358,9 @@ MODULES: tuple[Module, ...] = (
     Module("mu_slip_gradient", "friction_slip_slope",
            "the friction coefficient changes with sliding speed beyond the model's rise",
            "slipping only; bias in omega_e proportional to slip speed", SLIP_MODES,
-           (Parameter("gradient_s_per_m", "s/m", -0.04, 0.04, (0.0,), neutral=0.0,
+           # lower bound: params.min_slip_gradient of the default car (-0.011 s/m), where
+           # mu would fall below params.MU_FLOOR at the fastest sliding speed
+           (Parameter("gradient_s_per_m", "s/m", -0.01, 0.04, (0.0,), neutral=0.0,
                       negligible=1e-3),),
            _pv_add(L.FRICTION_SLIP_GRADIENT_S_PER_M),
            _field_add("friction", "slip_gradient_s_per_m"),

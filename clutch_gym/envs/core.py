@@ -29,6 +29,7 @@ from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.scenarios import (
     MANOEUVRES,
     VehicleRandomization,
+    check_temperatures,
     ramp_origin,
     resolve_temperatures,
     sample_temperatures,
@@ -391,6 +392,7 @@ class EnvCore:
         self.manoeuvre = manoeuvre
         self.params: ClutchParams = load_params(params)
         self.temperatures = resolve_temperatures(temperatures)
+        check_temperatures(self.temperatures, self.params)
         self.position_mode = action_mode == "position"
         self.action_mode = action_mode
         self.observe_temperature = bool(observe_temperature)
@@ -457,6 +459,19 @@ class EnvCore:
                        self.thermal_dynamics, self._fidelity, self.weights,
                        self.max_episode_steps, self.filters, self.obs_full, self.reward,
                        self.terminated, self.truncated, self.cost, self.constraints)
+        if not np.isfinite(self.reward).all():   # N floats: a cheap guard on every step
+            self._raise_non_finite()
+
+    def _raise_non_finite(self) -> None:
+        """A state went non-finite although the parameters validated: say where."""
+        row = int(np.flatnonzero(~np.isfinite(self.reward))[0])
+        bad = [P.STATE_NAMES[k] for k in np.flatnonzero(~np.isfinite(self.states[row]))]
+        raise FloatingPointError(
+            f"environment row {row}: non-finite reward at t = {self.states[row, P.TIME]:.3f} s"
+            f" (non-finite states: {', '.join(bad) or 'none'}; temperatures "
+            f"{self.states[row, P.THETA_CM]:.1f} / {self.states[row, P.THETA_CS]:.1f} C); the "
+            f"parameter set passed validation, so this is a bug: please report it with the "
+            f"parameter file")
 
     def observations(self, rng: np.random.Generator) -> np.ndarray:
         obs = self.obs_full[:, :self.n_obs].copy()
