@@ -22,6 +22,15 @@ the new gear's speed) are located exactly, so lock-up happens at the instant the
 
 Every energy flow is accumulated with the same discretisation as the states (torque held over
 the interval times the mean speed), so the energy balance of the model can be checked.
+
+``fidelity=VEHICLE`` runs :func:`_advance_compliant` in the same compiled step: the wheels sit
+behind the clutch-disc damper and the half-shafts (``physics/compliance.py``; the shaft torque
+held at its midpoint value over a substep, the twists following each segment's mean speeds),
+the engine torque passes a transport delay, a rise/fall lag and an idle governor, the
+actuator a dead time, play and rate limit, and the synchroniser has a blocking phase and
+sleeve travel. Its extra states follow the paper's in the state row; they stay constant at
+the paper fidelity. The spring energy (:func:`potential_energy`) and the compliance's damping
+(``work_compliance``) close its energy balance.
 """
 
 from __future__ import annotations
