@@ -350,24 +350,18 @@ def _twist(s, pv, ratio, wc0, ww0, tau):
 
 
 @njit
-def _shaft_torque_now(s, pv):
-    gear = int(s[GEAR])
-    if gear == 0:
-        return 0.0
-    ratio = total_ratio(gear, pv)
-    return shaft_torque(s[PHI_DAMPER], s[PHI_SHAFT], s[OMEGA_C] / ratio - s[OMEGA_W], ratio, pv)
-
-
-@njit
-def _shaft_torque_midpoint(s, pv, h):
-    """Shaft torque at the twists predicted half a substep ahead at the current rates: held
-    over the substep, it makes the speed update second order in h (midpoint rule)."""
+def _shaft_torque(s, pv, ahead=0.0):
+    """Torque the compliance transmits at the wheels [N m], 0 in neutral; with ``ahead`` > 0
+    at the twists predicted that far ahead at the current rates (half a substep: held over
+    the substep, it makes the speed update second order in h, the midpoint rule)."""
     gear = int(s[GEAR])
     if gear == 0:
         return 0.0
     ratio = total_ratio(gear, pv)
     rel = s[OMEGA_C] / ratio - s[OMEGA_W]
-    phi_d, phi_s = compliance_step(s[PHI_DAMPER], s[PHI_SHAFT], rel, ratio, 0.5 * h, pv)
+    phi_d, phi_s = s[PHI_DAMPER], s[PHI_SHAFT]
+    if ahead > 0.0:
+        phi_d, phi_s = compliance_step(phi_d, phi_s, rel, ratio, ahead, pv)
     return shaft_torque(phi_d, phi_s, rel, ratio, pv)
 
 
@@ -376,7 +370,7 @@ def _substep_compliant(s, pv, t_e, fade, h):
     """:func:`_substep` for the compliant driveline: the shaft torque is held over the
     substep (taken at its midpoint), the twists follow each segment's mean speeds."""
     force = clamp_force(s[X_TO], s[THETA_CS], pv)
-    t_shaft = _shaft_torque_midpoint(s, pv, h)
+    t_shaft = _shaft_torque(s, pv, 0.5 * h)
     s[T_SHAFT] = t_shaft
     remaining = h
     for it in range(_MAX_EVENTS):
@@ -419,10 +413,10 @@ def _delayed(s, first, value, delay, dt):
 
 @njit
 def _engine_vehicle(s, pv, command, dt):
-    """Engine torque of the next period with transport delay, manifold lag and idle
-    governor, then the rate limit and envelope of :func:`engine_torque`. Returns T_e."""
-    cmd = min(max(command, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
-    delayed = _delayed(s, T_E_CMD_HIST, cmd, pv[L.ENGINE_TORQUE_DELAY_S], dt)
+    """Engine torque of the next period for a ``command`` already inside [T_e^min, T_e^max]:
+    transport delay, manifold lag and idle governor, then the rate limit and envelope of
+    :func:`engine_torque`. Returns T_e."""
+    delayed = _delayed(s, T_E_CMD_HIST, command, pv[L.ENGINE_TORQUE_DELAY_S], dt)
     # idle governor: PI on the speed deficit below idle, never taking torque away
     deficit = pv[L.ENGINE_IDLE_SPEED_RAD_S] - s[OMEGA_E]
     k_i = pv[L.ENGINE_IDLE_GOVERNOR_INTEGRAL_NM_RAD]
@@ -443,17 +437,25 @@ def _engine_vehicle(s, pv, command, dt):
 
 
 @njit
+def _actuator_half_substep(s, pv, h, max_move):
+    """The bearing's first-order lag towards the play's output over h / 2, at most
+    ``max_move`` mm (the rate limit); the clamp load is taken between two such halves."""
+    x0 = s[X_TO]
+    s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move), x0 + max_move)
+
+
+@njit
 def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     """:func:`advance_vehicle` at vehicle fidelity (see the ``fidelity`` table there)."""
     dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
     n_sub = int(pv[L.SCENARIO_SUBSTEPS])
     h = dt / n_sub
-    t_e = _engine_vehicle(s, pv, engine_torque_cmd, dt)
     # a command outside the engine's envelope at this speed cannot be delivered (the lag is
     # the engine's dynamics, not a violation)
     cmd = min(max(engine_torque_cmd, pv[L.ENGINE_TORQUE_MIN_NM]), pv[L.ENGINE_TORQUE_MAX_NM])
     feasible = min(max(cmd, motoring_torque(s[OMEGA_E], pv)), full_load_torque(s[OMEGA_E], pv))
     s[T_E_UNDELIVERED] = abs(engine_torque_cmd - feasible)
+    t_e = _engine_vehicle(s, pv, cmd, dt)
     s[T_E_CMD] = engine_torque_cmd
     s[T_E] = t_e
     s[X_TO_REF] = x_to_ref
@@ -467,13 +469,9 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     fade = temperature_factor(s[THETA_CM], pv)
     t_crank = delivered_torque(t_e, pv)
     for _ in range(n_sub):
-        x0 = s[X_TO]
-        s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
-                      x0 + max_move)
+        _actuator_half_substep(s, pv, h, max_move)
         _substep_compliant(s, pv, t_crank, fade, h)
-        x0 = s[X_TO]
-        s[X_TO] = min(max(actuator_step(x0, s[X_PLAY], 0.5 * h, pv), x0 - max_move),
-                      x0 + max_move)
+        _actuator_half_substep(s, pv, h, max_move)
         _gearbox_after_substep(s, pv, h)
         if s[SYNC_ENGAGE_LEFT] > 0.0:
             s[SYNC_ENGAGE_LEFT] -= h
@@ -483,7 +481,7 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
                 s[GEAR] = s[TARGET_GEAR]
                 s[NEUTRAL_TIME] = 0.0
                 s[GEAR_IN_TIME] = s[TIME]
-    s[T_SHAFT] = _shaft_torque_now(s, pv)
+    s[T_SHAFT] = _shaft_torque(s, pv)
     _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics)
 
 

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 import clutch_gym  # noqa: F401
 from clutch_gym import plant as P
 from clutch_gym.envs.core import EnvCore
-from clutch_gym.params import MU_FLOOR, ClutchParams, ParameterError, min_slip_gradient
+from clutch_gym.params import ClutchParams, ParameterError, min_slip_gradient
 
 
 def test_a_negative_slip_gradient_that_would_make_mu_negative_is_refused():
@@ -104,4 +104,3 @@ def test_valid_parameter_sets_stay_finite_and_dissipative(data):
         if done.any():
             core.reset_indices(np.flatnonzero(done), rng)
             work[done] = core.states[done, P.WORK_FRICTION]
-    assert MU_FLOOR > 0.0
