@@ -72,11 +72,21 @@ documented defaults there apply.
 Any other key is an error (a typo must not silently mean "unknown"). The parameter file must
 exist and load; both are checked when the recording is read.
 
+Confinement: ``params`` must be a relative path that resolves (symlinks followed) inside the
+recordings folder, or inside the ``params_root`` folder given to :func:`read_recording` /
+:func:`read_folder` (``clutch-gym diagnose --params-root``); absolute paths, ``../`` out of
+both and symlinks pointing outside are refused. A data file or sidecar that is a symlink to
+a file outside its folder is refused too. A recording is read only from where it says it is.
+
 Errors
 ------
 Every problem raises :class:`RecordingError`, whose message names the file and, where there
 is one, the column and the 1-based data row; for CSV also the file line (the header is line
-1), e.g. ``run.csv: column T_e_Nm, row 17 (line 18): not a number: 'abc'``.
+1), e.g. ``run.csv: column T_e_Nm, row 17 (line 18): not a number (text of 3 characters)``.
+Messages never repeat a file's text (a cell, a header line, a sidecar string): the file may
+not be a recording at all, and its first line is nobody's business. Column and key names are
+quoted only when they are plain identifiers; parsed numbers are quoted (they carry a unit
+hint).
 """
 
 from __future__ import annotations
@@ -84,6 +94,7 @@ from __future__ import annotations
 import difflib
 import math
 import os
+import re
 import tomllib
 from collections import Counter
 from collections.abc import Iterable
@@ -151,6 +162,43 @@ _TEMPERATURES: tuple[str, ...] = ("theta_cm_C", "theta_cs_C", "theta_a_C")
 
 class RecordingError(ValueError):
     """A recording or its sidecar is invalid; the message names the file (and column, row)."""
+
+
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+
+
+def _name(s: object) -> str:
+    """A column or key name for a message: quoted when it is a plain identifier, else only
+    described (it may be the first line of a file that is not a recording)."""
+    s = str(s)
+    if _IDENTIFIER.fullmatch(s):
+        return repr(s)
+    return f"<a {len(s)}-character name that is not an identifier>"
+
+
+def _kind(v: object) -> str:
+    """What a value is, without its text: numbers as themselves, anything else by type."""
+    if _is_number(v):
+        return repr(v)
+    if isinstance(v, str):
+        return f"text of {len(v)} characters"
+    if isinstance(v, bool):
+        return "a boolean"
+    if isinstance(v, dict):
+        return "a table"
+    if isinstance(v, list):
+        return "an array"
+    return f"a value of type {type(v).__name__}"
+
+
+def _utf8_problem(exc: UnicodeDecodeError) -> str:
+    return f"not UTF-8 text (first undecodable byte at offset {exc.start}); save it as UTF-8"
+
+
+def _inside(path: Path, roots: Iterable[Path]) -> bool:
+    """``path`` (resolved, symlinks followed) lies inside one of ``roots`` (resolved)."""
+    real = path.resolve()
+    return any(real == r or r in real.parents for r in roots)
 
 
 # --------------------------------------------------------------------------------------
@@ -227,6 +275,12 @@ class Recording:
                 raise RecordingError(
                     f"{self._sidecar_label()}: params file {self.params_path} "
                     f"is invalid: {exc}") from exc
+            except UnicodeDecodeError as exc:
+                raise RecordingError(f"{self._sidecar_label()}: params file {self.params_path} "
+                                     f"is {_utf8_problem(exc)}") from None
+            except OSError as exc:
+                raise RecordingError(f"{self._sidecar_label()}: params file {self.params_path} "
+                                     f"cannot be read: {exc.strerror}") from None
         self._params_cache = (self.params_path, p)
         return p
 
@@ -411,23 +465,23 @@ def _check_sidecar(data: dict, label: str) -> None:
         raise RecordingError(f"{label}: sidecar must be a table, got {type(data).__name__}")
     for key in data:
         if key not in SIDECAR_KEYS:
-            raise RecordingError(f"{label}: unknown sidecar key {key!r}; "
+            raise RecordingError(f"{label}: unknown sidecar key {_name(key)}; "
                                  f"allowed keys: {', '.join(SIDECAR_KEYS)}")
     for key in ("params", "manoeuvre"):
         if key in data and not isinstance(data[key], str):
-            raise RecordingError(f"{label}: {key} must be a string, got {data[key]!r}")
+            raise RecordingError(f"{label}: {key} must be a string, got {_kind(data[key])}")
     for table, allowed in (("initial", INITIAL_KEYS), ("known", KNOWN_KEYS),
                            ("tolerance", TOLERANCE_KEYS)):
         sec = data.get(table, {})
         if not isinstance(sec, dict):
-            raise RecordingError(f"{label}: [{table}] must be a table, got {sec!r}")
+            raise RecordingError(f"{label}: [{table}] must be a table, got {_kind(sec)}")
         for key, v in sec.items():
             if key not in allowed:
-                raise RecordingError(f"{label}: unknown key {key!r} in [{table}]; "
+                raise RecordingError(f"{label}: unknown key {_name(key)} in [{table}]; "
                                      f"allowed keys: {', '.join(allowed)}")
             if not _is_number(v) or not math.isfinite(v):
                 raise RecordingError(f"{label}: {table}.{key} must be a finite number, "
-                                     f"got {v!r}")
+                                     f"got {_kind(v)}")
             msg = None
             if table == "tolerance":
                 msg = f"{v!r} must be >= 0" if v < 0 else None
@@ -441,25 +495,52 @@ def _check_sidecar(data: dict, label: str) -> None:
                 raise RecordingError(f"{label}: {table}.{key}: {msg}")
 
 
-def _read_sidecar(data_path: Path) -> tuple[dict, Path | None]:
-    """Parse and check the sidecar of ``data_path``; return it and the resolved params path."""
+def _read_sidecar(data_path: Path, params_root: Path | None = None) -> tuple[dict, Path | None]:
+    """Parse and check the sidecar of ``data_path``; return it and the resolved params path.
+
+    ``params`` must resolve inside the recording's folder or inside ``params_root``."""
     side = _sidecar_path(data_path)
+    folder = data_path.parent.resolve()
     if not side.is_file():
         raise RecordingError(f"{data_path}: sidecar {side} not found; every recording needs "
                              "one (it may be empty; see clutch_gym.recordings)")
+    if not _inside(side, [folder]):
+        raise RecordingError(f"{side}: a symlink to a file outside {folder}; refused (copy "
+                             "the sidecar into the recordings folder)")
     try:
         with open(side, "rb") as fh:
             data = tomllib.load(fh)
     except tomllib.TOMLDecodeError as exc:
         raise RecordingError(f"{side}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{side}: {_utf8_problem(exc)}") from None
     _check_sidecar(data, str(side))
     params_path = None
     if "params" in data:
-        params_path = (side.parent / data["params"]).resolve()
+        roots = [folder] + ([Path(params_root).resolve()] if params_root is not None else [])
+        where = " or ".join(str(r) for r in roots)
+        given = Path(data["params"])
+        if given.is_absolute() or given.drive:
+            raise RecordingError(f"{side}: params must be a path relative to the sidecar, "
+                                 f"inside {where}; an absolute path is refused")
+        candidate = side.parent / given
+        if not _inside(candidate, roots):
+            raise RecordingError(f"{side}: params resolves outside {where} (through '..' or a "
+                                 "symlink); refused: put the parameter file in the recordings "
+                                 "folder or name its folder with --params-root / params_root=")
+        params_path = candidate.resolve()
         if not params_path.is_file():
-            raise RecordingError(f"{side}: params file {data['params']!r} not found "
+            raise RecordingError(f"{side}: params file {_path_text(data['params'])} not found "
                                  f"(looked for {params_path})")
     return data, params_path
+
+
+def _path_text(p: str) -> str:
+    """A sidecar's params path for a message: quoted when printable and short (it then names
+    a file inside the recordings folder), else described."""
+    if len(p) <= 200 and p.isprintable():
+        return repr(p)
+    return _kind(p)
 
 
 # --------------------------------------------------------------------------------------
@@ -495,11 +576,12 @@ def _duplicates(names: list[str]) -> list[str]:
 def _check_names(names: list[str], label: str, values: dict[str, np.ndarray | None]) -> None:
     dups = _duplicates(names)
     if dups:
-        raise RecordingError(f"{label}: duplicate column name(s) {dups}")
+        raise RecordingError(f"{label}: duplicate column name(s) [{', '.join(map(_name, dups))}]")
     unknown = [c for c in names if c not in COLUMNS]
     if unknown:
         raise RecordingError(f"{label}: " + "; ".join(
-            f"unknown column {c!r}: {_unknown_column_hint(c, values.get(c))}" for c in unknown))
+            f"unknown column {_name(c)}: {_unknown_column_hint(c, values.get(c))}"
+            for c in unknown))
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         raise RecordingError(f"{label}: missing required column(s) {', '.join(missing)}; "
@@ -524,11 +606,11 @@ def _cells_to_float(cells: np.ndarray, col: str, where) -> np.ndarray:
             try:
                 out[i] = float(s) if s else np.nan
             except ValueError:
-                raise RecordingError(f"{where(col, i)}: not a number: {c!r}") from None
+                raise RecordingError(f"{where(col, i)}: not a number ({_kind(c)})") from None
         elif _is_number(c) or isinstance(c, (np.integer, np.floating)):
             out[i] = float(c)
         else:
-            raise RecordingError(f"{where(col, i)}: not a number: {c!r}")
+            raise RecordingError(f"{where(col, i)}: not a number ({_kind(c)})")
     return out
 
 
@@ -548,50 +630,80 @@ def _frame_to_arrays(df, label: str, where) -> dict[str, np.ndarray]:
     return out
 
 
-def _read_csv(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
+#: CSV rows parsed per chunk: text cells cost ~60 bytes each, so a 10^6-row log read at once
+#: as text took ~1 GB; in chunks only the float columns grow with the file
+CSV_CHUNK_ROWS = 100_000
+
+
+def _read_csv(path: Path, progress=None) -> tuple[list[str], dict[str, np.ndarray]]:
+    """Parse a CSV recording chunk by chunk; ``progress(rows)`` is called after each chunk."""
     import pandas as pd
 
     label = str(path)
 
-    def where(col: str, i: int) -> str:
-        return f"{label}: column {col}, row {i + 1} (line {i + 2})"
-
-    with open(path, encoding="utf-8", errors="replace") as fh:
-        header = fh.readline()
+    with open(path, "rb") as fh:
+        head = fh.readline()
+    try:
+        header = head.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{label}: {_utf8_problem(exc)}") from None
     # European exports: ';' separator, decimal comma; the comma split would give nonsense
     if ";" in header and "," not in header:
-        raise RecordingError(f"{label}: header {header.strip()!r} seems to use ';' as "
-                             "separator; expected ',' (and '.' as decimal point)")
+        raise RecordingError(f"{label}: the header seems to use ';' as separator; expected "
+                             "',' (and '.' as decimal point)")
+    names: list[str] | None = None
+    parts: dict[int, list[np.ndarray]] = {}
+    empty_parts: list[np.ndarray] = []
+    offset = 0      # data rows before the current chunk
     try:
         # header=None: pandas would rename duplicate names ("a.1"); we read the header row
         # ourselves. All cells as text, so a bad cell is reported, not coerced. Blank lines are
         # kept so row i is line i + 2.
-        raw = pd.read_csv(path, header=None, dtype=str, keep_default_na=False,
-                          skip_blank_lines=False, engine="c")
+        reader = pd.read_csv(path, header=None, dtype=str, keep_default_na=False,
+                             skip_blank_lines=False, engine="c", chunksize=CSV_CHUNK_ROWS)
+        for chunk in reader:
+            if names is None:
+                names = [str(v) for v in chunk.iloc[0].tolist()]
+                chunk = chunk.iloc[1:]
+                values: dict[str, np.ndarray | None] = {}
+                if not _duplicates(names):  # else _check_names reports them
+                    for j, c in enumerate(names):
+                        if c not in COLUMNS:  # numbers for the rpm hint, if they parse
+                            try:
+                                values[c] = np.asarray(chunk.iloc[:, j].to_numpy(dtype=object),
+                                                       dtype=np.float64)
+                            except (TypeError, ValueError):
+                                values[c] = None
+                _check_names(names, label, values)
+            base = offset
+
+            def where(col: str, i: int, base=base) -> str:
+                return f"{label}: column {col}, row {base + i + 1} (line {base + i + 2})"
+
+            cells = chunk.to_numpy(dtype=object)
+            empty_parts.append((cells == "").all(axis=1) if cells.shape[1]
+                               else np.ones(len(cells), bool))
+            for j, c in enumerate(names):
+                parts.setdefault(j, []).append(_cells_to_float(cells[:, j], c, where))
+            offset += len(chunk)
+            if progress is not None:
+                progress(len(chunk))
     except pd.errors.EmptyDataError:
         raise RecordingError(f"{label}: empty file, expected a header row") from None
-    except (pd.errors.ParserError, UnicodeDecodeError) as exc:
+    except pd.errors.ParserError as exc:
         raise RecordingError(f"{label}: cannot parse CSV: {exc}") from None
-    names = [str(v) for v in raw.iloc[0].tolist()]
-    body = raw.iloc[1:].reset_index(drop=True)
-    body.columns = list(range(len(names)))
+    except UnicodeDecodeError as exc:
+        raise RecordingError(f"{label}: {_utf8_problem(exc)}") from None
+    if names is None:
+        raise RecordingError(f"{label}: empty file, expected a header row")
     # trailing blank lines (an editor's final newlines) carry nothing: drop only those
-    empty = (body == "").all(axis=1).to_numpy() if len(body) else np.zeros(0, dtype=bool)
+    empty = np.concatenate(empty_parts) if empty_parts else np.zeros(0, bool)
     keep = len(empty)
     while keep and empty[keep - 1]:
         keep -= 1
-    body = body.iloc[:keep]
-    values: dict[str, np.ndarray | None] = {}
-    if not _duplicates(names):  # else _check_names reports them
-        body.columns = names
-        for c in names:
-            if c not in COLUMNS:  # numbers for the rpm hint, if they parse
-                try:
-                    values[c] = np.asarray(body[c].to_numpy(dtype=object), dtype=np.float64)
-                except ValueError:
-                    values[c] = None
-    _check_names(names, label, values)
-    return names, _frame_to_arrays(body, label, where)
+    arrays = {c: (np.concatenate(parts[j]) if parts.get(j) else np.zeros(0))[:keep]
+              for j, c in enumerate(names)}
+    return names, arrays
 
 
 def _read_parquet(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -609,7 +721,8 @@ def _read_parquet(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
         # pandas cannot read a file with duplicate names at all: check them first
         dups = _duplicates(schema_names)
         if dups:
-            raise RecordingError(f"{label}: duplicate column name(s) {dups}")
+            raise RecordingError(f"{label}: duplicate column name(s) "
+                                 f"[{', '.join(map(_name, dups))}]")
         df = pd.read_parquet(path, engine="pyarrow")
     except (pa.ArrowException, OSError) as exc:
         raise RecordingError(f"{label}: cannot read Parquet: {exc}") from None
@@ -626,8 +739,14 @@ def _read_parquet(path: Path) -> tuple[list[str], dict[str, np.ndarray]]:
     return names, _frame_to_arrays(df, label, where)
 
 
-def read_recording(path: str | os.PathLike) -> Recording:
-    """Read a ``.csv`` or ``.parquet`` recording and its ``.toml`` sidecar, and validate both."""
+def read_recording(path: str | os.PathLike, params_root: str | os.PathLike | None = None,
+                   progress=None) -> Recording:
+    """Read a ``.csv`` or ``.parquet`` recording and its ``.toml`` sidecar, and validate both.
+
+    The sidecar's ``params`` must lie inside the recording's folder or inside ``params_root``;
+    a data file or sidecar that is a symlink out of its folder is refused (module docstring).
+    ``progress(rows)``, if given, is called as CSV chunks are parsed.
+    """
     path = Path(path)
     fmt = SUFFIXES.get(path.suffix.lower())
     if fmt is None:
@@ -635,8 +754,11 @@ def read_recording(path: str | os.PathLike) -> Recording:
                              f"{' or '.join(SUFFIXES)}")
     if not path.is_file():
         raise RecordingError(f"{path}: recording not found")
-    sidecar, params_path = _read_sidecar(path)
-    _, arrays = _read_csv(path) if fmt == "csv" else _read_parquet(path)
+    if not _inside(path, [path.parent.resolve()]):
+        raise RecordingError(f"{path}: a symlink to a file outside {path.parent.resolve()}; "
+                             "refused (copy the recording into the folder)")
+    sidecar, params_path = _read_sidecar(path, None if params_root is None else Path(params_root))
+    _, arrays = _read_csv(path, progress) if fmt == "csv" else _read_parquet(path)
     for col in OPTIONAL:
         # all-or-nothing: an optional column with no value at all is an absent column
         if col in arrays and len(arrays[col]) and np.isnan(arrays[col]).all():
@@ -648,12 +770,11 @@ def read_recording(path: str | os.PathLike) -> Recording:
     return rec
 
 
-def read_folder(folder: str | os.PathLike) -> tuple[list[Recording], list[Path]]:
-    """Every recording directly in ``folder`` (sorted by name), and the folder's other files.
+def list_folder(folder: str | os.PathLike) -> tuple[list[Path], list[Path]]:
+    """The recording files directly in ``folder`` (sorted) and its other files, unread.
 
-    Other files are those that are neither a recording nor a recording's sidecar (an answer
-    key, a parameter file named by ``params``, notes); they are listed, not read. Subfolders
-    are not searched.
+    Raises :class:`RecordingError` for a missing folder, one without recordings, two
+    recordings sharing a stem, or a recording or sidecar that is a symlink out of the folder.
     """
     folder = Path(folder)
     if not folder.is_dir():
@@ -668,10 +789,28 @@ def read_folder(folder: str | os.PathLike) -> tuple[list[Recording], list[Path]]
             raise RecordingError(f"{folder}: two recordings named {p.stem!r}: "
                                  f"{by_stem[p.stem].name} and {p.name}")
         by_stem[p.stem] = p
+    real = folder.resolve()
+    for p in data:
+        for q in (p, _sidecar_path(p)):
+            if q.exists() and not _inside(q, [real]):
+                raise RecordingError(f"{q}: a symlink to a file outside {real}; refused (a "
+                                     "recordings folder is read only inside itself)")
     sidecars = {_sidecar_path(p) for p in data}
     others = [p for p in files if p not in by_stem.values() and p not in sidecars]
-    recs = sorted((read_recording(p) for p in data), key=lambda r: r.name)
-    return recs, others
+    return sorted(by_stem.values(), key=lambda p: p.stem), others
+
+
+def read_folder(folder: str | os.PathLike, params_root: str | os.PathLike | None = None
+                ) -> tuple[list[Recording], list[Path]]:
+    """Every recording directly in ``folder`` (sorted by name), and the folder's other files.
+
+    Other files are those that are neither a recording nor a recording's sidecar (an answer
+    key, a parameter file named by ``params``, notes); they are listed, not read. Subfolders
+    are not searched. ``params_root``: a second folder the sidecars' ``params`` may point
+    into (besides ``folder`` itself).
+    """
+    data, others = list_folder(folder)
+    return [read_recording(p, params_root) for p in data], others
 
 
 # --------------------------------------------------------------------------------------

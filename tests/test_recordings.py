@@ -131,7 +131,10 @@ def test_params_written_relative_to_sidecar(tmp_path: Path):
     rec.params_path = tmp_path / "vehicle.toml"
     write_recording(rec, tmp_path / "runs" / "a.parquet")
     assert 'params = "../vehicle.toml"' in (tmp_path / "runs" / "a.toml").read_text()
-    back = read_recording(tmp_path / "runs" / "a.parquet")
+    # outside the recordings folder: only where the caller names the folder as a params root
+    with raises(r"a\.toml: params resolves outside .*runs"):
+        read_recording(tmp_path / "runs" / "a.parquet")
+    back = read_recording(tmp_path / "runs" / "a.parquet", params_root=tmp_path)
     assert back.params_path == (tmp_path / "vehicle.toml").resolve()
     assert back.params().vehicle.mass_kg == 1400.0
 
@@ -219,7 +222,9 @@ def test_misnamed_rpm_column_suggests_name_and_conversion(tmp_path: Path):
 def test_unknown_column_hints(tmp_path: Path, bad: str, hint: str):
     c = cells()
     c[bad] = ["1.0"] * N
-    with raises(r"run\.csv: unknown column '" + re.escape(bad) + "': " + hint):
+    # a name that is not an identifier is described, not repeated
+    name = "'" + re.escape(bad) + "'" if bad.isidentifier() else r"<a \d+-character name .*>"
+    with raises(r"run\.csv: unknown column " + name + ": " + hint):
         read_recording(write_csv(tmp_path, c))
 
 
@@ -270,7 +275,8 @@ def test_line_with_extra_field_names_the_line(tmp_path: Path):
 def test_non_numeric_cell_names_row_and_line(tmp_path: Path):
     c = cells()
     c["T_e_Nm"][16] = "abc"
-    with raises(r"run\.csv: column T_e_Nm, row 17 \(line 18\): not a number: 'abc'"):
+    with raises(r"run\.csv: column T_e_Nm, row 17 \(line 18\): "
+                r"not a number \(text of 3 characters\)"):
         read_recording(write_csv(tmp_path, c))
 
 
@@ -278,7 +284,8 @@ def test_non_numeric_cell_parquet(tmp_path: Path):
     cols = {c: a.tolist() for c, a in base_columns().items()}
     cols["omega_c_rad_s"] = [repr(v) for v in cols["omega_c_rad_s"]]
     cols["omega_c_rad_s"][3] = "n/a rad/s"
-    with raises(r"run\.parquet: column omega_c_rad_s, row 4: not a number: 'n/a rad/s'"):
+    with raises(r"run\.parquet: column omega_c_rad_s, row 4: "
+                r"not a number \(text of 9 characters\)"):
         read_recording(write_parquet(tmp_path, cols))
 
 
@@ -449,7 +456,8 @@ def test_unknown_sidecar_key(tmp_path: Path):
     ("[known]\ndriver = 3.0\n", r"unknown key 'driver' in \[known\]; allowed keys: "
                                 r"road_grade_rad, mass_kg"),
     ("[initial]\ntheta_e_C = 90.0\n", r"unknown key 'theta_e_C' in \[initial\]"),
-    ('[known]\nmass_kg = "heavy"\n', r"known\.mass_kg must be a finite number, got 'heavy'"),
+    ('[known]\nmass_kg = "heavy"\n',
+     r"known\.mass_kg must be a finite number, got text of 5 characters"),
     ("[initial]\ntheta_cm_C = true\n", r"initial\.theta_cm_C must be a finite number"),
     ("[initial]\ntheta_a_C = 298.0\n", r"initial\.theta_a_C: 298\.0 is outside"),
     ("[known]\nroad_grade_rad = 5.0\n", r"known\.road_grade_rad: .*degrees or percent"),
@@ -513,7 +521,7 @@ def test_read_folder_stops_at_a_bad_recording(tmp_path: Path):
     c = cells()
     c["gear"][0] = "x"
     write_csv(tmp_path, c, name="bad")
-    with raises(r"bad\.csv: column gear, row 1 \(line 2\): not a number: 'x'"):
+    with raises(r"bad\.csv: column gear, row 1 \(line 2\): not a number \(text of 1 characters\)"):
         read_folder(tmp_path)
 
 
@@ -546,3 +554,112 @@ def test_write_refuses_invalid_and_ambiguous(tmp_path: Path):
     rec = make_rec(sidecar={"params": "vehicle.toml"})
     with raises(r"sidecar names params 'vehicle\.toml' but params_path is None"):
         write_recording(rec, tmp_path / "r.csv")
+
+
+# --------------------------------------------------------------------------------------
+# Confinement (issue 11): nothing outside the recordings folder is read or repeated
+# --------------------------------------------------------------------------------------
+
+
+SECRET = "hunter2-secret-line"
+
+
+@pytest.fixture
+def outside(tmp_path: Path) -> Path:
+    """A valid parameter file and a 'secret' file outside the recordings folder."""
+    out = tmp_path / "outside"
+    out.mkdir()
+    (out / "car.toml").write_text("[vehicle]\nmass_kg = 1777.0\n")
+    (out / "secret.csv").write_text(SECRET + "\n" + SECRET + "\n")
+    (out / "secret.toml").write_text("")
+    (tmp_path / "rec").mkdir()
+    return out
+
+
+@pytest.mark.parametrize("params", ["../outside/car.toml", "ABS", "/proc/self/environ",
+                                    "sub/../../outside/car.toml", "link.toml"])
+def test_params_outside_the_folder_is_refused(tmp_path: Path, outside: Path, params: str):
+    rec_dir = tmp_path / "rec"
+    (rec_dir / "link.toml").symlink_to(outside / "car.toml")
+    if params == "ABS":
+        params = str(outside / "car.toml")
+    path = write_csv(rec_dir, cells(), sidecar=f"params = {params!r}\n".replace("'", '"'))
+    with raises(r"run\.toml: params (must be a path relative|resolves outside)"):
+        read_recording(path)
+    with raises(r"run\.toml: params"):
+        read_folder(rec_dir)
+
+
+def test_params_root_admits_a_named_folder(tmp_path: Path, outside: Path):
+    rec_dir = tmp_path / "rec"
+    (rec_dir / "link.toml").symlink_to(outside / "car.toml")
+    path = write_csv(rec_dir, cells(), sidecar='params = "../outside/car.toml"\n')
+    rec = read_folder(rec_dir, params_root=outside)[0][0]
+    assert rec.params().vehicle.mass_kg == 1777.0
+    path.with_suffix(".toml").write_text('params = "link.toml"\n')   # a link into the root
+    assert read_recording(path, params_root=outside).params().vehicle.mass_kg == 1777.0
+    # a symlink inside the folder to a file inside it is fine
+    (rec_dir / "own.toml").write_text("[vehicle]\nmass_kg = 1555.0\n")
+    (rec_dir / "alias.toml").symlink_to(rec_dir / "own.toml")
+    path.with_suffix(".toml").write_text('params = "alias.toml"\n')
+    assert read_recording(path).params().vehicle.mass_kg == 1555.0
+
+
+@pytest.mark.parametrize("what", ["data", "sidecar"])
+def test_symlinked_recording_out_of_the_folder_is_refused(tmp_path: Path, outside: Path,
+                                                           what: str):
+    rec_dir = tmp_path / "rec"
+    if what == "data":
+        (rec_dir / "run.csv").symlink_to(outside / "secret.csv")
+        (rec_dir / "run.toml").write_text("")
+    else:
+        write_csv(rec_dir, cells(), sidecar=None)
+        (rec_dir / "run.toml").symlink_to(outside / "secret.toml")
+    for read in (lambda: read_folder(rec_dir), lambda: read_recording(rec_dir / "run.csv")):
+        with pytest.raises(RecordingError, match="symlink to a file outside") as err:
+            read()
+        assert SECRET not in str(err.value)
+
+
+def test_first_line_of_a_non_recording_is_not_echoed(tmp_path: Path):
+    path = tmp_path / "run.csv"
+    (tmp_path / "run.toml").write_text("")
+    for text in (SECRET + "\n1\n", SECRET.replace("-", ";") + "\n1\n", "a,b\nx,y\n",
+                 f"t_s,{SECRET}\n0.0,1.0\n"):
+        path.write_text(text)
+        with pytest.raises(RecordingError) as err:
+            read_recording(path)
+        assert SECRET not in str(err.value) and SECRET.replace("-", ";") not in str(err.value)
+        assert "run.csv" in str(err.value)
+
+
+def test_non_utf8_files_are_clean_errors(tmp_path: Path):
+    path = write_csv(tmp_path, cells(), sidecar=None)
+    (tmp_path / "run.toml").write_bytes(b'manoeuvre = "d\xe9part"\n')
+    with raises(r"run\.toml: not UTF-8 text \(first undecodable byte at offset 14\)"):
+        read_recording(path)
+    (tmp_path / "run.toml").write_text("")
+    lines = path.read_bytes().split(b"\n")
+    lines[5] = lines[5].replace(b"1", b"\xff", 1)
+    path.write_bytes(b"\n".join(lines))
+    with pytest.raises(RecordingError, match=r"run\.csv: not UTF-8 text") as err:
+        read_recording(path)
+    assert "0xff" not in str(err.value) and "\\xff" not in str(err.value)
+    (tmp_path / "car.toml").write_bytes(b"[vehicle]\nmass_kg = 1\xff00.0\n")
+    (tmp_path / "run.toml").write_text('params = "car.toml"\n')
+    path.write_text("\n".join(",".join(r) for r in zip(*[[k, *v] for k, v in cells().items()],
+                                                         strict=True)) + "\n")
+    with raises(r"run\.toml: params file .*car\.toml is not UTF-8 text"):
+        read_recording(path)
+
+
+def test_csv_is_read_in_chunks_with_the_right_rows(tmp_path: Path, monkeypatch):
+    import clutch_gym.recordings as recordings
+
+    monkeypatch.setattr(recordings, "CSV_CHUNK_ROWS", 7)
+    rec = read_recording(write_csv(tmp_path, cells(), extra_lines="\n\n\n"))
+    assert rec.n == N and bits(rec.t_s) == bits(base_columns()["t_s"])
+    c = cells()
+    c["T_e_Nm"][23] = "abc"
+    with raises(r"run\.csv: column T_e_Nm, row 24 \(line 25\): not a number"):
+        read_recording(write_csv(tmp_path, c))
