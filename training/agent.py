@@ -1,20 +1,24 @@
 """A trained PPO policy on the controller protocol (``reset(seed)``, ``act(obs, info)``).
 
-    agent = PPOAgent.load("policies/ppo_launch_upshift")        # folder with model.zip
-    agent = PPOAgent.load("runs/ppo/best_model.zip", "runs/ppo/best_vecnormalize.pkl")
+    agent = PPOAgent.load("policies/ppo_launch_upshift")      # a safe policy folder
+    agent = PPOAgent.load("runs/ppo")                         # a training run (its policy/)
+    agent = PPOAgent.load("runs/ppo/best")                    # its best evaluation
+    agent = PPOAgent.load("other/model.zip", "other/vecnormalize.pkl", trust_pickle=True)
 
-Observations are normalised with the training run's VecNormalize statistics (frozen), and
-the deterministic action is returned.
+A policy folder (:mod:`training.policy_io`) holds only data and is checked against its
+SHA-256 manifest; an SB3 pickle is read only with ``trust_pickle=True``, because reading it
+executes whatever code it carries. Observations are normalised with the training run's
+VecNormalize statistics (frozen), and the deterministic action is returned.
 """
 
 from __future__ import annotations
 
-import json
-import pickle
 import time
 from pathlib import Path
 
 import numpy as np
+
+from training import policy_io
 
 
 class PPOAgent:
@@ -25,8 +29,8 @@ class PPOAgent:
     def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8,
                  name: str = "ppo", observe_temperature: bool = False,
                  action_mode: str = "torque"):
-        self.model = model
-        self.obs_rms = obs_rms
+        self.model = model          # anything with SB3's predict(obs, deterministic=True)
+        self.obs_rms = obs_rms      # anything with .mean, .var (shape (n_obs,)), or None
         self.clip_obs = clip_obs
         self.epsilon = epsilon
         self.name = name
@@ -44,32 +48,38 @@ class PPOAgent:
 
     @classmethod
     def load(cls, path: str | Path, vecnormalize_path: str | Path | None = None,
-             name: str | None = None) -> PPOAgent:
-        """Load ``path`` (a model .zip, or a folder holding model.zip, vecnormalize.pkl and
-        optionally metadata.json)."""
-        from stable_baselines3 import PPO
-
+             name: str | None = None, trust_pickle: bool = False) -> PPOAgent:
+        """Load a policy folder (verified against its manifest), or -- only with
+        ``trust_pickle=True`` -- an SB3 ``model.zip`` (+ ``vecnormalize.pkl``)."""
         path = Path(path)
-        meta = {}
-        if path.is_dir():
-            folder = path
-            if vecnormalize_path is None and (folder / "vecnormalize.pkl").exists():
-                vecnormalize_path = folder / "vecnormalize.pkl"
-            if (folder / "metadata.json").exists():
-                meta = json.loads((folder / "metadata.json").read_text())
-            path = folder / "model.zip"
-        if not path.exists():
-            raise FileNotFoundError(f"PPO model not found: {path}")
-        model = PPO.load(str(path), device="cpu")
-        env_kwargs = (meta.get("config") or {}).get("env_kwargs") or {}
-        kwargs = {"name": name or "ppo",
-                  "observe_temperature": bool(env_kwargs.get("observe_temperature", False)),
-                  "action_mode": env_kwargs.get("action_mode", "torque")}
-        if vecnormalize_path is None:
-            return cls(model, **kwargs)
-        with open(vecnormalize_path, "rb") as fh:
-            vn = pickle.load(fh)
-        return cls.from_objects(model, vn, **kwargs)
+        folder = policy_io.policy_folder(path)
+        if (folder / policy_io.MANIFEST).is_file():
+            return cls.from_policy(policy_io.load_policy(folder), name)
+        if not trust_pickle:
+            policy_io.load_policy(path)   # raises: not found / pickle only / not a policy
+        model_path = path / "model.zip" if path.is_dir() else path
+        if path.is_dir() and vecnormalize_path is None and (path / "vecnormalize.pkl").exists():
+            vecnormalize_path = path / "vecnormalize.pkl"
+        model, vn = policy_io.load_sb3_pickle(model_path, vecnormalize_path,
+                                              trust_pickle=trust_pickle)
+        env_kwargs = {}
+        meta_path = model_path.parent / "metadata.json"
+        if meta_path.is_file():
+            import json
+
+            env_kwargs = (json.loads(meta_path.read_text()).get("config") or {}).get(
+                "env_kwargs") or {}
+        return cls.from_objects(model, vn, **_env_keywords(env_kwargs, name))
+
+    @classmethod
+    def from_policy(cls, loaded: policy_io.LoadedPolicy, name: str | None = None) -> PPOAgent:
+        """From :func:`training.policy_io.load_policy`'s result."""
+        kwargs = _env_keywords(loaded.spec.get("env_kwargs") or {}, name)
+        norm = loaded.normalization
+        if norm is None or not norm.norm_obs:
+            return cls(loaded.policy, **kwargs)
+        return cls(loaded.policy, _Moments(norm.obs_mean, norm.obs_var), norm.clip_obs,
+                   norm.epsilon, **kwargs)
 
     def reset(self, seed: int | None = None) -> None:
         self.compute_times = []
@@ -84,3 +94,16 @@ class PPOAgent:
         action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
         self.compute_times.append(time.perf_counter() - start)
         return action
+
+
+class _Moments:
+    """Frozen observation mean and variance (the part of RunningMeanStd the agent reads)."""
+
+    def __init__(self, mean: np.ndarray, var: np.ndarray):
+        self.mean, self.var = mean, var
+
+
+def _env_keywords(env_kwargs: dict, name: str | None) -> dict:
+    return {"name": name or "ppo",
+            "observe_temperature": bool(env_kwargs.get("observe_temperature", False)),
+            "action_mode": env_kwargs.get("action_mode", "torque")}

@@ -11,9 +11,19 @@ the paper's fixed temperature pairs, checkpoints every ``checkpoint_freq`` times
 TensorBoard (``OUT/tb``) and shows a progress bar. Same seed and config give the same policy
 on the same machine (torch on one thread, every generator seeded).
 
-Output folder: ``model.zip`` + ``vecnormalize.pkl`` (final), ``best_model.zip`` +
-``best_vecnormalize.pkl`` (best evaluation), ``checkpoints/``, ``evaluations.json``,
-``metadata.json`` (command, config, seed, timesteps, wall time, versions, env-time share).
+Output folder (nothing in it is a pickle; see :mod:`training.policy_io`):
+
+- ``policy/`` -- the final policy folder (``policy.safetensors``, ``policy.json``,
+  ``metadata.json``, ``evaluations.json``, ``manifest.json``); ``PPOAgent.load(OUT)`` reads it;
+- ``best/`` -- the same for the best evaluation by mean return;
+- ``checkpoints/step_<timesteps>/`` -- complete training states (:mod:`training.checkpoint`),
+  each written under a temporary name and renamed into place;
+- ``evaluations.json``, ``metadata.json`` (command, config, seed, timesteps, wall time,
+  versions, env-time share, what it resumed from), ``tb/``.
+
+``--resume`` continues from the newest complete checkpoint (it says which, and why newer ones
+were skipped) with every generator restored, so the resumed run ends with the same weights as
+an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -31,6 +41,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+from clutch_gym.files import atomic_write_json
 
 REQUIRED_KEYS = {"env_id", "n_envs", "n_timesteps", "hyperparams"}
 KNOWN_KEYS = REQUIRED_KEYS | {"seed", "policy", "normalize", "env_kwargs", "eval",
@@ -66,8 +78,15 @@ def load_config(path: str | os.PathLike) -> dict:
         if not (isinstance(cfg[key], (int, float)) and cfg[key] >= 1):
             raise ConfigError(f"{path}: {key} must be a positive number, got {cfg[key]!r}")
     init = cfg.get("init_from")
-    if init is not None and not (Path(init) / "model.zip").is_file():
-        raise ConfigError(f"{path}: init_from {init!r} is not a policy folder with a model.zip")
+    if init is not None:
+        from training import policy_io
+
+        if not (policy_io.policy_folder(init) / policy_io.MANIFEST).is_file():
+            pickled = (Path(init) / "model.zip").is_file()
+            raise ConfigError(f"{path}: init_from {init!r} is not a policy folder (no "
+                              f"{policy_io.MANIFEST})" + (
+                                  "; it holds an SB3 pickle: convert it once with `clutch-gym "
+                                  "convert-policy --trust-pickle`" if pickled else ""))
     cfg = copy.deepcopy(cfg)
     cfg["_path"] = str(path)
     return cfg
@@ -160,18 +179,13 @@ def _versions() -> dict:
 
 
 def _atomic_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=float))
-    os.replace(tmp, path)
+    atomic_write_json(path, data, default=float)
 
 
-def _latest_checkpoint(ckpt_dir: Path):
-    best = None
-    for zip_path in ckpt_dir.glob("ppo_*_steps.zip"):
-        m = re.fullmatch(r"ppo_(\d+)_steps", zip_path.stem)
-        if m and (best is None or int(m.group(1)) > best[0]):
-            best = (int(m.group(1)), zip_path)
-    return best
+def _normalization(vn):
+    from training.policy_io import Normalization
+
+    return Normalization.from_vecnormalize(vn) if vn is not None else None
 
 
 def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
@@ -179,9 +193,11 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
     """Train (or resume) and return the output folder."""
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback, CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
+
+    from training import checkpoint, policy_io
 
     cfg = load_config(config)
     seed = int(cfg.get("seed", 0) if seed is None else seed)
@@ -191,38 +207,41 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(cfg.get("torch_threads", 1)))
     set_random_seed(seed)
-    n_envs = int(cfg["n_envs"])
+    env_kw = dict(cfg.get("env_kwargs") or {})
 
-    latest = _latest_checkpoint(ckpt_dir) if resume else None
+    latest = None
+    if resume:
+        latest, skipped = checkpoint.find_checkpoints(ckpt_dir)
+        for path, why in skipped:
+            print(f"skipping incomplete checkpoint {path}: {why}")
+        if latest is None and list(ckpt_dir.glob("ppo_*_steps.zip")):
+            raise ConfigError(f"{ckpt_dir}: only SB3 pickle checkpoints (ppo_*_steps.zip) of an "
+                              "older clutch-gym; they cannot be resumed safely. Start a new run.")
+        if latest is None:
+            print(f"no complete checkpoint in {ckpt_dir}; starting from step 0")
     venv = make_training_env(cfg, seed)
+    init = cfg.get("init_from") if latest is None else None
+    if init:
+        # warm start (fine-tuning): a policy folder's weights and normalisation statistics as
+        # the starting point, this config's hyperparameters and schedule from step 0
+        init_policy = policy_io.load_policy(init)
+        if isinstance(venv, VecNormalize) and init_policy.normalization is not None:
+            init_policy.normalization.apply_to(venv)
+    model = PPO(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
+                tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
+    if init:
+        model.policy.load_state_dict(init_policy.policy.state_dict(), strict=True)
+        print(f"starting from the weights of {init}")
     if latest is not None:
-        steps, zip_path = latest
-        stats = ckpt_dir / f"ppo_vecnormalize_{steps}_steps.pkl"
-        if isinstance(venv, VecNormalize) and stats.exists():
-            venv = VecNormalize.load(str(stats), venv.venv)
-        model = PPO.load(str(zip_path), env=venv, device="cpu")
-        print(f"resuming from {zip_path} at {model.num_timesteps} timesteps")
-    else:
-        init = cfg.get("init_from")
-        if init:
-            # warm start (fine-tuning): a shipped policy's weights and normalisation statistics
-            # as the starting point, this config's hyperparameters and schedule from step 0
-            init = Path(init)
-            stats = init / "vecnormalize.pkl"
-            if isinstance(venv, VecNormalize) and stats.exists():
-                venv = VecNormalize.load(str(stats), venv.venv)
-                venv.training = True
-        model = PPO(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
-                    tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
-        if init:
-            model.set_parameters(str(init / "model.zip"), exact_match=True, device="cpu")
-            print(f"starting from the weights of {init}")
+        checkpoint.restore_checkpoint(latest, model)
+        print(f"resuming from {latest} at {model.num_timesteps} timesteps")
     evaluations_path = out / "evaluations.json"
     evaluations = json.loads(evaluations_path.read_text()) if (
-        resume and evaluations_path.exists()) else []
+        latest is not None and evaluations_path.exists()) else []
+    # evaluations after the checkpoint belong to the killed run's lost steps: redone below
+    evaluations = [e for e in evaluations if e["timesteps"] <= model.num_timesteps]
     meta_path = out / "metadata.json"
-    previous_wall = json.loads(meta_path.read_text()).get("wall_time_s", 0.0) if (
-        resume and meta_path.exists()) else 0.0
+    previous_wall = checkpoint.read_extra(latest).get("wall_time_s", 0.0) if latest else 0.0
 
     class Timing(BaseCallback):
         """Splits wall time into env stepping (inside VecEnv.step) and the rest."""
@@ -248,17 +267,41 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         def _on_step(self):
             return True
 
-    class PairsEval(BaseCallback):
-        """Evaluates on the fixed paper pairs; keeps the best model by mean return."""
+    def crossed(freq: int, before: int, now: int) -> bool:
+        return freq > 0 and now // freq > before // freq
 
-        def __init__(self, freq: int):
+    class AtRolloutBoundary(BaseCallback):
+        """Evaluation and checkpoints, both between an update and the next rollout: the one
+        point where the training state is small enough to save whole, and where a resumed
+        run therefore meets the same state as the uninterrupted one."""
+
+        def __init__(self, eval_freq: int, ckpt_freq: int):
             super().__init__()
-            self.freq = max(freq // n_envs, 1)
+            self.eval_freq, self.ckpt_freq = eval_freq, ckpt_freq
             self.best = max((e["mean_return"] for e in evaluations), default=-np.inf)
+            self.last = None
+
+        def _on_training_start(self):
+            self.last = self.num_timesteps
+
+        def _on_training_end(self):
+            self._on_rollout_start()     # the last update's evaluation and checkpoint
+
+        def _on_rollout_start(self):
+            now = self.num_timesteps
+            if now == self.last:
+                return
+            if crossed(self.eval_freq, self.last, now):
+                self._evaluate()
+            if crossed(self.ckpt_freq, self.last, now):
+                checkpoint.save_checkpoint(ckpt_dir, self.model, env_kw, extra={
+                    "wall_time_s": previous_wall + time.perf_counter() - start})
+            self.last = now
 
         def _on_step(self):
-            if self.n_calls % self.freq:
-                return True
+            return True
+
+        def _evaluate(self):
             vn = self.model.get_vec_normalize_env()
             result = evaluate_policy_on_pairs(self.model, vn, cfg)
             mean_return = float(np.mean([r["return"] for r in result.values()]))
@@ -275,27 +318,19 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
             _atomic_json(evaluations_path, evaluations)
             if mean_return > self.best:
                 self.best = mean_return
-                self.model.save(str(out / "best_model.zip"))
-                if vn is not None:
-                    vn.save(str(out / "best_vecnormalize.pkl"))
-            return True
+                policy_io.save_policy(out / "best", self.model.policy, _normalization(vn),
+                                      env_kw, extra_json={"evaluation.json": evaluations[-1]})
 
     timing = Timing()
-    callbacks = [timing, CheckpointCallback(max(int(cfg.get("checkpoint_freq", 100_000)) // n_envs,
-                                                1), str(ckpt_dir), name_prefix="ppo",
-                                            save_vecnormalize=True)]
     eval_cfg = cfg.get("eval") or {}
-    if eval_cfg.get("freq"):
-        callbacks.append(PairsEval(int(eval_cfg["freq"])))
+    callbacks = [timing, AtRolloutBoundary(int(eval_cfg.get("freq") or 0),
+                                           int(cfg.get("checkpoint_freq", 100_000)))]
     remaining = max(total - model.num_timesteps, 0)
     start = time.perf_counter()
     model.learn(remaining, callback=CallbackList(callbacks), progress_bar=progress,
                 reset_num_timesteps=latest is None, tb_log_name="ppo")
     wall = time.perf_counter() - start
-    model.save(str(out / "model.zip"))
     vn = model.get_vec_normalize_env()
-    if vn is not None:
-        vn.save(str(out / "vecnormalize.pkl"))
     meta = {
         "command": " ".join(["python"] + sys.orig_argv[1:]),
         "config_file": cfg["_path"],
@@ -306,10 +341,12 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         "wall_time_this_run_s": wall,
         "env_step_time_s": timing.env_time,
         "env_time_fraction": timing.env_time / wall if wall > 0 else None,
-        "resumed_from": str(latest[1]) if latest else None,
+        "resumed_from": str(latest) if latest else None,
         "initialised_from": cfg.get("init_from"),
         "versions": _versions(),
     }
+    policy_io.save_policy(out / "policy", model.policy, _normalization(vn), env_kw,
+                          extra_json={"metadata.json": meta, "evaluations.json": evaluations})
     _atomic_json(meta_path, meta)
     return out
 
@@ -323,12 +360,18 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    out = train(args.config, args.out, args.resume, args.timesteps, not args.no_progress,
-                args.seed)
+    from training.policy_io import PolicyFileError
+
+    try:
+        out = train(args.config, args.out, args.resume, args.timesteps, not args.no_progress,
+                    args.seed)
+    except (ConfigError, PolicyFileError) as exc:
+        print(f"clutch-gym train: {exc}", file=sys.stderr)
+        return 2
     meta = json.loads((out / "metadata.json").read_text())
     print(f"trained {meta['timesteps']} timesteps in {meta['wall_time_s']:.0f} s "
           f"(env stepping {100 * (meta['env_time_fraction'] or 0):.1f} % of wall); "
-          f"model in {out}/model.zip")
+          f"policy in {out}/policy")
     return 0
 
 

@@ -1,0 +1,100 @@
+"""Writing result files so that a kill, a full disk or a second writer never leaves a mix.
+
+Every result file goes to a unique temporary name in the target's own folder (same file
+system, so the final ``os.replace`` is atomic) and is renamed into place only once complete
+and flushed. A set of files that belongs together (a policy, a checkpoint, a diagnosis) is
+written into a temporary folder and swapped in as a whole with :func:`replace_dir`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+
+__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "replace_dir",
+           "sha256_file", "temporary_dir"]
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a unique temporary file in the same folder."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, data, **kwargs) -> Path:
+    kwargs.setdefault("indent", 2)
+    return atomic_write_text(path, json.dumps(data, **kwargs) + "\n")
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def temporary_dir(final: str | os.PathLike) -> Path:
+    """A fresh, uniquely named folder beside ``final`` (``.NAME.<random>.tmp``)."""
+    final = Path(final)
+    final.parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent))
+
+
+_RENAME_EXCHANGE = 2  # linux/fs.h
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd = -100
+    rc = renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def replace_dir(tmp: str | os.PathLike, final: str | os.PathLike) -> Path:
+    """Put the complete folder ``tmp`` at ``final``, replacing what was there as a whole.
+
+    Where the kernel can swap two folders atomically (Linux), a kill at any instant leaves
+    either the old complete set or the new one at ``final``. Elsewhere the old folder is
+    first renamed aside, so a kill can leave ``final`` missing but never half old, half new.
+    """
+    tmp, final = Path(tmp), Path(final)
+    if final.is_symlink() or (final.exists() and not final.is_dir()):
+        raise FileExistsError(f"{final} exists and is not a folder; refusing to replace it")
+    if not final.exists():
+        os.rename(tmp, final)
+        return final
+    if _exchange(tmp, final):
+        shutil.rmtree(tmp)  # now holds the previous set
+        return final
+    aside = final.with_name(f".{final.name}.{uuid.uuid4().hex[:8]}.old")
+    os.rename(final, aside)
+    os.rename(tmp, final)
+    shutil.rmtree(aside)
+    return final
