@@ -11,8 +11,9 @@ and renamed into place only when complete, so a kill leaves either a whole check
                                starts, VecNormalize's running returns, the vector env's state
                                arrays
 ``state.json``                 the scalars: timesteps, update and episode counters, optimizer
-                               hyperparameters, generator states (numpy PCG64, Python's
-                               ``random``), SB3's episode-info buffer
+                               hyperparameters, generator states (the env's and the spaces'
+                               PCG64, numpy's legacy MT19937, Python's ``random``), SB3's
+                               episode-info buffer
 ``manifest.json``              SHA-256 of every file (written last; checked on resume)
 =============================  ==============================================================
 
@@ -155,8 +156,17 @@ def _restore_rng(tensors: dict, scalars: dict) -> None:
     random.setstate((version, tuple(internal), gauss_next))
 
 
+def _space_rngs(model) -> dict:
+    """SB3 seeds the model's spaces (off-policy warm-up samples them; PPO does not, but a
+    resumed run should not depend on that)."""
+    return {name: space._np_random.bit_generator.state
+            for name, space in (("action", model.action_space),
+                                ("observation", model.observation_space))
+            if getattr(space, "_np_random", None) is not None}
+
+
 def _model_scalars(model) -> dict:
-    return {"num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates),
+    return {"space_rngs": _space_rngs(model), "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates),
             "episode_num": int(model._episode_num),
             "current_progress_remaining": float(model._current_progress_remaining),
             "ep_info_buffer": [{k: float(v) for k, v in e.items()}
@@ -250,6 +260,8 @@ def restore_checkpoint(path: str | Path, model) -> None:
     model._current_progress_remaining = m["current_progress_remaining"]
     model.ep_info_buffer = deque(m["ep_info_buffer"], maxlen=model._stats_window_size)
     model.ep_success_buffer = deque(m["ep_success_buffer"], maxlen=model._stats_window_size)
+    for name, state in m.get("space_rngs", {}).items():
+        getattr(model, f"{name}_space").np_random.bit_generator.state = state
     _restore_rng(arrays, scalars["rng"])   # last: building the model drew from them
 
 
