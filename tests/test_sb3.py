@@ -104,3 +104,17 @@ def test_ppo_smoke_and_vecnormalize():
         assert np.isfinite(rewards).all()
     assert norm.obs_rms.count > 20
     assert np.abs(obs).max() <= norm.clip_obs
+
+
+@pytest.mark.parametrize("shape", [(2, 4), (8,), (1, 8), (4, 1, 2), (4, 3)])
+def test_wrongly_shaped_action_batches_are_refused(shape):
+    """Four envs take (4, 2); a (2, 4) or (8,) batch used to be reshaped into rows that
+    mixed one env's engine command with another's clutch (issue 11)."""
+    venv = ClutchSB3VecEnv(num_envs=4, manoeuvre="launch", temperatures="80_80")
+    venv.reset()
+    bad = np.zeros(shape)
+    with pytest.raises(ValueError, match=r"shape \(4, 2\).*got \(" + ", ".join(
+            str(k) for k in shape) + r",?\)"):
+        venv.step(bad)
+    obs, _, _, _ = venv.step(np.zeros((4, 2)))  # the right shape still steps
+    assert obs.shape == (4, 14)

@@ -57,7 +57,11 @@ mu_0 and the cold cushion curve, blind to temperature, like the paper's MPC outp
 
 ## Observation Space
 
-`Box(float32)` of 14 elements, 16 with ``observe_temperature=True``:
+`Box(float32)` of 14 elements, 16 with ``observe_temperature=True``. Its bounds are derived
+from the parameters (:func:`clutch_gym.envs.core.observation_bounds`: the engine's
+runaway speed, the grade, the stroke, the engine envelope, the fade table's temperatures,
+...) and hold over an episode of the registered length; the vector env computes them the
+same way for its ``max_episode_steps``.
 
 | index | observation | unit |
 |-------|-------------|------|
@@ -114,6 +118,9 @@ ambient 0-80 C, theta_cs the steady state of eq. 1). Optional ``vehicle_randomiz
 * **Termination**: the engine stalls (omega_e < 80 rad/s), or the manoeuvre's final gear has
   stayed engaged (|slip| < 1 rad/s) for ``scenario.engaged_hold_s`` (0.5 s).
 * **Truncation**: ``max_episode_steps`` of the registration (table above).
+* ``step()`` before the first ``reset()``, or after the episode terminated, raises
+  ``gymnasium.error.ResetNeeded`` (as Gymnasium's OrderEnforcing wrapper does before the
+  first reset); the vector env resets ended rows itself.
 
 ## Info
 
@@ -162,6 +169,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.registration import registry
+from gymnasium.error import ResetNeeded
 
 from clutch_gym import plant as P
 from clutch_gym.envs.core import (  # noqa: F401
@@ -196,6 +204,8 @@ class ClutchEnv(gym.Env):
         self._index = np.zeros(1, dtype=np.int64)
         self._history: list | None = None
         self._limit: int | None = None
+        #: why step() needs a reset first: None once reset, else the reason
+        self._reset_needed: str | None = "step() called before the first reset()"
 
     @property
     def params(self):
@@ -204,6 +214,7 @@ class ClutchEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self.core.reset_indices(self._index, self.np_random)
+        self._reset_needed = None
         obs = self.core.observations(self.np_random)[0]
         s = self.core.states[0]
         info = {"theta_cm_C": float(s[P.THETA_CM]), "theta_cs_C": float(s[P.THETA_CS]),
@@ -216,6 +227,9 @@ class ClutchEnv(gym.Env):
 
     def step(self, action):
         core = self.core
+        if self._reset_needed is not None:
+            raise ResetNeeded(f"ClutchEnv: {self._reset_needed}; call reset() first (the "
+                              f"plant state is not a valid start of an episode)")
         a = np.asarray(action, dtype=np.float64).reshape(1, -1)
         if a.shape != (1, 2) or not (-1.0 <= a[0, 0] <= 1.0 and -1.0 <= a[0, 1] <= 1.0):
             _raise_bad_action(a)
@@ -227,6 +241,10 @@ class ClutchEnv(gym.Env):
         info = {"cost": float(core.cost[0]), "constraints": core.constraint_info(0),
                 "phase": int(core.env[0, M_PHASE]), "T_fc_Nm": float(s[P.T_FC]),
                 "time_s": float(s[P.TIME])}
+        if terminated or truncated:
+            self._reset_needed = (f"step() called after the episode ended ("
+                                  f"{'terminated' if terminated else 'truncated'} at t = "
+                                  f"{s[P.TIME]:.2f} s)")
         if terminated or core.env[0, M_STEPS] == self._registered_limit():
             info["metrics"] = core.metrics(0)  # TimeLimit truncates on this same step
         if self._history is not None:

@@ -48,10 +48,6 @@ OBS_NAMES = (
     "vehicle_speed_m_s", "x_to_mm", "x_to_ref_mm", "T_e_Nm", "prev_action_engine",
     "prev_action_clutch", "gear", "phase", "time_in_phase_s", "theta_cm_C", "theta_cs_C",
 )
-OBS_LOW = np.array([-500, -500, -1500, -500, -500, -50, -1, -1, -50, -1, -1, 0, 0, 0,
-                    -273.15, -273.15], dtype=np.float32)
-OBS_HIGH = np.array([1000, 1000, 1500, 1000, 1000, 100, 9, 9, 250, 1, 1, 2, 4, 1000,
-                     2000, 2000], dtype=np.float32)
 N_OBS_BASE = 14  # without the two temperatures
 
 # ---- constraint signals ---------------------------------------------------------------
@@ -373,6 +369,161 @@ METRIC_NAMES = (
 )
 
 
+# ---- observation bounds ---------------------------------------------------------------
+#: Relative margin on the speed bounds for what the rigid argument below leaves out: the
+#: ringing of the compliance at vehicle fidelity and the integration's rounding.
+SPEED_MARGIN = 0.05
+
+
+def engine_runaway_speed(p: ClutchParams) -> float:
+    """Highest engine speed the engine can drive itself to [rad/s] (``inf`` if none).
+
+    Above it the crank torque the envelope allows, ``delivered_torque_gain * min(T_e^max,
+    full load) + delivered_torque_offset``, no longer exceeds the engine's own damping
+    b_e omega: the fuel cut-off of the full-load curve (650 rad/s by default). Faster only
+    when the driveline drives the engine.
+    """
+    e, b_e = p.engine, p.driveline.engine_damping_Nms_rad
+    xs = np.asarray(e.full_load_speed_rad_s, dtype=float)
+    ys = np.asarray(e.full_load_torque_Nm, dtype=float)
+    cap = e.torque_max_Nm
+
+    def excess(w):
+        return (e.delivered_torque_gain * np.minimum(np.interp(w, xs, ys), cap)
+                + e.delivered_torque_offset_Nm - b_e * w)
+
+    tail = e.delivered_torque_gain * min(ys[-1], cap) + e.delivered_torque_offset_Nm
+    if excess(max(xs[-1], 0.0)) > 0.0:               # flat beyond the last knot
+        return tail / b_e if b_e > 0.0 else math.inf
+    # piecewise linear between the knots and where the curve crosses T_e^max
+    crossings = [xs[k] + (cap - ys[k]) / (ys[k + 1] - ys[k]) * (xs[k + 1] - xs[k])
+                 for k in range(len(xs) - 1) if (ys[k] - cap) * (ys[k + 1] - cap) < 0.0]
+    points = sorted({0.0, *(float(x) for x in (*xs, *crossings) if x > 0.0)})
+    f = excess(np.array(points))
+    positive = np.flatnonzero(f > 0.0)
+    if positive.size == 0:
+        return 0.0
+    k = int(positive[-1])
+    if k == len(points) - 1:
+        return points[k]
+    return points[k] + f[k] / (f[k] - f[k + 1]) * (points[k + 1] - points[k])
+
+
+def observation_bounds(p: ClutchParams, manoeuvre: str, horizon_s: float,
+                       vehicle_randomization: VehicleRandomization | None = None,
+                       thermal_dynamics: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Low and high of every element of ``OBS_NAMES`` (float32), derived from the parameters.
+
+    The single and the vector environment both take their observation space from here
+    (issue 11: the bounds used to be hard-coded). Each bound is what the plant can reach
+    from the manoeuvre's start within ``horizon_s`` (the episode length), over every vehicle
+    ``vehicle_randomization`` can draw (mass, grade):
+
+    * speeds: without a grade neither the engine nor the driveline can turn faster than the
+      engine's runaway speed (:func:`engine_runaway_speed`, the full-load curve's cut-off) or
+      the upshift's start speed; a downhill grade adds at most g sin|grade| horizon_s to the
+      vehicle speed (at the clutch times r_1 / R_w), an uphill grade lets the vehicle roll
+      back as fast; ``SPEED_MARGIN`` on top for the compliance's ringing. The engine speed
+      falls below the stall speed only in the step that ends the episode, and no lower than
+      the clutch speed it locks to;
+    * set-points: the launch ramp over the horizon (until the upshift request), then between
+      the engine speed and the 2nd gear's speed at the request;
+    * x_to, x_to_ref: the actuator stroke, with the TCU's kiss point and fully closed
+      position where they lie outside it;
+    * T_e: [min(T_e^min, full-load minimum), min(full-load maximum, max(T_e^max, drag at the
+      lowest engine speed))], the engine envelope;
+    * actions [-1, 1], gear [0, 2], phase [0, 4], time in phase [0, horizon_s];
+    * temperatures: the fade table's range (``friction.fade_temperature_C``), the only
+      temperatures the environments start from (``check_temperatures``) and the only ones
+      eq. (3) can mix from them. With ``thermal_dynamics`` the facings heat: the top rises
+      by ``facing_heat_share`` of all the energy that could be dissipated in the clutch
+      over the horizon (the engine's peak power, the kinetic energy at the start and the
+      grade's work) over ``facing_heat_capacity_J_K``.
+    """
+    v, d, e = p.vehicle, p.driveline, p.engine
+    vr = vehicle_randomization
+    grades = (v.road_grade_rad,) if vr is None or vr.road_grade_rad is None else vr.road_grade_rad
+    masses = (v.mass_kg,) if vr is None or vr.mass_kg is None else vr.mass_kg
+    g, r_w = v.gravity_m_s2, v.wheel_radius_m
+    r1, r2 = p.gear_ratio(1), p.gear_ratio(2)
+    horizon_s = float(horizon_s)
+    sin_down = max(0.0, -math.sin(min(grades)))
+    sin_up = max(0.0, math.sin(max(grades)))
+    m = SPEED_MARGIN
+    top = max(engine_runaway_speed(p), e.idle_speed_rad_s, p.scenario.upshift_start_speed_rad_s)
+    gain_down = g * sin_down * horizon_s            # m/s, vehicle speed gained downhill
+    gain_back = g * sin_up * horizon_s              # m/s, rolled back uphill
+    v_hi = (1 + m) * (r_w * top / r2 + gain_down)
+    v_lo = -((1 + m) * gain_back + m * r_w * top / r2)
+    wc_hi = (1 + m) * (top + r1 / r_w * gain_down)
+    wc_lo = -((1 + m) * r1 / r_w * gain_back + m * top)
+    we_hi, we_lo = wc_hi, wc_lo
+
+    # set-points (clutch_gym.scenarios.setpoints)
+    idle = e.idle_speed_rad_s
+    origin = ramp_origin(manoeuvre, pack(p))
+    request = upshift_request_time(manoeuvre, p.scenario)
+    slope = (p.scenario.launch_lock_speed_rad_s - idle) / p.scenario.launch_lock_time_s
+    ramp = [idle + slope * (-origin), idle + slope * (min(horizon_s, request) - origin)]
+    sp_e = [min(ramp), max(ramp)]
+    sp_c = [min(ramp) - idle, max(ramp)]
+    if request <= horizon_s:
+        sp_c = [min(sp_c[0], r2 * v_lo / r_w), max(sp_c[1], r2 * v_hi / r_w)]
+        sp_e = [min(sp_e[0], sp_c[0], we_lo), max(sp_e[1], sp_c[1], we_hi)]
+
+    cu, a = p.cushion, p.actuator
+    kiss_tcu = cu.lever_ratio * (cu.clearance_ref_mm - cu.expansion_mm_per_K * (
+        p.tcu.calibration_temperature_C - cu.reference_temperature_C))
+    closed_tcu = kiss_tcu + cu.travel_mm * cu.lever_ratio
+    x_lo, x_hi = min(a.stroke_min_mm, kiss_tcu), max(a.stroke_max_mm, kiss_tcu)
+    ref_lo, ref_hi = x_lo, max(a.stroke_max_mm, closed_tcu)
+
+    start_torque = d.engine_damping_Nms_rad * top    # T_e at reset (balances the damping)
+    drag_lowest = e.motoring_torque_Nm + e.motoring_torque_slope_Nms_rad * max(-we_lo, 0.0)
+    t_lo = min(e.torque_min_Nm, min(e.full_load_torque_Nm), 0.0)
+    t_hi = max(min(max(e.full_load_torque_Nm), max(e.torque_max_Nm, drag_lowest)),
+               start_torque)
+
+    fade = p.friction.fade_temperature_C
+    th_lo, th_hi = fade[0], fade[-1]
+    if thermal_dynamics and not math.isfinite(we_hi):
+        th_hi = math.inf
+    elif thermal_dynamics:
+        th = p.thermal
+        speeds = np.linspace(0.0, we_hi, 4097)
+        crank = (e.delivered_torque_gain * np.minimum(np.interp(
+            speeds, e.full_load_speed_rad_s, e.full_load_torque_Nm), e.torque_max_Nm)
+            + e.delivered_torque_offset_Nm)
+        peak_power = 1.01 * max(float(np.max(crank * speeds)), 0.0)   # 1 %: between samples
+        j_e = d.engine_inertia_kg_m2 + d.flywheel_inertia_kg_m2
+        j_1 = (d.clutch_inertia_kg_m2 + d.primary_shaft_inertia_kg_m2 + (
+            d.secondary_inertia_kg_m2 + v.wheel_inertia_kg_m2 + max(masses) * r_w ** 2)
+            / r1 ** 2)
+        kinetic = 0.5 * (j_e + j_1) * top ** 2
+        grade_work = (max(masses) * g * max(sin_down, sin_up) * max(v_hi, -v_lo) * horizon_s)
+        energy = peak_power * horizon_s + kinetic + grade_work
+        th_hi += th.facing_heat_share * energy / th.facing_heat_capacity_J_K
+
+    low = [we_lo, wc_lo, we_lo - wc_hi, sp_e[0], sp_c[0], v_lo, x_lo, ref_lo, t_lo, -1, -1,
+           0, 0, 0, th_lo, th_lo]
+    high = [we_hi, wc_hi, we_hi - wc_lo, sp_e[1], sp_c[1], v_hi, x_hi, ref_hi, t_hi, 1, 1,
+            2, 4, horizon_s, th_hi, th_hi]
+    low32, high32 = np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
+    # float32 rounding must not move a bound inwards
+    low32 = np.where(low32 > np.array(low), np.nextafter(low32, np.float32(-np.inf)), low32)
+    high32 = np.where(high32 < np.array(high), np.nextafter(high32, np.float32(np.inf)),
+                      high32)
+    return low32.astype(np.float32), high32.astype(np.float32)
+
+
+def registered_horizon_steps(manoeuvre: str) -> int:
+    """``max_episode_steps`` of the registered id of ``manoeuvre`` (the single env's
+    TimeLimit; the horizon its observation bounds cover)."""
+    from clutch_gym import ENV_IDS
+
+    return max(steps for m, steps in ENV_IDS.values() if m == manoeuvre)
+
+
 class EnvCore:
     """State arrays and the Python side of N environments (used by both env classes)."""
 
@@ -424,8 +575,15 @@ class EnvCore:
         self.cost = np.zeros(self.n)
         self.constraints = np.zeros((self.n, len(CONSTRAINT_NAMES)))
         self.n_obs = N_OBS_BASE + (2 if self.observe_temperature else 0)
-        self.obs_low = OBS_LOW[:self.n_obs]
-        self.obs_high = OBS_HIGH[:self.n_obs]
+        # the bounds cover an episode of max_episode_steps (the vector env truncates there)
+        # or, for the single env, of its registration's TimeLimit
+        horizon_steps = (self.max_episode_steps if self.max_episode_steps > 0
+                         else registered_horizon_steps(manoeuvre))
+        low, high = observation_bounds(
+            self.params, manoeuvre, horizon_steps * self.params.scenario.control_period_s,
+            vehicle_randomization, self.thermal_dynamics)
+        self.obs_low = low[:self.n_obs]
+        self.obs_high = high[:self.n_obs]
         self._engaged_start = manoeuvre == "upshift"
         self._request_time = upshift_request_time(manoeuvre, self.params.scenario)
         self._final_gear = 1 if manoeuvre == "launch" else 2

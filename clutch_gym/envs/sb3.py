@@ -48,7 +48,12 @@ class ClutchSB3VecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float64).reshape(self.num_envs, -1)
+        a = np.asarray(actions, dtype=np.float64)
+        expected = (self.num_envs, *self.action_space.shape)
+        if a.shape != expected:  # never reshaped: (2, 4) or (8,) would scramble the rows
+            raise ValueError(f"ClutchSB3VecEnv.step_async: actions must have shape {expected} "
+                             f"(num_envs, engine/clutch), got {a.shape}")
+        self._actions = a
 
     def step_wait(self):
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from gymnasium.error import ResetNeeded
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -59,6 +60,7 @@ class ClutchVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self._all_rows = np.arange(self.num_envs)
         self._needs_reset = np.zeros(self.num_envs, dtype=bool)
+        self._started = False
 
     @property
     def params(self):
@@ -68,10 +70,14 @@ class ClutchVectorEnv(VectorEnv):
         super().reset(seed=seed)
         self.core.reset_indices(self._all_rows, self.np_random)
         self._needs_reset[:] = False
+        self._started = True
         return self.core.observations(self.np_random), {}
 
     def step(self, actions):
         core = self.core
+        if not self._started:
+            raise ResetNeeded("ClutchVectorEnv: step() called before the first reset(); call "
+                              "reset() first (later episodes reset automatically)")
         a = core.check_actions(actions)
         same_step = self.metadata["autoreset_mode"] is AutoresetMode.SAME_STEP
         if not same_step and self._needs_reset.any():
