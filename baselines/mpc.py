@@ -180,21 +180,33 @@ class CondensedMPC:
         self.last_status = ""
         self.last_solution = None
 
-    def qp_vectors(self, x0, u_prev, reference, w):
-        """(q, l, u) of the QP for state x0, previous input u_prev, references (P, 2), load w."""
+    def qp_vectors(self, x0, u_prev, reference, w, input_offset=None, u_max=None):
+        """(q, l, u) of the QP for state x0, previous input u_prev, references (P, 2), load w.
+
+        ``input_offset`` (n_u,), N m: an input disturbance d held over the horizon, the plant
+        receiving u + d (offset-free MPC). It enters the prediction and the W_u term (so W_u
+        weighs the torques the plant actually gets); the bounds stay on the request u.
+        ``u_max`` (n_u,): this step's input upper bound instead of the one built in (an
+        adapted clutch capacity). Both None: the paper's problem, computed exactly as before.
+        """
         n_du = self._n_du
         u_free = self.ones_u @ u_prev
-        f = self.phi @ x0 + self.gamma @ u_free + self.gamma_w @ np.atleast_1d(w)
+        if input_offset is None:
+            u_model = u_free
+        else:
+            u_model = u_free + self.ones_u @ np.asarray(input_offset, dtype=float)
+        f = self.phi @ x0 + self.gamma @ u_model + self.gamma_w @ np.atleast_1d(w)
         r = np.asarray(reference).reshape(-1)
         q = self._q
-        q[:-1] = 2.0 * (self._gq_y @ (f - r) + self._sq_u @ u_free)
+        q[:-1] = 2.0 * (self._gq_y @ (f - r) + self._sq_u @ u_model)
         q[-1] = 0.0
         lo, hi = self._l, self._u
         lo[:n_du] = self._du_lo
         hi[:n_du] = self._du_hi
         u_rep = np.tile(u_prev, self.m)
         lo[n_du:2 * n_du] = self._u_lo - u_rep
-        hi[n_du:2 * n_du] = self._u_hi - u_rep
+        u_hi = self._u_hi if u_max is None else np.tile(u_max, self.m)
+        hi[n_du:2 * n_du] = u_hi - u_rep
         ny = f.size
         k = 2 * n_du
         lo[k:k + ny] = -np.inf
@@ -205,9 +217,10 @@ class CondensedMPC:
         hi[-1] = np.inf
         return q, lo, hi
 
-    def solve(self, x0, u_prev, reference, w) -> np.ndarray:
-        """First input of the optimal plan, u_prev + du_0 (n_u,)."""
-        q, lo, hi = self.qp_vectors(x0, u_prev, reference, w)
+    def solve(self, x0, u_prev, reference, w, input_offset=None, u_max=None) -> np.ndarray:
+        """First input of the optimal plan, u_prev + du_0 (n_u,); arguments as
+        :meth:`qp_vectors`."""
+        q, lo, hi = self.qp_vectors(x0, u_prev, reference, w, input_offset, u_max)
         self.solver.update(q=q, l=lo, u=hi)
         result = self.solver.solve(raise_error=False)  # status is checked below
         self.last_iterations = result.info.iter
@@ -285,10 +298,9 @@ class SwitchedMPC:
         start = time.perf_counter()
         pv, o = self.pv, observation
         t = float(info["time_s"])
-        we, wc = float(o[_I["omega_e_rad_s"]]), float(o[_I["omega_c_rad_s"]])
         phase = int(round(o[_I["phase"]]))
         gear = int(round(o[_I["gear"]]))
-        omega_w = float(o[_I["vehicle_speed_m_s"]]) / self.params.vehicle.wheel_radius_m
+        we, wc, omega_w = self._speeds(o, phase, gear)
         if self._u_prev is None:  # first step: start from what the plant receives
             a_prev = np.array([o[_I["prev_action_engine"]], o[_I["prev_action_clutch"]]])
             self._u_prev = self.u_min + 0.5 * (a_prev + 1.0) * (self.u_max - self.u_min)
@@ -307,13 +319,13 @@ class SwitchedMPC:
             gear = self._engaged_gear
             mpc = self.mpc2[gear]
             ref = self._references(t, 0.0, mpc.p)
-            u_e = mpc.solve(np.array([we, we]), self._u_prev[:1], ref, t_w)
+            u_e = self._solve(mpc, np.array([we, we]), self._u_prev[:1], ref, t_w)
             u = np.array([u_e[0], self.u_max[1]])
         else:
             name = "MPC1" if phase == LAUNCH else "MPC3"
             mpc = self.mpc1 if phase == LAUNCH else self.mpc3
             ref = self._references(t, self.overshoot, mpc.p)
-            u = mpc.solve(np.array([we, wc]), self._u_prev, ref, t_w)
+            u = self._solve(mpc, np.array([we, wc]), self._u_prev, ref, t_w)
         self.tracked_references.append((float(ref[0, 0]), float(ref[0, 1])))
         if mpc.last_status != "solved":
             self.inexact_solves[mpc.last_status] = self.inexact_solves.get(mpc.last_status, 0) + 1
@@ -323,18 +335,38 @@ class SwitchedMPC:
         u = np.clip(u, self.u_min, self.u_max)
         self._u_prev = u
         self.active_history.append(name)
+        self._applied(u, name, gear, t_w)
         action = np.empty(2, dtype=np.float32)
         action[0] = 2.0 * (u[0] - self.u_min[0]) / (self.u_max[0] - self.u_min[0]) - 1.0
-        if self.thermal_tcu:
-            x_ref = position_for_torque_thermal(
-                u[1], float(o[_I["theta_cm_C"]]), float(o[_I["theta_cs_C"]]), abs(we - wc), pv)
-            lo, hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
-            action[1] = 2.0 * (x_ref - lo) / (hi - lo) - 1.0
-        else:
-            action[1] = 2.0 * u[1] / self.u_max[1] - 1.0
+        action[1] = self._clutch_action(u[1], o, we, wc)
         np.clip(action, -1.0, 1.0, out=action)
         self.compute_times.append(time.perf_counter() - start)
         return action
+
+    # ---- hooks (the paper's behaviour; baselines.mpc_offset_free overrides them) ----------
+    def _speeds(self, o: np.ndarray, phase: int, gear: int) -> tuple[float, float, float]:
+        """(omega_e, omega_c, omega_w) [rad/s] the controller uses: the measured ones."""
+        return (float(o[_I["omega_e_rad_s"]]), float(o[_I["omega_c_rad_s"]]),
+                float(o[_I["vehicle_speed_m_s"]]) / self.params.vehicle.wheel_radius_m)
+
+    def _solve(self, mpc: CondensedMPC, x0: np.ndarray, u_prev: np.ndarray,
+               reference: np.ndarray, t_w: float) -> np.ndarray:
+        """The active controller's input for state x0 (2,), load t_w [N m]."""
+        return mpc.solve(x0, u_prev, reference, t_w)
+
+    def _applied(self, u: np.ndarray, name: str, gear: int, t_w: float) -> None:
+        """Told the input u (T_e, T_fc) [N m] sent this step and the model it came from."""
+
+    def _clutch_action(self, t_fc: float, o: np.ndarray, we: float, wc: float) -> float:
+        """Action element 1 for the clutch torque t_fc [N m]: the request itself (the env's
+        TCU inverts it) or, with ``thermal_tcu``, x_to_ref from the temperature-aware map."""
+        pv = self.pv
+        if self.thermal_tcu:
+            x_ref = position_for_torque_thermal(
+                t_fc, float(o[_I["theta_cm_C"]]), float(o[_I["theta_cs_C"]]), abs(we - wc), pv)
+            lo, hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
+            return 2.0 * (x_ref - lo) / (hi - lo) - 1.0
+        return 2.0 * t_fc / self.u_max[1] - 1.0
 
     # ---- references over the horizon ---------------------------------------------------
     def _references(self, t: float, overshoot: float, p: int) -> np.ndarray:
