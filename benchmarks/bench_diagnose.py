@@ -10,11 +10,24 @@ replays, which does not drift with the machine's load the way seconds do.
 
 Both generators' cases carry per-run tolerances (mass, grade, ECU bias), so the timing
 includes the per-run nuisance estimation.
+
+Long recordings (issue 11; target: a 10^6-row test-day log in <= 5 min on 2 cores and
+<= 1 GB peak memory):
+
+    python benchmarks/bench_diagnose.py --long [--rows 100000 1000000] [--format csv]
+
+builds a test-day log of each size (``clutch_gym.diagnose.synth.long``: launches and
+upshifts with idling between, ~1 manoeuvre per 48 s) and diagnoses each in a fresh child
+process, printing its wall time and peak resident memory (``ru_maxrss`` of that child, from
+``os.wait4``), beside a 10-recording campaign diagnosed the same way as the reference.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -26,15 +39,69 @@ from clutch_gym.diagnose.data import prepare
 from clutch_gym.diagnose.synth import synthesize
 from clutch_gym.recordings import read_folder
 
+_CHILD = ("import sys, json; from clutch_gym.diagnose import diagnose; "
+          "r = diagnose(sys.argv[1], sys.argv[2], progress=False, plots=True); "
+          "print(json.dumps({'verdict': r['verdict'], 'long': r['recordings']['long'], "
+          "'n': len(r['recordings']['train']) + len(r['recordings']['heldout'])}))")
+
+
+def _child(rec_dir: Path, out_dir: Path) -> tuple[float, float, dict]:
+    """Diagnose in a fresh process: (wall s, peak RSS MiB, summary)."""
+    import json
+
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(rec_dir), str(out_dir)],
+                            stdout=subprocess.PIPE)
+    out = proc.stdout.read()
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode:
+        raise SystemExit(f"diagnosis of {rec_dir} failed (exit {proc.returncode})")
+    return wall, usage.ru_maxrss / 1024.0, json.loads(out.decode().strip().splitlines()[-1])
+
+
+def long_main(args) -> None:
+    from clutch_gym.diagnose.synth.long import long_drive
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        ref = tmp / "campaign"
+        synthesize(ref, effects=(), seed=7, n_launch=6, n_upshift=4)
+        _child(ref, tmp / "warm")                 # numba's on-disk cache, the page cache
+        wall, rss, _ = _child(ref, tmp / "ref_out")
+        print(f"reference: 10-recording campaign (~8 s each): {wall:6.1f} s, "
+              f"peak RSS {rss:6.0f} MiB")
+        for rows in args.rows:
+            folder = tmp / f"day{rows}"
+            t0 = time.perf_counter()
+            path = long_drive(folder / f"day.{args.format}", rows, seed=3, n_launch=12,
+                              n_upshift=12, idle_s=40.0)
+            build = time.perf_counter() - t0
+            size = path.stat().st_size / 2 ** 20
+            wall_l, rss_l, summary = _child(folder, tmp / f"out{rows}")
+            info = summary["long"].get("day", {})
+            print(f"{rows:>8} rows ({args.format}, {size:.0f} MiB, built in {build:.0f} s): "
+                  f"{wall_l:6.1f} s, peak RSS {rss_l:6.0f} MiB; {info.get('events', 0)} events, "
+                  f"{info.get('used_samples', 0)} of {info.get('event_samples', 0)} event "
+                  f"samples used in {summary['n']} pieces; verdict {summary['verdict']} "
+                  f"(target <= 300 s, <= 1024 MiB at 10^6 rows on 2 cores)")
+
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--long", action="store_true",
+                        help="time and peak memory of test-day logs (see the docstring)")
+    parser.add_argument("--rows", type=int, nargs="+", default=[100_000, 1_000_000])
+    parser.add_argument("--format", choices=("csv", "parquet"), default="csv")
     parser.add_argument("--reps", type=int, default=3)
     parser.add_argument("--effect", default=None,
                         help="concealed effect NAME=SIZE, or 'none' (default: a fade of "
                              "the chosen generator at 0.6)")
     parser.add_argument("--generator", choices=("synth", "proving_ground"), default="synth")
     args = parser.parse_args(argv)
+    if args.long:
+        return long_main(args)
     if args.effect is None:
         args.effect = ("fade_exponential=0.6" if args.generator == "synth"
                        else "fade_logistic=0.6")

@@ -114,9 +114,13 @@ def main(argv=None) -> int:
     p_diag.add_argument("recordings", type=Path, metavar="RECORDINGS_DIR",
                         help="folder of CSV/Parquet recordings with TOML sidecars")
     p_diag.add_argument("--out", type=Path, required=True,
-                        help="output folder (diagnosis.json, report.md, fitted_params.toml)")
+                        help="output folder (diagnosis.json, report.md, fitted_params.toml); "
+                             "a new, empty or earlier diagnosis folder, replaced as a whole")
     p_diag.add_argument("--no-plots", action="store_true", help="skip the report's figures")
     p_diag.add_argument("--quiet", action="store_true", help="no progress bars")
+    p_diag.add_argument("--params-root", type=Path, default=None, metavar="DIR",
+                        help="a folder the sidecars' params may point into besides "
+                             "RECORDINGS_DIR (nothing outside either is read)")
     from clutch_gym.diagnose.evaluate import add_cli as add_evaluate_cli
     from clutch_gym.diagnose.proving_ground import add_cli as add_proving_ground_cli
     from clutch_gym.diagnose.synth import add_cli as add_synth_cli
@@ -150,22 +154,29 @@ def main(argv=None) -> int:
               f"targets missed: {missed or 'none'}")
     elif args.command == "diagnose":
         from clutch_gym.diagnose import diagnose
+        from clutch_gym.diagnose.output import OutputError
         from clutch_gym.recordings import RecordingError
 
         try:
             result = diagnose(args.recordings, args.out, progress=not args.quiet,
-                              plots=not args.no_plots)
+                              plots=not args.no_plots, params_root=args.params_root)
         except RecordingError as exc:
             print(f"clutch-gym diagnose: bad recording: {exc}", file=sys.stderr)
             return 2
+        except OutputError as exc:
+            print(f"clutch-gym diagnose: {exc}", file=sys.stderr)
+            return 2
         print(f"verdict: {result['verdict']}")
+        if result["verdict"] == "insufficient_excitation":
+            print(f"  {result['why']}")
         for a in result["accepted"]:
             print(f"  accepted {a['module']} ({a['family']}): {a['statement']}")
         for g in result["groups"]:
             print(f"  cannot tell apart {', '.join(g['modules'])}: {g['experiment']}")
         n = result["nrmse"]
-        print(f"  NRMSE held out {n['heldout_before']:.4g} -> {n['heldout_after']:.4g}, "
-              f"training {n['train_before']:.4g} -> {n['train_after']:.4g}")
+        if n["heldout_before"] is not None:
+            print(f"  NRMSE held out {n['heldout_before']:.4g} -> {n['heldout_after']:.4g}, "
+                  f"training {n['train_before']:.4g} -> {n['train_after']:.4g}")
         print(f"wrote {args.out}/diagnosis.json, report.md, fitted_params.toml "
               f"({result['runtime_s']:.1f} s)")
     elif args.command == "params":

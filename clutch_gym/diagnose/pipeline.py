@@ -2,16 +2,33 @@
 
 ``diagnose(recordings_dir, out_dir)`` writes
 
-* ``diagnosis.json``: ``verdict`` ("no_significant_mismatch", "explained" or "unexplained"),
-  ``located``, ``ranked``, ``accepted``, ``groups``, ``unexplained``, ``nrmse`` and the
-  statistics behind them;
+* ``diagnosis.json``: ``verdict``, ``located``, ``ranked``, ``accepted``, ``groups``,
+  ``unexplained``, ``nrmse`` and the statistics behind them. Verdicts:
+
+  ==========================  ==============================================================
+  ``no_significant_mismatch``  the nominal simulator explains the recordings to the noise (or
+                               what remains is below practical significance)
+  ``explained``                accepted modules explain the mismatch
+  ``unexplained``              structure remains that no module explains
+  ``insufficient_excitation``  the recordings cannot tell: no window has a gear change, slip
+                               with the clutch closed, motion, actuation or a torque change
+                               (constant signals); nothing is fitted (``segments.py``)
+  ==========================  ==============================================================
+
 * ``report.md`` with its figures (residuals over time with the modes shaded, before/after,
   the mismatch map);
 * ``fitted_params.toml``: the vehicle's parameter file with the accepted modules folded in,
   loadable by the environments (``gymnasium.make(..., params="fitted_params.toml")``).
 
 Recordings are split by manoeuvre into training and held-out sets (every third recording of
-each kind is held out); modules are fitted on the training set only.
+each kind is held out); modules are fitted on the training set only. Recordings shorter than
+one replay window are skipped (named in ``warnings``); recordings longer than
+``segments.LONG_RECORDING_SAMPLES`` are cut to their excited events, within a sample budget
+(``segments.py``; listed under ``recordings.long``).
+
+The results go to a temporary folder beside ``out_dir`` that replaces it as a whole
+(``output.py``): a kill leaves the previous complete set or the new one, never a mix; every
+file names the run's ``run_id``. ``out_dir`` must be a new, empty or earlier diagnosis folder.
 """
 
 from __future__ import annotations
@@ -23,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from clutch_gym.recordings import read_folder
+from clutch_gym.recordings import RecordingError, list_folder, read_recording
 
 from . import fit as F
 from . import locate
@@ -32,8 +49,10 @@ from . import practical as PR
 from . import replay as R
 from . import signature as SG
 from . import thresholds as T
-from .data import MODES, Prepared, label_modes, prepare
+from .data import MODES, WINDOW_S, Prepared, label_modes, prepare
 from .library import MODULES, Module, fitted_params
+from .output import OutputFolder
+from .segments import LONG_SAMPLE_BUDGET, cut_long, excited_windows, too_short
 
 #: Experiments that separate families the data cannot tell apart (mismatch_tool.md §7)
 SEPARATING_EXPERIMENTS = {
@@ -65,6 +84,32 @@ def _atomic_write_text(path: Path, text: str) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def _read(recordings_dir, params_root, progress: bool):
+    """The folder's recordings (a progress bar over files and, for long CSVs, rows)."""
+    from tqdm import tqdm
+
+    paths, others = list_folder(recordings_dir)
+    recordings = []
+    rows = tqdm(desc="diagnose: reading recordings", unit="rows", disable=not progress,
+                leave=False)
+    for p in tqdm(paths, desc="diagnose: recordings", unit="file", disable=not progress,
+                  leave=False):
+        recordings.append(read_recording(p, params_root, progress=rows.update))
+    rows.close()
+    return recordings, others
+
+
+def _usable(recordings) -> tuple[list, list[str]]:
+    """Recordings long enough for one replay window, and a message for each skipped one."""
+    keep, skipped = [], []
+    for r in recordings:
+        why = too_short(r, WINDOW_S)
+        (skipped if why else keep).append(why or r)
+    if not keep:
+        raise RecordingError("no recording is long enough to diagnose: " + "; ".join(skipped))
+    return keep, skipped
 
 
 def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
@@ -389,17 +434,32 @@ def _nrmse_block(train, held, e0_train, e0_held, e1_train, e1_held) -> dict:
             "heldout_before": F.nrmse(held, e0_held), "heldout_after": F.nrmse(held, e1_held)}
 
 
-def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True) -> dict:
-    """Run the whole diagnosis on a folder of recordings; write and return the result."""
+def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
+             params_root=None, long_budget: int = LONG_SAMPLE_BUDGET) -> dict:
+    """Run the whole diagnosis on a folder of recordings; write and return the result.
+
+    ``params_root``: a folder the sidecars' ``params`` may point into besides the recordings
+    folder (``clutch_gym.recordings``). ``long_budget``: samples of long recordings' events
+    kept (``segments.py``). Raises ``RecordingError`` for unusable recordings and
+    ``output.OutputError`` for an unusable ``out_dir``, both before any work.
+    """
     from tqdm import tqdm
 
     t_start = time.perf_counter()
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    recordings, others = read_folder(recordings_dir)
-    recs = [prepare(r) for r in recordings]
-    alignment = align_inputs(recs)
+    out = OutputFolder(out_dir)
+    out.check()
+    recordings, others = _read(recordings_dir, params_root, progress)
     warnings = []
+    recordings, skipped = _usable(recordings)
+    if skipped:
+        warnings.append("skipped, too short: " + "; ".join(skipped))
+    recordings, long_info = cut_long(recordings, WINDOW_S, long_budget, progress)
+    if not any(excited_windows(r, WINDOW_S)[1].any() for r in recordings):
+        return _insufficient_excitation(out, recordings, others, warnings, long_info,
+                                        recordings_dir, t_start)
+    recs = [prepare(r) for r in tqdm(recordings, desc="diagnose: preparing", unit="recording",
+                                     disable=not progress, leave=False)]
+    alignment = align_inputs(recs)
     blind = [r.name for r in recordings
              if r.theta_cm_C is None and r.initial("theta_cm_C") is None]
     if blind:
@@ -538,14 +598,14 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
     base_params = recordings[0].params()
     params_out, notes = fitted_params(base_params, final)
     header = ["# clutch-gym parameter file written by `clutch-gym diagnose`",
+              f"# run_id: {out.run_id}",
               f"# from {len(recordings)} recordings in {Path(recordings_dir).resolve()}",
               f"# verdict: {verdict}; accepted modules: "
               + (", ".join(a["module"] for a in accepted) or "none")]
     header += [f"# not in this file: {n}" for n in notes]
     import tomli_w
 
-    _atomic_write_text(out_dir / "fitted_params.toml",
-                       "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict()))
+    fitted_text = "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict())
 
     for a in accepted:
         if a["module"] == "engine_torque_delay" and "T_e_Nm" in alignment:
@@ -556,6 +616,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
                 a["indistinguishable_from"] = [m for m in g["modules"] if m != a["module"]]
                 a["experiment"] = g["experiment"]
     result = {
+        "run_id": out.run_id,
         "verdict": verdict,
         "located": located,
         "ranked": [_public(r) for r in ranked],
@@ -591,6 +652,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "input_alignment": alignment,
         "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
                        "split": split_rule, "ignored_files": [str(p.name) for p in others],
+                       "long": long_info,
                        "noise_sigma": {d.name: {ch.name: ch.sigma for ch in d.channels}
                                        for d in recs}},
         "structure_after": structure1,
@@ -601,11 +663,74 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True)
         "runtime_s": time.perf_counter() - t_start,
     }
     result["runtime_s"] = time.perf_counter() - t_start
-    if plots:
+
+    def report(folder: Path) -> None:
         from .report import write_report
 
-        write_report(out_dir, result, recs, e0_all, e1_all, mmap0, accepted)
-    _atomic_write_text(out_dir / "diagnosis.json", json.dumps(_jsonable(result), indent=2))
+        write_report(folder, result, recs, e0_all, e1_all, mmap0, accepted, plots=plots)
+
+    _write_outputs(out, result, fitted_text, report)
+    return result
+
+
+def _write_outputs(out: OutputFolder, result: dict, fitted_text: str, report) -> None:
+    """Every result file into the staging folder, then the folder swapped in (output.py)."""
+    folder = out.stage()
+    try:
+        _atomic_write_text(folder / "fitted_params.toml", fitted_text)
+        report(folder)
+        _atomic_write_text(folder / "diagnosis.json", json.dumps(_jsonable(result), indent=2))
+        out.commit()
+    except BaseException:
+        out.abandon()
+        raise
+
+
+def _insufficient_excitation(out, recordings, others, warnings, long_info, recordings_dir,
+                             t_start) -> dict:
+    """The result when no recording excites the driveline: nothing is fitted (segments.py)."""
+    import tomli_w
+
+    why = ("no window of any recording shows a gear change, clutch slip with the clutch "
+           "closed, speed motion, bearing travel or an engine-torque change: the recordings "
+           "cannot tell any candidate physics from the nominal model (record launches, "
+           "shifts or tip-ins)")
+    n_windows = {r.name: int(excited_windows(r, WINDOW_S)[1].size) for r in recordings}
+    result = {
+        "run_id": out.run_id,
+        "verdict": "insufficient_excitation",
+        "why": why,
+        "located": {"summary": [why]},
+        "ranked": [], "accepted": [], "groups": [], "later_rounds": [], "unexplained": [],
+        "stand_ins": [], "minor": [], "nuisance": {},
+        "nrmse": {"train_before": None, "train_after": None,
+                  "heldout_before": None, "heldout_after": None},
+        "recordings": {"train": [], "heldout": [], "split": "none: nothing to fit",
+                       "ignored_files": [str(p.name) for p in others], "long": long_info,
+                       "windows": n_windows, "excited_windows": {r: 0 for r in n_windows}},
+        "fitted_params": "fitted_params.toml",
+        "fitted_params_notes": [],
+        "thresholds": {k: getattr(T, k) for k in dir(T) if k.isupper()},
+        "warnings": warnings,
+        "runtime_s": time.perf_counter() - t_start,
+    }
+    header = ["# clutch-gym parameter file written by `clutch-gym diagnose`",
+              f"# run_id: {out.run_id}",
+              f"# from {len(recordings)} recordings in {Path(recordings_dir).resolve()}",
+              "# verdict: insufficient_excitation; the vehicle's own parameters, unchanged"]
+    fitted_text = ("\n".join(header) + "\n"
+                   + tomli_w.dumps(recordings[0].params().to_dict()))
+
+    def report(folder: Path) -> None:
+        lines = ["# Diagnosis report", "", f"Run id: {out.run_id}", "",
+                 "**Verdict: insufficient excitation**", "", why, ""]
+        lines += [f"> Warning: {w}" for w in warnings]
+        lines += ["", f"{len(recordings)} recordings, {sum(n_windows.values())} windows of "
+                      f"{WINDOW_S:g} s, none excited. `fitted_params.toml` is the vehicle's "
+                      "own parameter file.", ""]
+        _atomic_write_text(folder / "report.md", "\n".join(lines))
+
+    _write_outputs(out, result, fitted_text, report)
     return result
 
 

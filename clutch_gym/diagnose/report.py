@@ -115,19 +115,22 @@ def _fmt(x, digits=4):
     return str(x)
 
 
-def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted) -> None:
+def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
+                 plots: bool = True) -> None:
+    """``report.md`` into ``out_dir``, with its figures where ``plots``."""
     worst = list(np.argsort(-e0.sse)[: min(3, len(recs))])
     figures = []
-    try:
-        _residual_figure(recs, e0, e1, out_dir / "residuals.png", worst)
-        _fit_figure(recs, e0, e1, out_dir / "fit_before_after.png", worst[0])
-        _map_figure(mmap0, out_dir / "mismatch_map.png")
-        figures = ["residuals.png", "fit_before_after.png", "mismatch_map.png"]
-    except Exception as exc:  # a figure must never cost the diagnosis itself
-        figures = []
-        result.setdefault("warnings", []).append(f"figures not written: {exc}")
+    if plots:
+        try:
+            _residual_figure(recs, e0, e1, out_dir / "residuals.png", worst)
+            _fit_figure(recs, e0, e1, out_dir / "fit_before_after.png", worst[0])
+            _map_figure(mmap0, out_dir / "mismatch_map.png")
+            figures = ["residuals.png", "fit_before_after.png", "mismatch_map.png"]
+        except Exception as exc:  # a figure must never cost the diagnosis itself
+            figures = []
+            result.setdefault("warnings", []).append(f"figures not written: {exc}")
 
-    lines = ["# Diagnosis report", "",
+    lines = ["# Diagnosis report", "", f"Run id: {result.get('run_id', '-')}", "",
              f"**Verdict: {result['verdict'].replace('_', ' ')}**", "",
              f"{len(recs)} recordings ({len(result['recordings']['train'])} for fitting, "
              f"{len(result['recordings']['heldout'])} held out: "
