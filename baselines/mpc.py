@@ -304,7 +304,7 @@ class SwitchedMPC:
         if self._u_prev is None:  # first step: start from what the plant receives
             a_prev = np.array([o[_I["prev_action_engine"]], o[_I["prev_action_clutch"]]])
             self._u_prev = self.u_min + 0.5 * (a_prev + 1.0) * (self.u_max - self.u_min)
-            if self.thermal_tcu:
+            if self.action_mode == "position":  # prev_action_clutch is a position
                 self._u_prev[1] = 0.0 if phase == LAUNCH else self.u_max[1]
             self._origin = 0.0 if phase == LAUNCH else float(ramp_origin("upshift", pv))
         if phase in (OPENING, SYNC, CLOSING) and self._request is None:

@@ -1,0 +1,193 @@
+"""Offset-free and adaptive variants of the paper's switched MPC (issue 13).
+
+The paper's MPC (:class:`baselines.mpc.SwitchedMPC`) feeds the measured speeds straight into
+its QPs, so 0.5 rad/s of speed noise goes into the torques, and it has no integral action, so
+a clutch weaker than the TCU believes leaves a slip offset it never closes (its launch fails at
+(350, 250) C). Production TCUs filter their speed signals and adapt their clutch model online;
+the two controllers here do that, on the same QPs (``CondensedMPC``, OSQP), the same tuning
+(Tables I-III), switching, references and bounds.
+
+``OffsetFreeMPC`` (``mpc_offset_free``)
+    A Kalman filter (:class:`~baselines.estimation.DisturbanceKalmanFilter`) on the MPC's own
+    ZOH driveline, augmented with input-disturbance torques d = (d_e, d_fc) [N m], estimates
+    the speeds and d from the noisy speeds. The MPC starts its prediction from the filtered
+    speeds and predicts with u + d (``CondensedMPC.solve(..., input_offset=d)``); W_u then
+    weighs the torques the plant actually gets, so with the clutch weaker than the TCU's map
+    the controller asks for more torque until the slip follows its reference, instead of
+    trading the slip offset against the request. The env's temperature-blind TCU still
+    inverts the request (``action_mode="torque"``).
+
+``AdaptiveMPC`` (``mpc_adaptive``)
+    The same, plus an extended RLS (:class:`~baselines.estimation.ClutchMapEstimator`) on the
+    clutch-torque map's friction scale s and kiss-point advance dx, fed by the engine-shaft
+    torque balance (engine speed samples, the engine's torque estimate, the bearing position;
+    no temperature). The controller inverts the corrected map itself
+    (``action_mode="position"``) and bounds its clutch-torque request by the corrected map's
+    capacity, so d_fc is left with what the map does not explain.
+
+Neither reads a temperature: ``observe_temperature`` is False for both.
+
+Noise covariances (``speed_noise_rad_s`` = 0.5 rad/s): the env adds independent N(0, sigma)
+noise to omega_e and omega_c (``clutch_gym.envs.core.EnvCore.observations``), and the
+benchmark draws sigma per seed from ``eval.benchmark.NOISE_RANGE_RAD_S`` = (0, 0.5) rad/s; the
+filter is tuned for the largest (with less noise it is only a little slower than it could be).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from baselines.estimation import (
+    ClutchMapEstimator,
+    DisturbanceKalmanFilter,
+    augmented_model,
+    engine_side_clutch_torque,
+)
+from baselines.mpc import _I, CondensedMPC, SwitchedMPC
+from clutch_gym import layout as L
+from clutch_gym.params import ClutchParams, load_params, pack
+from clutch_gym.physics.driveline import discrete_model, total_ratio
+
+#: Largest speed-sensor noise std the benchmark draws (eval.benchmark.NOISE_RANGE_RAD_S), rad/s
+BENCHMARK_SPEED_NOISE_RAD_S = 0.5
+
+
+class OffsetFreeMPC(SwitchedMPC):
+    """The paper's switched MPC with a disturbance Kalman filter (offset-free, speed-filtered).
+
+    Parameters beyond :class:`SwitchedMPC`'s (``params``, ``overshoot``, ``tuning``, ``eps``):
+    ``speed_noise_rad_s``: std of each speed measurement the filter assumes (R);
+    ``speed_process_rad_s``: std per step of what the rigid model misses on the speeds;
+    ``neutral_speed_process_rad_s``: the same on omega_c with the gearbox in neutral (the
+    synchroniser drives the primary shaft, which no model here describes);
+    ``disturbance_process_Nm`` (d_e, d_fc): random-walk std per step of the disturbances;
+    ``disturbance_prior_Nm``: their prior std (and after a model switch).
+    """
+
+    def __init__(self, params: ClutchParams | str | None = None, overshoot: float = 15.0,
+                 tuning: dict | None = None, eps: float = 1e-5,
+                 speed_noise_rad_s: float = BENCHMARK_SPEED_NOISE_RAD_S,
+                 speed_process_rad_s: float = 0.02, neutral_speed_process_rad_s: float = 10.0,
+                 disturbance_process_Nm=(0.5, 2.0), disturbance_prior_Nm=(20.0, 50.0)):
+        p = load_params(params)
+        pv = pack(p)
+        dt = p.scenario.control_period_s
+        # one model per configuration the MPCs predict with: (gear, engaged)
+        models = {(g, eng): augmented_model(pv, g, eng, dt) for g in (1, 2)
+                  for eng in (False, True)}
+        self.kf = DisturbanceKalmanFilter(models, speed_noise_rad_s, speed_process_rad_s,
+                                          disturbance_process_Nm, disturbance_prior_Nm)
+        self._neutral_scale = neutral_speed_process_rad_s / speed_process_rad_s
+        super().__init__(p, thermal_tcu=False, overshoot=overshoot, tuning=tuning, eps=eps)
+        self.name = "mpc_offset_free"
+        self.action_mode = "torque"
+        self.observe_temperature = False
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self.kf.reset()
+        #: (omega_e, omega_c, d_e, d_fc) filtered at each step (rad/s, rad/s, N m, N m)
+        self.estimates: list[np.ndarray] = []
+
+    # ---- hooks of SwitchedMPC ------------------------------------------------------------
+    def _speeds(self, o, phase, gear):
+        z = self.kf.update(np.array([o[_I["omega_e_rad_s"]], o[_I["omega_c_rad_s"]]],
+                                    dtype=float))
+        self.estimates.append(z.copy())
+        we, wc = float(z[0]), float(z[1])
+        if gear > 0:  # in gear the wheels turn at omega_c / r: use the filtered speed
+            omega_w = wc / float(total_ratio(gear, self.pv))
+        else:
+            omega_w = float(o[_I["vehicle_speed_m_s"]]) / self.params.vehicle.wheel_radius_m
+        return we, wc, omega_w
+
+    def _solve(self, mpc: CondensedMPC, x0, u_prev, reference, t_w):
+        d = self.kf.disturbance[:mpc.n_u]
+        return mpc.solve(x0, u_prev, reference, t_w, input_offset=d)
+
+    def _applied(self, u, name, gear, t_w):
+        # the filter predicts with the model of the plant's configuration: the engaged model
+        # while MPC2 holds the gear, else the slipping one of the gear in (2nd in neutral,
+        # where omega_c gets the neutral process noise instead)
+        if name == "MPC2":
+            key, scale = (gear, True), (1.0, 1.0)
+        elif gear in (1, 2):
+            key, scale = (gear, False), (1.0, 1.0)
+        else:
+            key, scale = (2, False), (1.0, self._neutral_scale)
+        self.kf.predict(key, u, t_w, scale)
+
+
+class AdaptiveMPC(OffsetFreeMPC):
+    """:class:`OffsetFreeMPC` plus online estimation of the clutch map (kiss point, mu scale).
+
+    Extra parameters: ``min_slip_rad_s``: the estimator learns only from steps slipping at
+    least this much (then the clutch transmits its capacity, eq. 4); ``forgetting``: its
+    lambda; ``torque_noise_Nm``: std of one engine-side torque measurement, None: from
+    ``speed_noise_rad_s`` (two engine-speed samples through the ZOH engine row).
+    """
+
+    def __init__(self, params: ClutchParams | str | None = None, min_slip_rad_s: float = 5.0,
+                 forgetting: float = 0.995, torque_noise_Nm: float | None = None, **kwargs):
+        super().__init__(params, **kwargs)
+        self.name = "mpc_adaptive"
+        self.action_mode = "position"
+        self.observe_temperature = False
+        dt = self.dt
+        # the engine row of the ZOH model is the same in every gear
+        self._a_eng, self._b_eng, _ = discrete_model(self.pv, 1, engaged=False, dt=dt)
+        sigma_v = float(np.sqrt(self.kf.r[0, 0]))
+        if torque_noise_Nm is None:
+            # T_fc = (w1 - a00 w0 - b00 T_e) / b01: two independent speed errors
+            torque_noise_Nm = sigma_v * float(np.hypot(1.0, self._a_eng[0, 0])) / abs(
+                self._b_eng[0, 1])
+        self.map = ClutchMapEstimator(self.pv, torque_noise_Nm=max(torque_noise_Nm, 1.0),
+                                      forgetting=forgetting)
+        self.min_slip = float(min_slip_rad_s)
+        self.reset()
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        if hasattr(self, "map"):  # the base constructor resets before the map exists
+            self.map.reset()
+        self._last: tuple[float, float, float] | None = None  # (omega_e, x_to, slip) measured
+        #: (s, dx) after each step
+        self.map_history: list[tuple[float, float]] = []
+
+    def _speeds(self, o, phase, gear):
+        we_m = float(o[_I["omega_e_rad_s"]])
+        slip_m = float(o[_I["slip_rad_s"]])
+        x_to = float(o[_I["x_to_mm"]])
+        if self._last is not None:
+            we0, x0, slip0 = self._last
+            if min(slip0, slip_m) > self.min_slip:  # slipping over the whole step
+                # o[T_e] is the engine torque delivered over the step that led here
+                t_fc = engine_side_clutch_torque(we0, we_m, float(o[_I["T_e_Nm"]]),
+                                                 self._a_eng, self._b_eng)
+                self.map.update(0.5 * (x0 + x_to), 0.5 * (slip0 + slip_m), t_fc)
+        self._last = (we_m, x_to, slip_m)
+        self.map_history.append((float(self.map.theta[0]), float(self.map.theta[1])))
+        return super()._speeds(o, phase, gear)
+
+    def _slip(self) -> float:
+        return float(self.kf.speeds[0] - self.kf.speeds[1])
+
+    def _solve(self, mpc: CondensedMPC, x0, u_prev, reference, t_w):
+        d = self.kf.disturbance[:mpc.n_u]
+        if mpc.n_u == 2:  # the clutch cannot carry more than its (estimated) capacity
+            cap = min(self.u_max[1], self.map.capacity(max(abs(self._slip()), self.min_slip)))
+            u_max = np.array([self.u_max[0], cap])
+            return mpc.solve(x0, u_prev, reference, t_w, input_offset=d, u_max=u_max)
+        return mpc.solve(x0, u_prev, reference, t_w, input_offset=d)
+
+    def _clutch_action(self, t_fc, o, we, wc):
+        pv = self.pv
+        lo, hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
+        if self._engaged_gear:  # MPC2 holds the clutch shut, whatever the map says
+            x_ref = hi
+        else:
+            x_ref = self.map.position_for_torque(t_fc, abs(we - wc))
+        return 2.0 * (x_ref - lo) / (hi - lo) - 1.0
+
+
+__all__ = ["AdaptiveMPC", "BENCHMARK_SPEED_NOISE_RAD_S", "OffsetFreeMPC"]
