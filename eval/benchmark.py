@@ -17,6 +17,13 @@ sensor noise. Writes, atomically (a crash never leaves a half-written file):
 * ``DIR/trajectories.png``: MPC vs PPO (or the first two controllers) at (80, 80) and
   (350, 250).
 
+``--no-plots`` skips the figures; the CSV and ``benchmark.md`` are always written.
+
+One benchmark at a time per ``DIR``: the run holds an OS lock on ``DIR/.benchmark.lock``
+(released by the kernel however the holder ends); a second one exits with code 2 naming the
+folder and the holder's pid. ``--resume`` keeps one row per key (``KEY_COLUMNS``) and says
+how many duplicates it dropped. Benchmark workers end when the benchmark process ends.
+
 Paired cushion temperatures: the paper's pairs where it gives them, linear interpolation
 between them elsewhere (``paired_theta_cs``).
 """
@@ -24,12 +31,15 @@ between them elsewhere (``paired_theta_cs``).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import io
 import math
 import multiprocessing
 import os
 import sys
+import tempfile
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -150,8 +160,43 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
     return row
 
 
-def _worker_init() -> None:
-    """One thread per worker: the pool already uses the cores."""
+#: How often a worker checks that the benchmark process is still its parent, s
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker when ``parent_pid`` (the benchmark) ends, even by SIGKILL.
+
+    Linux: the kernel sends SIGKILL at the parent's death (``PR_SET_PDEATHSIG``); everywhere,
+    a daemon thread also polls ``os.getppid()`` (a pool worker blocked on its task queue
+    would otherwise wait forever: it holds the queue's write end itself, so it never sees
+    end-of-file).
+    """
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            import signal
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch():
+        while True:
+            if os.getppid() != parent_pid:
+                os._exit(1)
+            threading.Event().wait(PARENT_POLL_S)
+
+    threading.Thread(target=watch, name="benchmark-parent-watch", daemon=True).start()
+
+
+def _worker_init(parent_pid: int | None = None) -> None:
+    """One thread per worker (the pool already uses the cores); end with the parent."""
+    if parent_pid is not None:
+        _exit_with_parent(parent_pid)
     os.environ["OMP_NUM_THREADS"] = "1"
     try:
         import torch
@@ -176,16 +221,105 @@ def _format(value) -> str:
     return str(value)
 
 
+def _temp_beside(path: Path) -> tuple[int, Path]:
+    """A new, uniquely named temp file in ``path``'s folder (same file system, so the
+    rename is atomic), with the permissions a plain new file would get."""
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    return fd, Path(name)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a unique temp file and ``os.replace``: readers
+    see the old or the new file, never half of one, and two writers never share a temp."""
+    path = Path(path)
+    fd, tmp = _temp_beside(path)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def atomic_savefig(fig, path: Path, **kwargs) -> None:
+    """``fig.savefig`` through a unique temp file and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = _temp_beside(path)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip("."), **kwargs)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+LOCK_NAME = ".benchmark.lock"
+
+
+class OutputFolderBusy(RuntimeError):
+    """Another benchmark holds the output folder's lock."""
+
+
+@contextlib.contextmanager
+def output_lock(out: Path):
+    """Hold an exclusive OS lock on ``out/.benchmark.lock`` (fcntl.flock; the kernel
+    releases it when the holder exits, however it exits). The holder's pid is in the file.
+    Raises :class:`OutputFolderBusy` naming the folder and that pid if it is taken."""
+    import fcntl
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / LOCK_NAME
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "unknown"
+            raise OutputFolderBusy(
+                f"output folder {out} is in use by another benchmark (pid {holder}, lock "
+                f"{path}); wait for it to finish or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield path
+    finally:
+        os.close(fd)  # releases the lock
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
-    """All rows, sorted, written to a temp file and renamed into place."""
+    """All rows, sorted, written atomically (:func:`atomic_write_text`)."""
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n")
     writer.writeheader()
     for row in sorted(rows, key=_key):
         writer.writerow({k: _format(row.get(k)) for k in CSV_COLUMNS})
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(buf.getvalue())
-    os.replace(tmp, path)
+    atomic_write_text(path, buf.getvalue())
+
+
+def drop_duplicates(rows: list[dict], where: str = "benchmark.csv") -> list[dict]:
+    """One row per key (``KEY_COLUMNS``), the first of each; says on stderr how many
+    were dropped and which keys."""
+    seen, kept, dropped = set(), [], []
+    for row in rows:
+        key = _key(row)
+        if key in seen:
+            dropped.append(key)
+            continue
+        seen.add(key)
+        kept.append(row)
+    if dropped:
+        shown = "; ".join(", ".join(f"{c}={v}" for c, v in zip(KEY_COLUMNS, k, strict=True))
+                          for k in dropped[:3])
+        more = f" and {len(dropped) - 3} more" if len(dropped) > 3 else ""
+        print(f"{where}: dropped {len(dropped)} duplicate row(s) with the same "
+              f"{', '.join(KEY_COLUMNS)} (kept the first of each): {shown}{more}",
+              file=sys.stderr)
+    return kept
 
 
 def read_csv(path: Path) -> list[dict]:
@@ -223,12 +357,21 @@ def read_csv(path: Path) -> list[dict]:
 def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GRID,
              workers: int = 2, backend: str = "process", resume: bool = False,
              progress: bool = True, fidelities=("paper",)) -> list[dict]:
-    """Run the missing rows of the grid, writing the CSV after each finished row."""
+    """Run the missing rows of the grid, writing the CSV after each finished row (holding
+    the output folder's lock, :func:`output_lock`)."""
+    with output_lock(out):
+        return _run_grid(Path(out), specs, seeds, theta_cm, workers, backend, resume,
+                         progress, fidelities)
+
+
+def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progress,
+              fidelities) -> list[dict]:
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "benchmark.csv"
-    rows = read_csv(csv_path) if resume and csv_path.exists() else []
+    rows = (drop_duplicates(read_csv(csv_path), str(csv_path))
+            if resume and csv_path.exists() else [])
     done = {_key(r) for r in rows}
     jobs = [(spec, float(t), int(s), False, f) for f in fidelities for spec in specs
             for t in theta_cm for s in seeds
@@ -244,7 +387,7 @@ def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GR
         # OpenMP's threads can deadlock (seen: the pool hung with PPO controllers)
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                 initializer=_worker_init) as pool:
+                                 initializer=_worker_init, initargs=(os.getpid(),)) as pool:
             futures = [pool.submit(run_one, *job) for job in jobs]
             for fut in as_completed(futures):
                 rows.append(fut.result())
@@ -361,9 +504,7 @@ def plot_metrics(rows: list[dict], out: Path) -> list[Path]:
                      fontsize=9)
         fig.tight_layout()
         path = out / f"metric_{metric}.png"
-        tmp = path.with_name(path.stem + ".tmp.png")
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
+        atomic_savefig(fig, path, dpi=100)
         written.append(path)
     return written
 
@@ -399,9 +540,7 @@ def plot_trajectories(specs: list[str], out: Path) -> Path | None:
             ax.legend(fontsize=7)
     fig.tight_layout()
     path = out / "trajectories.png"
-    tmp = path.with_name("trajectories.tmp.png")
-    fig.savefig(tmp, dpi=100)
-    os.replace(tmp, path)
+    atomic_savefig(fig, path, dpi=100)
     return path
 
 
@@ -411,15 +550,13 @@ def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="pro
         if f not in FIDELITIES:
             raise ValueError(f"fidelity must be one of {FIDELITIES}, got {f!r}")
     out = Path(out)
-    rows = run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
-                    tuple(fidelities))
-    md = out / "benchmark.md"
-    tmp = md.with_name("benchmark.md.tmp")
-    tmp.write_text(summary_markdown(rows))
-    os.replace(tmp, md)
-    if plots:
-        plot_metrics(rows, out)
-        plot_trajectories(specs, out)
+    with output_lock(out):  # the CSV, the summary and the figures of one run
+        rows = _run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
+                         tuple(fidelities))
+        atomic_write_text(out / "benchmark.md", summary_markdown(rows))
+        if plots:
+            plot_metrics(rows, out)
+            plot_trajectories(specs, out)
     return rows
 
 
@@ -445,9 +582,15 @@ def main(argv=None) -> int:
         make_controller(spec)
     theta = [float(t) for t in args.theta_cm.split(",")]
     fidelities = FIDELITIES if args.fidelity == "both" else (args.fidelity,)
-    benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers, args.backend,
-              args.resume, plots=not args.no_plots, fidelities=fidelities)
+    try:
+        benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers,
+                  args.backend, args.resume, plots=not args.no_plots, fidelities=fidelities)
+    except OutputFolderBusy as exc:
+        print(f"clutch-gym benchmark: {exc}", file=sys.stderr)
+        return 2
     print((args.out / "benchmark.md").read_text())
+    figures = "no figures (--no-plots)" if args.no_plots else "metric_*.png, trajectories.png"
+    print(f"wrote {args.out}/benchmark.csv, benchmark.md; {figures}")
     return 0
 
 

@@ -1,6 +1,7 @@
 """The benchmark harness on a tiny grid: columns, summary, resume, pool == serial."""
 
 import csv
+import shutil
 
 import pytest
 
@@ -35,7 +36,11 @@ def test_csv_has_every_column_and_row(serial_rows):
 
 
 def test_resume_skips_finished_rows(serial_rows, monkeypatch, tmp_path):
-    out, rows = serial_rows
+    # its own folder: the module's serial run stays as it was for the other tests (issue 11:
+    # resuming into the shared folder made test_csv_has_every_column_and_row order-dependent)
+    out = tmp_path / "resume"
+    out.mkdir()
+    shutil.copy(serial_rows[0] / "benchmark.csv", out / "benchmark.csv")
     calls = []
     original = B.run_one
 
@@ -48,6 +53,71 @@ def test_resume_skips_finished_rows(serial_rows, monkeypatch, tmp_path):
                        resume=True, progress=False)
     assert len(calls) == 4 and all(args[2] == 1 for args in calls)  # only seed 1 ran
     assert len(again) == 8
+    assert len(B.read_csv(serial_rows[0] / "benchmark.csv")) == 4  # the shared run untouched
+
+
+def test_resume_drops_hand_duplicated_rows(serial_rows, tmp_path, capsys, monkeypatch):
+    """Rows with the same key (a line pasted twice, a row of another run appended) keep
+    one, the first, and the message says how many went."""
+    out = tmp_path / "dup"
+    out.mkdir()
+    lines = (serial_rows[0] / "benchmark.csv").read_text().splitlines()
+    header, body = lines[0], lines[1:]
+    (out / "benchmark.csv").write_text("\n".join([header, *body, body[0], body[2], body[0]])
+                                       + "\n")
+    monkeypatch.setattr(B, "run_one", lambda *a, **k: pytest.fail("nothing is missing"))
+    rows = B.run_grid(out, SPECS, [0], theta_cm=(80.0, 350.0), backend="serial",
+                      resume=True, progress=False)
+    assert len(rows) == 4 and len({B._key(r) for r in rows}) == 4
+    err = capsys.readouterr().err
+    assert "dropped 3 duplicate row(s)" in err and "controller=" in err
+    assert str(out / "benchmark.csv") in err
+    assert len(B.read_csv(out / "benchmark.csv")) == 4  # and the file is clean again
+
+
+def test_second_writer_is_refused_with_the_folder_and_pid(tmp_path, capsys):
+    import os
+
+    with B.output_lock(tmp_path):
+        with pytest.raises(B.OutputFolderBusy, match=f"{tmp_path}.*pid {os.getpid()}"):
+            B.run_grid(tmp_path, ["pi"], [0], theta_cm=(80.0,), backend="serial",
+                       progress=False)
+        rc = B.main(["--out", str(tmp_path), "--controllers", "pi", "--seeds", "1",
+                     "--theta-cm", "80", "--backend", "serial", "--no-plots"])
+        assert rc == 2
+        err = capsys.readouterr().err
+        assert str(tmp_path) in err and f"pid {os.getpid()}" in err
+    assert not (tmp_path / "benchmark.csv").exists()
+    with B.output_lock(tmp_path):  # released when the holder lets go
+        pass
+
+
+def test_atomic_writes_use_unique_temp_names(tmp_path, monkeypatch):
+    """A leftover (or another writer's) 'benchmark.csv.tmp' cannot collide with this
+    write, and a failed write leaves no temp behind."""
+    (tmp_path / "benchmark.csv.tmp").mkdir()  # the old fixed temp name, blocked
+    B.write_csv(tmp_path / "benchmark.csv", [])
+    assert B.read_csv(tmp_path / "benchmark.csv") == []
+    names = set()
+    real = B.os.replace
+
+    def record(src, dst):
+        names.add(str(src))
+        real(src, dst)
+
+    monkeypatch.setattr(B.os, "replace", record)
+    B.atomic_write_text(tmp_path / "a.md", "one")
+    B.atomic_write_text(tmp_path / "a.md", "two")
+    assert len(names) == 2 and (tmp_path / "a.md").read_text() == "two"
+
+    def fail(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(B.os, "replace", fail)
+    with pytest.raises(OSError, match="disk full"):
+        B.atomic_write_text(tmp_path / "a.md", "three")
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["a.md", "benchmark.csv",
+                                                          "benchmark.csv.tmp"]
 
 
 def test_process_pool_matches_serial(serial_rows, tmp_path):
