@@ -182,7 +182,11 @@ def main(argv=None) -> int:
     elif args.command == "params":
         from clutch_gym.params import ClutchParams
 
-        ClutchParams().to_toml(args.out)
+        try:
+            ClutchParams().to_toml(args.out)
+        except OSError as exc:
+            print(f"clutch-gym params: cannot write {args.out}: {exc}", file=sys.stderr)
+            return 2
         print(f"wrote {args.out}")
     return 0
 

@@ -459,15 +459,38 @@ class ClutchParams:
         return out
 
     def to_toml(self, path: str | os.PathLike) -> None:
-        """Write the full parameter set atomically (temp file + rename)."""
+        """Write the full parameter set atomically: a uniquely named temp file in the same
+        folder, renamed into place (removed if anything fails). A directory as ``path``
+        raises ``IsADirectoryError``, an unwritable folder ``PermissionError`` (both
+        ``OSError``, naming the path)."""
+        import tempfile
+
         import tomli_w
 
         path = Path(path)
+        if path.is_dir():
+            raise IsADirectoryError(f"{path} is a directory; give a file name, e.g. "
+                                    f"{path / 'params.toml'}")
         text = "# clutch-gym parameter file; units are in the field names or DESIGN.md\n"
         text += tomli_w.dumps(self.to_dict())
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        folder = path.parent
+        if not folder.is_dir():
+            raise FileNotFoundError(f"{path}: {folder} is not an existing folder")
+        try:
+            fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+        except PermissionError:
+            raise PermissionError(f"{path}: cannot write in folder {folder} (permission "
+                                  f"denied)") from None
+        umask = os.umask(0)
+        os.umask(umask)
+        try:
+            os.fchmod(fd, 0o666 & ~umask)
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
 
 def load_params(params: ClutchParams | str | os.PathLike | None) -> ClutchParams:

@@ -102,3 +102,32 @@ def test_workers_die_with_a_killed_benchmark(tmp_path):
     for w in survivors:  # do not leave them behind if the test fails
         os.kill(w, signal.SIGKILL)
     assert not survivors, f"workers {survivors} outlived the killed benchmark"
+
+
+# ---- output files beside the benchmark: clutch-gym params --out ----------------------------
+def _params_cli(out, capsys):
+    from clutch_gym.cli import main
+
+    rc = main(["params", "--out", str(out)])
+    return rc, capsys.readouterr()
+
+
+def test_params_out_to_a_directory_or_missing_folder_is_a_clean_error(tmp_path, capsys):
+    """A directory (it used to leave DIR.tmp beside it and a traceback), a folder that does
+    not exist and a path under a file: exit 2 with the path named, nothing left behind."""
+    target = tmp_path / "existing_dir"
+    target.mkdir()
+    (tmp_path / "a_file").write_text("x")
+    for out in (target, tmp_path / "no" / "such" / "params.toml", tmp_path / "a_file" / "p.toml"):
+        rc, captured = _params_cli(out, capsys)
+        assert rc == 2, (out, captured)
+        assert str(out) in captured.err and "Traceback" not in captured.err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "existing_dir"]
+    assert not list(target.iterdir())
+    rc, captured = _params_cli(tmp_path / "params.toml", capsys)
+    assert rc == 0 and (tmp_path / "params.toml").read_text().startswith("# clutch-gym")
+    from clutch_gym.params import ClutchParams
+
+    assert ClutchParams.from_toml(tmp_path / "params.toml") == ClutchParams()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "existing_dir",
+                                                          "params.toml"]
