@@ -94,6 +94,10 @@ def main(argv=None) -> int:
         from eval.benchmark import main as benchmark_main
 
         return benchmark_main(argv[1:])
+    if argv and argv[0] == "convert-policy":
+        from training.policy_io import main as convert_main
+
+        return convert_main(argv[1:])
     parser = argparse.ArgumentParser(prog="clutch-gym", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     p_demo = sub.add_parser("demo", help="launch + upshift at the paper's temperature pairs")
@@ -107,6 +111,8 @@ def main(argv=None) -> int:
                          help="skip the sensitivity of the conclusions (~1 min)")
     sub.add_parser("train", help="train PPO from a YAML config (see training/train.py)")
     sub.add_parser("benchmark", help="benchmark controllers (see eval/benchmark.py)")
+    sub.add_parser("convert-policy", help="turn an SB3 model.zip (+ vecnormalize.pkl) into a "
+                   "pickle-free policy folder (needs --trust-pickle)")
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True)
     p_diag = sub.add_parser("diagnose", help="locate and explain simulator-vs-recording "
