@@ -18,14 +18,13 @@ Long recordings (issue 11; target: a 10^6-row test-day log in <= 5 min on 2 core
 
 builds a test-day log of each size (``clutch_gym.diagnose.synth.long``: launches and
 upshifts with idling between, ~1 manoeuvre per 48 s) and diagnoses each in a fresh child
-process, printing its wall time and peak resident memory (``ru_maxrss`` of that child, from
-``os.wait4``), beside a 10-recording campaign diagnosed the same way as the reference.
+process, printing its wall time and peak resident memory (that process's own high-water
+mark, ``VmHWM``), beside a 10-recording campaign diagnosed the same way as the reference.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -39,26 +38,31 @@ from clutch_gym.diagnose.data import prepare
 from clutch_gym.diagnose.synth import synthesize
 from clutch_gym.recordings import read_folder
 
-_CHILD = ("import sys, json; from clutch_gym.diagnose import diagnose; "
+# The child reports its own peak: VmHWM is the high-water mark of its own address space,
+# which starts fresh at exec; ru_maxrss (wait4) would also count the parent's peak at fork,
+# and the parent held the whole log while building it.
+_CHILD = ("import sys, json, resource; from clutch_gym.diagnose import diagnose; "
           "r = diagnose(sys.argv[1], sys.argv[2], progress=False, plots=True); "
+          "hwm = [ln for ln in open('/proc/self/status') if ln.startswith('VmHWM')]; "
+          "peak = int(hwm[0].split()[1]) if hwm else "
+          "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
           "print(json.dumps({'verdict': r['verdict'], 'long': r['recordings']['long'], "
+          "'peak_kib': peak, "
           "'n': len(r['recordings']['train']) + len(r['recordings']['heldout'])}))")
 
 
 def _child(rec_dir: Path, out_dir: Path) -> tuple[float, float, dict]:
-    """Diagnose in a fresh process: (wall s, peak RSS MiB, summary)."""
+    """Diagnose in a fresh process: (wall s, its peak RSS MiB, summary)."""
     import json
 
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(rec_dir), str(out_dir)],
-                            stdout=subprocess.PIPE)
-    out = proc.stdout.read()
-    _, status, usage = os.wait4(proc.pid, 0)
+    done = subprocess.run([sys.executable, "-c", _CHILD, str(rec_dir), str(out_dir)],
+                          stdout=subprocess.PIPE, check=False)
     wall = time.perf_counter() - t0
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    if proc.returncode:
-        raise SystemExit(f"diagnosis of {rec_dir} failed (exit {proc.returncode})")
-    return wall, usage.ru_maxrss / 1024.0, json.loads(out.decode().strip().splitlines()[-1])
+    if done.returncode:
+        raise SystemExit(f"diagnosis of {rec_dir} failed (exit {done.returncode})")
+    summary = json.loads(done.stdout.decode().strip().splitlines()[-1])
+    return wall, summary["peak_kib"] / 1024.0, summary
 
 
 def long_main(args) -> None:

@@ -16,7 +16,12 @@ Pipeline (``clutch-gym diagnose RECORDINGS_DIR --out DIR``):
    physical units; :mod:`.pipeline` runs the greedy selection and writes the results;
 6. :mod:`.characterise` -- what an unexplained residual looks like (orders, judder, lash,
    droop, drag);
-7. :mod:`.report` -- ``report.md`` and figures.
+7. :mod:`.report` -- ``report.md`` and figures, written with the other results into a
+   temporary folder that :mod:`.output` swaps in as a whole (one run's set, one ``run_id``).
+
+Before step 1, :mod:`.segments` skips recordings shorter than one window, cuts recordings
+longer than ``LONG_RECORDING_SAMPLES`` to their excited events (bounded time and memory for
+a test-day log), and gives the verdict ``insufficient_excitation`` when no window is excited.
 
 Two independent generators make concealed-effect recordings: :mod:`.synth` and
 :mod:`.proving_ground` (no code shared beyond ``clutch_gym.physics``); :mod:`.evaluate` scores
