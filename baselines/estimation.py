@@ -130,6 +130,10 @@ def engine_side_clutch_torque(omega_e0: float, omega_e1: float, t_e: float,
     return (omega_e1 - a[0, 0] * omega_e0 - b[0, 0] * t_e) / b[0, 1]
 
 
+#: Step of the central difference of the clutch map for dT/dx_to, mm
+_DX_MM = 1e-3
+
+
 class ClutchMapEstimator:
     """Extended RLS / EKF on theta = (s, dx) of the corrected torque map
 
@@ -143,12 +147,13 @@ class ClutchMapEstimator:
     ``torque_noise_Nm``: std of one torque measurement; ``forgetting``: lambda of P <- P /
     lambda per update (memory ~ 1 / (1 - lambda) samples), with P capped at its prior so it
     cannot wind up while the clutch is not excited; ``prior_std`` (2,) of (s, dx);
-    ``bounds`` ((s_lo, s_hi), (dx_lo, dx_hi)).
+    ``bounds`` ((s_lo, s_hi), (dx_lo, dx_hi)); ``iterations`` of the iterated EKF update.
     """
 
     def __init__(self, pv: np.ndarray, torque_noise_Nm: float = 15.0, forgetting: float = 0.995,
-                 prior_std=(0.3, 0.3), bounds=((0.05, 2.0), (-0.5, 1.0))):
+                 prior_std=(0.3, 0.3), bounds=((0.05, 2.0), (-0.5, 1.0)), iterations: int = 3):
         self.pv = pv
+        self.iterations = int(iterations)
         self.theta_ref = float(pv[L.TCU_CALIBRATION_TEMPERATURE_C])
         self.r = float(torque_noise_Nm) ** 2
         self.lam = float(forgetting)
@@ -174,17 +179,22 @@ class ClutchMapEstimator:
 
     def update(self, x_to_mm: float, slip_rad_s: float, torque_Nm: float) -> None:
         """One measurement: the clutch torque magnitude [N m] transmitted while slipping."""
-        s, dx = self.theta
-        h = 1e-3  # mm: central difference of the plant's own map for dT/dx
-        g = self.cold_map(x_to_mm + dx, slip_rad_s)
-        dg = (self.cold_map(x_to_mm + dx + h, slip_rad_s)
-              - self.cold_map(x_to_mm + dx - h, slip_rad_s)) / (2.0 * h)
-        jac = np.array([g, s * dg])
-        p = self.p
-        ph = p @ jac
-        k = ph / (jac @ ph + self.r)
-        self.theta = self.theta + k * (torque_Nm - s * g)
-        self.theta = np.clip(self.theta, self.bounds[:, 0], self.bounds[:, 1])
+        prior, p = self.theta, self.p
+        theta = prior
+        # iterated EKF (Gauss-Newton on prior + this sample): the map is strongly nonlinear
+        # in dx (progressive cushion) and s, dx trade off along a curved valley; one
+        # linearisation far from the optimum leaves the plain EKF overconfident and biased
+        for _ in range(self.iterations):
+            s, dx = theta
+            g = self.cold_map(x_to_mm + dx, slip_rad_s)
+            dg = (self.cold_map(x_to_mm + dx + _DX_MM, slip_rad_s)
+                  - self.cold_map(x_to_mm + dx - _DX_MM, slip_rad_s)) / (2.0 * _DX_MM)
+            jac = np.array([g, s * dg])
+            ph = p @ jac
+            k = ph / (jac @ ph + self.r)
+            theta = prior + k * (torque_Nm - s * g - jac @ (prior - theta))
+            theta = np.clip(theta, self.bounds[:, 0], self.bounds[:, 1])
+        self.theta = theta
         p = (p - np.outer(k, ph)) / self.lam
         p = 0.5 * (p + p.T)
         # cap at the prior: without excitation forgetting would let P grow without bound;
