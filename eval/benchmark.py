@@ -86,10 +86,12 @@ def seed_conditions(seed: int) -> dict:
             "sensor_noise_rad_s": float(rng.uniform(*NOISE_RANGE_RAD_S))}
 
 
-def make_controller(spec: str, params=None):
+def make_controller(spec: str, params=None, trust_pickle: bool = False):
     """``mpc_paper``, ``mpc_thermal``, ``pi``, or ``ppo=PATH`` / ``NAME=PATH`` (a PPO policy).
 
     ``params``: the vehicle the model-based controllers are built for (a policy knows none).
+    ``PATH`` is a policy folder (verified against its manifest); an SB3 ``model.zip`` is read
+    only with ``trust_pickle`` (``--trust-pickle``), because reading it executes its code.
     """
     from baselines.mpc import SwitchedMPC
     from baselines.pi import PISlipController
@@ -104,7 +106,7 @@ def make_controller(spec: str, params=None):
         from training.agent import PPOAgent
 
         name, path = spec.split("=", 1)
-        return PPOAgent.load(path, name=name)
+        return PPOAgent.load(path, name=name, trust_pickle=trust_pickle)
     raise ValueError(f"unknown controller {spec!r}: use mpc_paper, mpc_thermal, pi or "
                      f"NAME=PATH_TO_PPO_POLICY")
 
@@ -114,7 +116,7 @@ def controller_name(spec: str) -> str:
 
 
 def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
-            fidelity: str = "paper"):
+            fidelity: str = "paper", trust_pickle: bool = False):
     """One benchmark row (and optionally the trajectory) on the plant of ``fidelity``.
 
     The model-based controllers keep their paper (rigid 2-state) model at either fidelity:
@@ -130,7 +132,8 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
     cond = seed_conditions(seed)
     params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
                                              "road_grade_rad": cond["road_grade_rad"]})
-    ctl = make_controller(spec, params)  # model-based controllers know the vehicle they drive
+    # model-based controllers know the vehicle they drive
+    ctl = make_controller(spec, params, trust_pickle)
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
@@ -365,7 +368,7 @@ def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GR
 
 
 def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progress,
-              fidelities) -> list[dict]:
+              fidelities, trust_pickle=False) -> list[dict]:
     from tqdm import tqdm
 
     out.mkdir(parents=True, exist_ok=True)
@@ -373,7 +376,7 @@ def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progr
     rows = (drop_duplicates(read_csv(csv_path), str(csv_path))
             if resume and csv_path.exists() else [])
     done = {_key(r) for r in rows}
-    jobs = [(spec, float(t), int(s), False, f) for f in fidelities for spec in specs
+    jobs = [(spec, float(t), int(s), False, f, trust_pickle) for f in fidelities for spec in specs
             for t in theta_cm for s in seeds
             if (controller_name(spec), f, float(t), paired_theta_cs(t), int(s)) not in done]
     bar = tqdm(total=len(jobs), desc="benchmark", unit="run", disable=not progress)
@@ -509,7 +512,7 @@ def plot_metrics(rows: list[dict], out: Path) -> list[Path]:
     return written
 
 
-def plot_trajectories(specs: list[str], out: Path) -> Path | None:
+def plot_trajectories(specs: list[str], out: Path, trust_pickle: bool = False) -> Path | None:
     """Side by side: the paper MPC and the first PPO policy (else the first two controllers)
     at (80, 80) and (350, 250), seed 0."""
     from matplotlib.figure import Figure
@@ -523,7 +526,8 @@ def plot_trajectories(specs: list[str], out: Path) -> Path | None:
     axes = fig.subplots(2, 2, sharex=True, squeeze=False)
     for j, theta_cm in enumerate((80.0, 350.0)):
         for spec, style in zip(chosen, ("-", "--"), strict=False):
-            _, (cols, traj) = run_one(spec, theta_cm, 0, trajectory=True)
+            _, (cols, traj) = run_one(spec, theta_cm, 0, trajectory=True,
+                                      trust_pickle=trust_pickle)
             col = {n: k for k, n in enumerate(cols)}
             t = traj[:, col["time"]]
             name = controller_name(spec)
@@ -545,18 +549,19 @@ def plot_trajectories(specs: list[str], out: Path) -> Path | None:
 
 
 def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="process",
-              resume=False, progress=True, plots=True, fidelities=("paper",)) -> list[dict]:
+              resume=False, progress=True, plots=True, fidelities=("paper",),
+              trust_pickle=False) -> list[dict]:
     for f in fidelities:
         if f not in FIDELITIES:
             raise ValueError(f"fidelity must be one of {FIDELITIES}, got {f!r}")
     out = Path(out)
     with output_lock(out):  # the CSV, the summary and the figures of one run
         rows = _run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
-                         tuple(fidelities))
+                         tuple(fidelities), trust_pickle)
         atomic_write_text(out / "benchmark.md", summary_markdown(rows))
         if plots:
             plot_metrics(rows, out)
-            plot_trajectories(specs, out)
+            plot_trajectories(specs, out, trust_pickle)
     return rows
 
 
@@ -572,19 +577,30 @@ def main(argv=None) -> int:
     parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--no-plots", action="store_true")
+    parser.add_argument("--trust-pickle", action="store_true",
+                        help="allow NAME=PATH to be an SB3 model.zip (+ vecnormalize.pkl): "
+                             "reading those runs any code they carry; policy folders need "
+                             "no trust")
     parser.add_argument("--fidelity", choices=("paper", "vehicle", "both"), default="paper",
                         help="plant the controllers drive: the paper's rigid 2-DOF model, the "
                              "vehicle-fidelity one (compliance, engine and actuator dynamics), "
                              "or both")
     args = parser.parse_args(argv)
     specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
+    from training.policy_io import PolicyFileError
+
     for spec in specs:  # fail before running anything
-        make_controller(spec)
+        try:
+            make_controller(spec, trust_pickle=args.trust_pickle)
+        except (PolicyFileError, ValueError) as exc:
+            print(f"clutch-gym benchmark: --controllers {spec}: {exc}", file=sys.stderr)
+            return 2
     theta = [float(t) for t in args.theta_cm.split(",")]
     fidelities = FIDELITIES if args.fidelity == "both" else (args.fidelity,)
     try:
         benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers,
-                  args.backend, args.resume, plots=not args.no_plots, fidelities=fidelities)
+                  args.backend, args.resume, plots=not args.no_plots, fidelities=fidelities,
+                  trust_pickle=args.trust_pickle)
     except OutputFolderBusy as exc:
         print(f"clutch-gym benchmark: {exc}", file=sys.stderr)
         return 2

@@ -136,3 +136,22 @@ def test_convert_policy_cli_requires_the_flag(tmp_path, capsys):
     assert policy_io.main([str(folder), "--out", str(tmp_path / "safe")]) == 2
     assert "--trust-pickle" in capsys.readouterr().err
     assert not (tmp_path / "safe").exists()
+
+
+def test_benchmark_refuses_tampered_policies_before_running_a_row(tmp_path, policy_copy,
+                                                                  capsys):
+    """The benchmark exited 0 with a normal row after running a tampered pickle's code."""
+    from eval.benchmark import main as benchmark_main
+
+    folder = _sb3_files(tmp_path / "sb3")
+    marker = tmp_path / "marker"
+    (folder / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    out = tmp_path / "bench"
+    args = ["--out", str(out), "--seeds", "1", "--theta-cm", "80", "--backend", "serial",
+            "--no-plots"]
+    assert benchmark_main(args + ["--controllers", f"evil={folder}"]) == 2
+    assert "--trust-pickle" in capsys.readouterr().err
+    assert not marker.exists() and not (out / "benchmark.csv").exists()
+    (policy_copy / "policy.json").write_text("{}")
+    assert benchmark_main(args + ["--controllers", f"changed={policy_copy}"]) == 2
+    assert "SHA-256" in capsys.readouterr().err and not (out / "benchmark.csv").exists()
