@@ -573,8 +573,13 @@ def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a, fidelity=
         s[PHI_SHAFT] = t_shaft / pv[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD]
         s[PHI_DAMPER] = damper_twist_for_torque(t_shaft / ratio, pv)
         s[T_SHAFT] = t_shaft
-        s[T_E] = (pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
+        cruise = (pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
                   + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * omega_e + t_shaft / ratio)
+        # a steep descent can need more braking than the engine has: start at its limit
+        # (the car then accelerates from t = 0) rather than with an undeliverable torque
+        low = max(pv[L.ENGINE_TORQUE_MIN_NM], motoring_torque(omega_e, pv))
+        high = min(pv[L.ENGINE_TORQUE_MAX_NM], full_load_torque(omega_e, pv))
+        s[T_E] = min(max(cruise, low), high)
         s[T_E_CMD] = s[T_E]
         s[T_E_LAG] = s[T_E]
         for k in range(HISTORY):

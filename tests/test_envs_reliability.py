@@ -128,11 +128,9 @@ def test_upshift_moderate_grades_stay_inside_the_bounds_vehicle():
     assert not bad
 
 
-@pytest.mark.xfail(strict=True, reason="plant.init_vehicle starts the vehicle-fidelity upshift "
-                   "with T_e = the torque that holds the car at cruise, unclamped: -184 N m at "
-                   "3000 kg on a -0.3 rad grade, outside the engine's [-50, 250] N m (and the "
-                   "previous action -1.9); a plant fix, outside the env")
 def test_upshift_steep_downhill_start_is_inside_the_engine_envelope_vehicle():
+    """init_vehicle started the engaged vehicle-fidelity upshift with the cruise torque
+    unclamped: -184 N m at 3000 kg on a -0.3 rad grade, outside [-50, 250] N m."""
     bad, *_ = _stress("upshift", "vehicle", "350_250", EXTREME, 300)
     assert not bad
 
