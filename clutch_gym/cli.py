@@ -22,22 +22,20 @@
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from pathlib import Path
 
 
 def _write_json(path: Path, data) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2))
-    os.replace(tmp, path)
+    from clutch_gym.files import atomic_write_json
+
+    atomic_write_json(path, data)
 
 
 def _save_figure(fig, path: Path) -> None:
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    fig.savefig(tmp)
-    os.replace(tmp, path)
+    from clutch_gym.files import atomic_savefig
+
+    atomic_savefig(fig, path)
 
 
 def demo(out: Path, params=None, controller: str = "mpc") -> dict:

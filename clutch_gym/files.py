@@ -18,14 +18,25 @@ import tempfile
 import uuid
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "replace_dir",
-           "sha256_file", "temporary_dir"]
+__all__ = ["atomic_savefig", "atomic_write_bytes", "atomic_write_text", "atomic_write_json",
+           "replace_dir", "sha256_file", "temporary_dir"]
+
+
+def _temp_beside(path: Path) -> tuple[int, str]:
+    """A new, uniquely named temp file in ``path``'s folder (same file system, so the rename
+    is atomic), with the permissions a plain new file would get (mkstemp gives 0600)."""
+    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.fchmod(fd, 0o666 & ~umask)
+    return fd, name
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` through a unique temporary file in the same folder."""
+    """Write ``data`` to ``path`` through a unique temporary file in the same folder: readers
+    see the old or the new file, never half of one, and two writers never share a temp."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = _temp_beside(path)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -45,6 +56,20 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 def atomic_write_json(path: str | os.PathLike, data, **kwargs) -> Path:
     kwargs.setdefault("indent", 2)
     return atomic_write_text(path, json.dumps(data, **kwargs) + "\n")
+
+
+def atomic_savefig(fig, path: str | os.PathLike, **kwargs) -> Path:
+    """``fig.savefig`` through a unique temporary file and ``os.replace``."""
+    path = Path(path)
+    fd, tmp = _temp_beside(path)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, format=path.suffix.lstrip("."), **kwargs)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def sha256_file(path: str | os.PathLike) -> str:

@@ -38,12 +38,13 @@ import math
 import multiprocessing
 import os
 import sys
-import tempfile
 import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
+
+from clutch_gym.files import atomic_savefig, atomic_write_text
 
 THETA_CM_GRID = (80.0, 144.0, 200.0, 250.0, 275.0, 300.0, 325.0, 350.0)
 _PAIRS_CM = np.array([80.0, 144.0, 275.0, 350.0])
@@ -222,43 +223,6 @@ def _format(value) -> str:
     if isinstance(value, float):
         return repr(value)
     return str(value)
-
-
-def _temp_beside(path: Path) -> tuple[int, Path]:
-    """A new, uniquely named temp file in ``path``'s folder (same file system, so the
-    rename is atomic), with the permissions a plain new file would get."""
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.fchmod(fd, 0o666 & ~umask)
-    return fd, Path(name)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a unique temp file and ``os.replace``: readers
-    see the old or the new file, never half of one, and two writers never share a temp."""
-    path = Path(path)
-    fd, tmp = _temp_beside(path)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def atomic_savefig(fig, path: Path, **kwargs) -> None:
-    """``fig.savefig`` through a unique temp file and ``os.replace``."""
-    path = Path(path)
-    fd, tmp = _temp_beside(path)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format=path.suffix.lstrip("."), **kwargs)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 LOCK_NAME = ".benchmark.lock"
