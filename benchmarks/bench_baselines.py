@@ -4,9 +4,9 @@ Controllers: ``mpc_paper`` (baselines.mpc.SwitchedMPC), ``mpc_offset_free`` and
 ``mpc_adaptive`` (baselines.mpc_offset_free), built through ``baselines.registry``. Every
 episode is ``ClutchGym/LaunchUpshift-v0`` through ``eval.benchmark.run_one`` (the benchmark's
 own construction: paired theta_cs, per-seed mass / grade / sensor noise of
-``seed_conditions``, the controller built for that vehicle); until
-``eval.benchmark.make_controller`` knows the two new names, this script routes names through
-the registry by replacing ``make_controller`` in this process only. Sections:
+``seed_conditions``, the controller built for that vehicle); this script wraps
+``make_controller`` in its own process only, to keep the controllers it builds and read their
+``compute_times``. Sections:
 
 1. **(350, 250) C, blind TCU, no noise**: launch and upshift engaged?
 2. **stall over the grid**: THETA_CM_GRID x ``--seeds`` seeds (benchmark conditions), counts of
@@ -43,13 +43,13 @@ CONTROLLERS = ("mpc_paper", "mpc_offset_free", "mpc_adaptive")
 _built: list = []  # controllers made by run_one in this process (for their compute_times)
 
 
-def _make_controller(spec, params=None):
+def _make_controller(spec, params=None, trust_pickle=False):
     ctl = make(spec, params)
     _built.append(ctl)
     return ctl
 
 
-bench.make_controller = _make_controller  # see the module docstring
+bench.make_controller = _make_controller  # to read compute_times (module docstring)
 
 
 def run(spec, theta_cm, seed, fidelity="paper", noise=None):

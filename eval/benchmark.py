@@ -88,27 +88,24 @@ def seed_conditions(seed: int) -> dict:
 
 
 def make_controller(spec: str, params=None, trust_pickle: bool = False):
-    """``mpc_paper``, ``mpc_thermal``, ``pi``, or ``ppo=PATH`` / ``NAME=PATH`` (a PPO policy).
+    """A name of :data:`baselines.registry.CONTROLLERS` (``mpc_paper``, ``mpc_thermal`` -- an
+    oracle that reads the true temperatures --, ``mpc_offset_free``, ``mpc_adaptive``,
+    ``pi``), or ``NAME=PATH`` (a PPO policy).
 
     ``params``: the vehicle the model-based controllers are built for (a policy knows none).
     ``PATH`` is a policy folder (verified against its manifest); an SB3 ``model.zip`` is read
     only with ``trust_pickle`` (``--trust-pickle``), because reading it executes its code.
     """
-    from baselines.mpc import SwitchedMPC
-    from baselines.pi import PISlipController
+    from baselines.registry import CONTROLLERS
 
-    if spec == "mpc_paper":
-        return SwitchedMPC(params)
-    if spec == "mpc_thermal":
-        return SwitchedMPC(params, thermal_tcu=True)
-    if spec == "pi":
-        return PISlipController(params)
+    if spec in CONTROLLERS:
+        return CONTROLLERS[spec](params)
     if "=" in spec:
         from training.agent import PPOAgent
 
         name, path = spec.split("=", 1)
         return PPOAgent.load(path, name=name, trust_pickle=trust_pickle)
-    raise ValueError(f"unknown controller {spec!r}: use mpc_paper, mpc_thermal, pi or "
+    raise ValueError(f"unknown controller {spec!r}: use {', '.join(CONTROLLERS)} or "
                      f"NAME=PATH_TO_PPO_POLICY")
 
 
@@ -534,7 +531,9 @@ def main(argv=None) -> int:
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/benchmark"))
     parser.add_argument("--controllers", default="mpc_paper,mpc_thermal,pi",
-                        help="comma-separated: mpc_paper, mpc_thermal, pi, NAME=PPO_PATH")
+                        help="comma-separated: mpc_paper, mpc_thermal (oracle: true "
+                             "temperatures), mpc_offset_free, mpc_adaptive, pi, "
+                             "NAME=PPO_POLICY_FOLDER")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--theta-cm", default=",".join(f"{t:g}" for t in THETA_CM_GRID))
     parser.add_argument("--workers", type=int, default=2)
