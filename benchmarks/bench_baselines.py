@@ -1,12 +1,12 @@
 """The issue-13 baselines against the paper MPC: engagement, stall, noise, cost, fidelity.
 
-Controllers: ``mpc_paper`` (baselines.mpc.SwitchedMPC), ``mpc_offset_free`` and
-``mpc_adaptive`` (baselines.mpc_offset_free), built through ``baselines.registry``. Every
-episode is ``ClutchGym/LaunchUpshift-v0`` through ``eval.benchmark.run_one`` (the benchmark's
-own construction: paired theta_cs, per-seed mass / grade / sensor noise of
-``seed_conditions``, the controller built for that vehicle); this script wraps
-``make_controller`` in its own process only, to keep the controllers it builds and read their
-``compute_times``. Sections:
+Controllers: ``mpc_paper`` (clutch_gym.baselines.mpc.SwitchedMPC), ``mpc_offset_free`` and
+``mpc_adaptive`` (clutch_gym.baselines.mpc_offset_free), built through
+``clutch_gym.baselines.registry``. Every episode is ``ClutchGym/LaunchUpshift-v0`` through
+``clutch_gym.eval.benchmark.run_one`` (the benchmark's own construction: paired theta_cs, per-seed
+mass / grade / sensor noise of ``seed_conditions``, the controller built for that vehicle); this
+script wraps ``make_controller`` in its own process only, to keep the controllers it builds and read
+their ``compute_times``. Sections:
 
 1. **(350, 250) C, blind TCU, no noise**: launch and upshift engaged?
 2. **stall over the grid**: THETA_CM_GRID x ``--seeds`` seeds (benchmark conditions), counts of
@@ -36,8 +36,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import eval.benchmark as bench  # noqa: E402
-from baselines.registry import make  # noqa: E402
+import clutch_gym.eval.benchmark as bench  # noqa: E402
+from clutch_gym.baselines.registry import make  # noqa: E402
 
 CONTROLLERS = ("mpc_paper", "mpc_offset_free", "mpc_adaptive")
 _built: list = []  # controllers made by run_one in this process (for their compute_times)
@@ -75,8 +75,8 @@ def episode(spec, temps, mass_kg=None, grade=0.0, noise=0.0, ctl_mass_kg=None, s
     import gymnasium as gym
 
     import clutch_gym  # noqa: F401
+    from clutch_gym.eval.rollout import run_episode
     from clutch_gym.params import ClutchParams
-    from eval.rollout import run_episode
 
     plant = ClutchParams().replace(vehicle={"mass_kg": mass_kg, "road_grade_rad": grade})
     known = plant if ctl_mass_kg is None else ClutchParams().replace(

@@ -43,8 +43,8 @@ import numpy as np
 import osqp
 
 import clutch_gym  # noqa: F401  (registers the environments)
-from baselines.mpc import CondensedMPC, SwitchedMPC
-from eval.rollout import run_episode
+from clutch_gym.baselines.mpc import CondensedMPC, SwitchedMPC
+from clutch_gym.eval.rollout import run_episode
 
 try:
     import cvxpy as cp

@@ -18,9 +18,15 @@ import numba
 _PACKAGE = Path(__file__).resolve().parent
 
 
+#: subpackages without compiled code: editing them need not drop the compiled plant
+_NOT_COMPILED = ("baselines", "training", "eval")
+
+
 def _fingerprint() -> str:
     digest = hashlib.sha256(numba.__version__.encode())
     for path in sorted(_PACKAGE.rglob("*.py")):
+        if path.relative_to(_PACKAGE).parts[0] in _NOT_COMPILED:
+            continue
         digest.update(path.relative_to(_PACKAGE).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()

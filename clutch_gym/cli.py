@@ -45,11 +45,11 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
     from tqdm import tqdm
 
     import clutch_gym  # noqa: F401
-    from baselines.mpc import SwitchedMPC
-    from baselines.pi import PISlipController
+    from clutch_gym.baselines.mpc import SwitchedMPC
+    from clutch_gym.baselines.pi import PISlipController
     from clutch_gym.envs.render import plot_speeds, plot_throwout
+    from clutch_gym.eval.rollout import run_episode
     from clutch_gym.scenarios import PAPER_TEMPERATURES
-    from eval.rollout import run_episode
 
     out.mkdir(parents=True, exist_ok=True)
     overview = Figure(figsize=(12, 7), dpi=100)
@@ -85,15 +85,15 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "train":
-        from training.train import main as train_main
+        from clutch_gym.training.train import main as train_main
 
         return train_main(argv[1:])
     if argv and argv[0] == "benchmark":
-        from eval.benchmark import main as benchmark_main
+        from clutch_gym.eval.benchmark import main as benchmark_main
 
         return benchmark_main(argv[1:])
     if argv and argv[0] == "convert-policy":
-        from training.policy_io import main as convert_main
+        from clutch_gym.training.policy_io import main as convert_main
 
         return convert_main(argv[1:])
     parser = argparse.ArgumentParser(prog="clutch-gym", description=__doc__.splitlines()[0])
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
     p_paper.add_argument("--params", help="parameter file (TOML)")
     p_paper.add_argument("--no-sensitivity", action="store_true",
                          help="skip the sensitivity of the conclusions (~1 min)")
-    sub.add_parser("train", help="train PPO from a YAML config (see training/train.py)")
-    sub.add_parser("benchmark", help="benchmark controllers (see eval/benchmark.py)")
+    sub.add_parser("train", help="train PPO from a YAML config (see clutch_gym/training/train.py)")
+    sub.add_parser("benchmark", help="benchmark controllers (see clutch_gym/eval/benchmark.py)")
     sub.add_parser("convert-policy", help="turn an SB3 model.zip (+ vecnormalize.pkl) into a "
                    "pickle-free policy folder (needs --trust-pickle)")
     p_params = sub.add_parser("params", help="write the default parameter file")
@@ -149,7 +149,7 @@ def main(argv=None) -> int:
         print(f"plots: {args.out}/demo_overview.png and demo_<pair>.png; "
               f"metrics: {args.out}/demo_metrics.json")
     elif args.command == "paper":
-        from eval.paper import check_targets, reproduce
+        from clutch_gym.eval.paper import check_targets, reproduce
 
         rows = reproduce(args.out, args.params, with_sensitivity=not args.no_sensitivity)
         print((args.out / "paper_results.md").read_text())

@@ -3,8 +3,8 @@
 The file holds the paper MPC's (``SwitchedMPC(thermal_tcu=False)``) closed-loop trajectory on
 ``ClutchGym/LaunchUpshift-v0`` at the (80, 80) C pair, seed 0, every step: the columns
 time, omega_e, omega_c (rad/s), x_to (mm), T_e, T_fc (N m) of
-``eval.rollout.TRAJECTORY_COLUMNS``, plus the metrics engagement_time_s and upshift_time_s
-(NaN where not reached).
+``clutch_gym.eval.rollout.TRAJECTORY_COLUMNS``, plus the metrics engagement_time_s and
+upshift_time_s (NaN where not reached).
 
 **Regenerate it only deliberately**, after a physics or controller change that is *meant* to
 move this trajectory (never to make a failing regression test pass), and say in the commit
@@ -25,14 +25,14 @@ GOLDEN_PATH = REPO_ROOT / "tests" / "data" / "golden_mpc_80_80.npz"
 ENV_ID = "ClutchGym/LaunchUpshift-v0"
 TEMPERATURES = "80_80"
 SEED = 0
-#: the trajectory columns kept (names of eval.rollout.TRAJECTORY_COLUMNS)
+#: the trajectory columns kept (names of clutch_gym.eval.rollout.TRAJECTORY_COLUMNS)
 GOLDEN_COLUMNS = ("time", "omega_e", "omega_c", "x_to", "T_e", "T_fc")
 GOLDEN_METRICS = ("engagement_time_s", "upshift_time_s")
 
 
 def golden_arrays(trajectory: np.ndarray, metrics: dict) -> dict:
     """The arrays stored in the golden file, from a run_episode trajectory and its metrics."""
-    from eval.rollout import TRAJECTORY_COLUMNS
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS
 
     idx = [TRAJECTORY_COLUMNS.index(name) for name in GOLDEN_COLUMNS]
     out = {"columns": np.array(GOLDEN_COLUMNS), "trajectory": np.asarray(trajectory)[:, idx]}
@@ -47,8 +47,8 @@ def run_golden_episode():
     import gymnasium
 
     import clutch_gym  # noqa: F401  (registers the ids)
-    from baselines.mpc import SwitchedMPC
-    from eval.rollout import run_episode
+    from clutch_gym.baselines.mpc import SwitchedMPC
+    from clutch_gym.eval.rollout import run_episode
 
     ctl = SwitchedMPC(thermal_tcu=False)
     env = gymnasium.make(ENV_ID, temperatures=TEMPERATURES, action_mode=ctl.action_mode,

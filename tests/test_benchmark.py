@@ -5,7 +5,7 @@ import shutil
 
 import pytest
 
-from eval import benchmark as B
+from clutch_gym.eval import benchmark as B
 
 SPECS = ["pi", "mpc_paper"]
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from eval import benchmark as B
+from clutch_gym.eval import benchmark as B
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
@@ -22,8 +22,8 @@ pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"),
 def _benchmark(out: Path, *args: str) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT)}
     return subprocess.Popen(
-        [sys.executable, "-m", "eval.benchmark", "--out", str(out), "--controllers", "pi",
-         "--theta-cm", "80", "--no-plots", *args],
+        [sys.executable, "-m", "clutch_gym.eval.benchmark", "--out", str(out),
+         "--controllers", "pi", "--theta-cm", "80", "--no-plots", *args],
         cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

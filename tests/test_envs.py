@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import clutch_gym  # noqa: F401  (registers the ids)
-from baselines.pi import PISlipController
+from clutch_gym.baselines.pi import PISlipController
 from clutch_gym.envs.clutch_env import ClutchEnv
 from clutch_gym.envs.core import CONSTRAINT_NAMES, METRIC_NAMES, RewardWeights
 from clutch_gym.params import ClutchParams, ParameterError, pack
@@ -409,7 +409,7 @@ def test_sensor_noise():
 
 def test_shift_progress_shaping_telescopes():
     """With only the shift-progress weight, the rewards of an upshift sum to 2 * weight."""
-    from baselines.mpc import SwitchedMPC
+    from clutch_gym.baselines.mpc import SwitchedMPC
 
     weights = {**ZERO_WEIGHTS, "shift_progress": 3.0}
     env = gymnasium.make("ClutchGym/Upshift-v0", temperatures="80_80", reward_weights=weights)

@@ -1,4 +1,4 @@
-"""Tests of the paper's switched MPC baseline (baselines/mpc.py) in closed loop.
+"""Tests of the paper's switched MPC baseline (clutch_gym/baselines/mpc.py) in closed loop.
 
 Every closed-loop episode runs once per module (module-scoped fixtures); the tests read the
 recorded trajectory, metrics, actions and the observations fed to ``act``.
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 import clutch_gym  # noqa: F401  (registers the ids)
-from baselines.mpc import SwitchedMPC
-from baselines.pi import PISlipController
-from baselines.protocol import Controller
+from clutch_gym.baselines.mpc import SwitchedMPC
+from clutch_gym.baselines.pi import PISlipController
+from clutch_gym.baselines.protocol import Controller
 from clutch_gym.envs.core import (
     CLOSING,
     ENGAGED,
@@ -26,7 +26,7 @@ from clutch_gym.envs.core import (
     OPENING,
     SYNC,
 )
-from eval.rollout import TRAJECTORY_COLUMNS, run_episode
+from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
 
 ENV_ID = "ClutchGym/LaunchUpshift-v0"
 PAIRS = ("80_80", "144_110", "275_213", "350_250")

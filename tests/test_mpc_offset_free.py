@@ -1,4 +1,4 @@
-"""The offset-free and adaptive MPCs (baselines/mpc_offset_free.py, baselines/estimation.py).
+"""The offset-free and adaptive MPCs (clutch_gym/baselines/mpc_offset_free.py, estimation.py).
 
 Closed loop on the paper plant with the temperature-blind TCU, against the paper MPC in the
 same scenario; the estimators on data from the plant's own physics functions (the ZOH
@@ -12,22 +12,22 @@ import numpy as np
 import pytest
 
 import clutch_gym  # noqa: F401  (registers the ids)
-from baselines.estimation import (
+from clutch_gym.baselines.estimation import (
     ClutchMapEstimator,
     DisturbanceKalmanFilter,
     augmented_model,
     engine_side_clutch_torque,
 )
-from baselines.mpc import SwitchedMPC
-from baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
-from baselines.protocol import Controller
-from baselines.registry import CONTROLLERS, make
+from clutch_gym.baselines.mpc import SwitchedMPC
+from clutch_gym.baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
+from clutch_gym.baselines.protocol import Controller
+from clutch_gym.baselines.registry import CONTROLLERS, make
 from clutch_gym.envs.core import N_OBS_BASE
+from clutch_gym.eval.rollout import run_episode
 from clutch_gym.params import ClutchParams, pack
 from clutch_gym.physics.clutch import clutch_torque
 from clutch_gym.physics.cushion import kiss_point_mm
 from clutch_gym.physics.driveline import discrete_model
-from eval.rollout import run_episode
 
 ENV_ID = "ClutchGym/LaunchUpshift-v0"
 PV = pack(ClutchParams())

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baselines.mpc import PAPER_TUNING, CondensedMPC, SwitchedMPC
+from clutch_gym.baselines.mpc import PAPER_TUNING, CondensedMPC, SwitchedMPC
 from clutch_gym.params import ClutchParams, pack
 from clutch_gym.physics.driveline import discrete_model, road_load_torque, total_ratio
 

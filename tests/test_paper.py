@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from eval.paper import check_targets, reproduce
+from clutch_gym.eval.paper import check_targets, reproduce
 
 REQUIRED = {"controller", "theta_cm", "theta_cs", "launch_engaged", "launch_time_s",
             "upshift_engaged", "upshift_time_s", "min_omega_e_rad_s", "jerk_peak_m_s3",
@@ -53,7 +53,7 @@ def test_paper_sensitivity_section(paper_dir):
     conclusion holds at the nominal values (the reproduction), and the known fragility shows:
     the hot launch is faster only with enough kiss-point expansion, and no engagement at
     (350, 250) needs a deep fade."""
-    from eval.paper import CONCLUSIONS, SENSITIVITY_PARAMETERS
+    from clutch_gym.eval.paper import CONCLUSIONS, SENSITIVITY_PARAMETERS
 
     data = json.loads((paper_dir / "paper_results.json").read_text())
     assert "scenario.launch_lock_time_s" in data["calibrated"]

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training import policy_io
-from training.agent import PPOAgent
+from clutch_gym.training import policy_io
+from clutch_gym.training.agent import PPOAgent
 
 ROOT = Path(__file__).resolve().parents[1]
-SHIPPED = [ROOT / "policies" / "ppo_launch_upshift",
-           ROOT / "policies" / "ppo_launch_upshift_vehicle"]
+SHIPPED = [ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift",
+           ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift_vehicle"]
 
 
 class _Payload:
@@ -141,7 +141,7 @@ def test_convert_policy_cli_requires_the_flag(tmp_path, capsys):
 def test_benchmark_refuses_tampered_policies_before_running_a_row(tmp_path, policy_copy,
                                                                   capsys):
     """The benchmark exited 0 with a normal row after running a tampered pickle's code."""
-    from eval.benchmark import main as benchmark_main
+    from clutch_gym.eval.benchmark import main as benchmark_main
 
     folder = _sb3_files(tmp_path / "sb3")
     marker = tmp_path / "marker"

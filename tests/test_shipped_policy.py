@@ -1,4 +1,4 @@
-"""The PPO policy shipped in policies/ loads and drives the paper's manoeuvre."""
+"""The PPO policies shipped in clutch_gym/policies/ load by name and drive the manoeuvre."""
 
 import json
 from pathlib import Path
@@ -6,10 +6,10 @@ from pathlib import Path
 import gymnasium as gym
 
 import clutch_gym  # noqa: F401
-from eval.rollout import run_episode
-from training.agent import PPOAgent
+from clutch_gym.eval.rollout import run_episode
+from clutch_gym.training.agent import PPOAgent
 
-POLICY = Path(__file__).resolve().parents[1] / "policies" / "ppo_launch_upshift"
+POLICY = Path(__file__).resolve().parents[1] / "clutch_gym" / "policies" / "ppo_launch_upshift"
 
 
 def test_shipped_policy_has_its_provenance():
@@ -40,6 +40,7 @@ VEHICLE_POLICY = POLICY.parent / "ppo_launch_upshift_vehicle"
 def test_vehicle_policy_has_its_provenance():
     meta = json.loads((VEHICLE_POLICY / "metadata.json").read_text())
     assert meta["config"]["env_kwargs"]["fidelity"] == "vehicle"
+    # the path it had when it was trained, before policies moved into the package
     assert meta["initialised_from"] == "policies/ppo_launch_upshift"
     assert meta["timesteps"] >= 1_000_000
 

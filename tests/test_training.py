@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 import clutch_gym  # noqa: F401
-from baselines.protocol import Controller
-from training.agent import PPOAgent
-from training.train import ConfigError, load_config, train
+from clutch_gym.baselines.protocol import Controller
+from clutch_gym.training.agent import PPOAgent
+from clutch_gym.training.train import ConfigError, load_config, train
 
 CONFIG = Path(__file__).parent / "data" / "ppo_tiny.yaml"
 
@@ -87,8 +87,9 @@ def test_killed_run_resumes_to_the_weights_of_the_uninterrupted_run(tmp_path):
     reference = tmp_path / "reference"
     train(CONFIG, reference, n_timesteps=2048, progress=False)
     killed = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "training.train", "--config", str(CONFIG),
-                             "--out", str(killed), "--timesteps", "2048", "--no-progress"],
+    proc = subprocess.Popen([sys.executable, "-m", "clutch_gym.training.train",
+                             "--config", str(CONFIG), "--out", str(killed),
+                             "--timesteps", "2048", "--no-progress"],
                             cwd=Path(__file__).resolve().parents[1],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 300

@@ -216,8 +216,8 @@ def test_bad_fidelity_is_refused():
 
 
 def _pi_metrics(substeps, temperatures):
-    from baselines.pi import PISlipController
-    from eval.rollout import run_episode
+    from clutch_gym.baselines.pi import PISlipController
+    from clutch_gym.eval.rollout import run_episode
 
     params = ClutchParams().replace(scenario={"substeps": float(substeps)})
     ctl = PISlipController(None)
@@ -240,8 +240,8 @@ def test_jerk_and_shuffle_converged_in_substeps(temperatures):
 def test_success_needs_every_manoeuvre_engaged():
     """The paper MPC at (350, 250) never locks the launch; its upshift into 2nd must not make
     the LaunchUpshift episode a success (it did: success only checked the final gear)."""
-    from baselines.mpc import SwitchedMPC
-    from eval.rollout import run_episode
+    from clutch_gym.baselines.mpc import SwitchedMPC
+    from clutch_gym.eval.rollout import run_episode
 
     ctl = SwitchedMPC(None)
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures="350_250",
@@ -276,8 +276,8 @@ def test_vdv_of_a_sine_matches_iso_weighting():
 
 def test_env_vdv_equals_the_offline_value():
     """The env's online VDV is the offline computation on its own acceleration record."""
-    from baselines.pi import PISlipController
-    from eval.rollout import run_episode
+    from clutch_gym.baselines.pi import PISlipController
+    from clutch_gym.eval.rollout import run_episode
 
     ctl = PISlipController(None)
     env = gym.make("ClutchGym/Launch-v0", temperatures="80_80", fidelity="vehicle",

@@ -1,6 +1,7 @@
 """Train stable-baselines3 PPO on a clutch environment from a YAML config.
 
-    clutch-gym train --config training/configs/ppo_launch_upshift.yaml --out runs/ppo
+    clutch-gym train --config shipped:ppo_launch_upshift --out runs/ppo    # a shipped config
+    clutch-gym train --config my_config.yaml --out runs/ppo
     clutch-gym train --config ... --out runs/ppo --resume      # continue after a kill
 
 The config follows rl-baselines3-zoo (``n_envs``, ``normalize``, ``policy_kwargs``,
@@ -11,13 +12,14 @@ the paper's fixed temperature pairs, checkpoints every ``checkpoint_freq`` times
 TensorBoard (``OUT/tb``) and shows a progress bar. Same seed and config give the same policy
 on the same machine (torch on one thread, every generator seeded).
 
-Output folder (nothing in it is a pickle; see :mod:`training.policy_io`):
+Output folder (nothing in it is a pickle; see :mod:`clutch_gym.training.policy_io`):
 
 - ``policy/`` -- the final policy folder (``policy.safetensors``, ``policy.json``,
   ``metadata.json``, ``evaluations.json``, ``manifest.json``); ``PPOAgent.load(OUT)`` reads it;
 - ``best/`` -- the same for the best evaluation by mean return;
-- ``checkpoints/step_<timesteps>/`` -- complete training states (:mod:`training.checkpoint`),
-  each written under a temporary name and renamed into place;
+- ``checkpoints/step_<timesteps>/`` -- complete training states
+  (:mod:`clutch_gym.training.checkpoint`), each written under a temporary name and renamed
+  into place;
 - ``evaluations.json``, ``metadata.json`` (command, config, seed, timesteps, wall time,
   versions, env-time share, what it resumed from), ``tb/``.
 
@@ -53,8 +55,24 @@ class ConfigError(ValueError):
     """A training config is invalid; the message names the file and key."""
 
 
+#: training configs installed with the package, usable as ``--config shipped:<name>``
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def shipped_configs() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
 def load_config(path: str | os.PathLike) -> dict:
-    path = Path(path)
+    """Read and check a training config: a YAML path or ``shipped:<name>``."""
+    text = os.fspath(path)
+    if text.startswith("shipped:"):
+        name = text[len("shipped:"):]
+        if name not in shipped_configs():
+            raise ConfigError(f"{text}: no shipped config of that name; shipped: "
+                              f"{', '.join(shipped_configs())}")
+        text = str(CONFIG_DIR / f"{name}.yaml")
+    path = Path(text)
     try:
         cfg = yaml.safe_load(path.read_text())
     except FileNotFoundError:
@@ -79,9 +97,13 @@ def load_config(path: str | os.PathLike) -> dict:
             raise ConfigError(f"{path}: {key} must be a positive number, got {cfg[key]!r}")
     init = cfg.get("init_from")
     if init is not None:
-        from training import policy_io
+        from clutch_gym.training import policy_io
 
-        if not (policy_io.policy_folder(init) / policy_io.MANIFEST).is_file():
+        try:
+            folder = policy_io.policy_folder(init)
+        except policy_io.PolicyFileError as exc:
+            raise ConfigError(f"{path}: init_from: {exc}") from None
+        if not (folder / policy_io.MANIFEST).is_file():
             pickled = (Path(init) / "model.zip").is_file()
             raise ConfigError(f"{path}: init_from {init!r} is not a policy folder (no "
                               f"{policy_io.MANIFEST})" + (
@@ -146,7 +168,7 @@ def evaluate_policy_on_pairs(model, vecnorm, cfg: dict, pairs=None, seed: int = 
     """Deterministic episodes of ``model`` on the single env at each fixed temperature pair."""
     import gymnasium as gym
 
-    from training.agent import PPOAgent
+    from clutch_gym.training.agent import PPOAgent
 
     kwargs = env_kwargs(cfg)
     kwargs.pop("max_episode_steps")
@@ -155,7 +177,7 @@ def evaluate_policy_on_pairs(model, vecnorm, cfg: dict, pairs=None, seed: int = 
     kwargs.pop("vehicle_randomization", None)
     agent = PPOAgent.from_objects(model, vecnorm)
     out = {}
-    from eval.rollout import run_episode
+    from clutch_gym.eval.rollout import run_episode
 
     for pair in pairs or (cfg.get("eval") or {}).get("temperatures", ["80_80", "350_250"]):
         env = gym.make(cfg["env_id"], temperatures=pair, **kwargs)
@@ -183,7 +205,7 @@ def _atomic_json(path: Path, data) -> None:
 
 
 def _normalization(vn):
-    from training.policy_io import Normalization
+    from clutch_gym.training.policy_io import Normalization
 
     return Normalization.from_vecnormalize(vn) if vn is not None else None
 
@@ -197,7 +219,7 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from training import checkpoint, policy_io
+    from clutch_gym.training import checkpoint, policy_io
 
     cfg = load_config(config)
     seed = int(cfg.get("seed", 0) if seed is None else seed)
@@ -360,7 +382,7 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
-    from training.policy_io import PolicyFileError
+    from clutch_gym.training.policy_io import PolicyFileError
 
     try:
         out = train(args.config, args.out, args.resume, args.timesteps, not args.no_progress,

@@ -5,7 +5,7 @@ and renamed into place only when complete, so a kill leaves either a whole check
 
 =============================  ==============================================================
 ``policy.json``,               the policy at that step, in the safe policy format of
-``policy.safetensors``         :mod:`training.policy_io` (normalisation statistics included)
+``policy.safetensors``         :mod:`~clutch_gym.training.policy_io` (with normalisation)
 ``state.safetensors``          every array of the training state: optimizer moments, the
                                torch and numpy RNG states, SB3's last observation and episode
                                starts, VecNormalize's running returns, the vector env's state
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from clutch_gym.files import atomic_write_json, replace_dir, temporary_dir
-from training import policy_io
+from clutch_gym.training import policy_io
 
 STATE_ARRAYS = "state.safetensors"
 STATE_JSON = "state.json"
@@ -166,7 +166,8 @@ def _space_rngs(model) -> dict:
 
 
 def _model_scalars(model) -> dict:
-    return {"space_rngs": _space_rngs(model), "num_timesteps": int(model.num_timesteps), "n_updates": int(model._n_updates),
+    return {"space_rngs": _space_rngs(model), "num_timesteps": int(model.num_timesteps),
+            "n_updates": int(model._n_updates),
             "episode_num": int(model._episode_num),
             "current_progress_remaining": float(model._current_progress_remaining),
             "ep_info_buffer": [{k: float(v) for k, v in e.items()}

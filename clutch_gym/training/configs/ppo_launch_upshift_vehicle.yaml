@@ -11,7 +11,7 @@ env_id: ClutchGym/LaunchUpshift-v0
 seed: 5
 n_envs: 64
 n_timesteps: 10000000
-init_from: policies/ppo_launch_upshift
+init_from: shipped:ppo_launch_upshift
 policy: MlpPolicy
 normalize:
   norm_obs: true

@@ -1,25 +1,24 @@
 """Offset-free and adaptive variants of the paper's switched MPC (issue 13).
 
-The paper's MPC (:class:`baselines.mpc.SwitchedMPC`) feeds the measured speeds straight into
-its QPs, so 0.5 rad/s of speed noise goes into the torques, and it has no integral action, so
-a clutch weaker than the TCU believes leaves a slip offset it never closes (its launch fails at
-(350, 250) C). Production TCUs filter their speed signals and adapt their clutch model online;
-the two controllers here do that, on the same QPs (``CondensedMPC``, OSQP), the same tuning
-(Tables I-III), switching, references and bounds.
+The paper's MPC (:class:`~clutch_gym.baselines.mpc.SwitchedMPC`) feeds the measured speeds straight
+into its QPs, so 0.5 rad/s of speed noise goes into the torques, and it has no integral action, so a
+clutch weaker than the TCU believes leaves a slip offset it never closes (its launch fails at (350,
+250) C). Production TCUs filter their speed signals and adapt their clutch model online; the two
+controllers here do that, on the same QPs (``CondensedMPC``, OSQP), the same tuning (Tables I-III),
+switching, references and bounds.
 
 ``OffsetFreeMPC`` (``mpc_offset_free``)
-    A Kalman filter (:class:`~baselines.estimation.DisturbanceKalmanFilter`) on the MPC's own
-    ZOH driveline, augmented with input-disturbance torques d = (d_e, d_fc) [N m], estimates
-    the speeds and d from the noisy speeds. The MPC starts its prediction from the filtered
-    speeds and predicts with u + d (``CondensedMPC.solve(..., input_offset=d)``); W_u then
-    weighs the torques the plant actually gets, so with the clutch weaker than the TCU's map
-    the controller asks for more torque until the slip follows its reference, instead of
-    trading the slip offset against the request. The env's temperature-blind TCU still
-    inverts the request (``action_mode="torque"``).
+    A Kalman filter (:class:`~clutch_gym.baselines.estimation.DisturbanceKalmanFilter`) on the MPC's
+    own ZOH driveline, augmented with input-disturbance torques d = (d_e, d_fc) [N m], estimates the
+    speeds and d from the noisy speeds. The MPC starts its prediction from the filtered speeds and
+    predicts with u + d (``CondensedMPC.solve(..., input_offset=d)``); W_u then weighs the torques
+    the plant actually gets, so with the clutch weaker than the TCU's map the controller asks for
+    more torque until the slip follows its reference, instead of trading the slip offset against the
+    request. The env's temperature-blind TCU still inverts the request (``action_mode="torque"``).
 
 ``AdaptiveMPC`` (``mpc_adaptive``)
-    The same, plus an extended RLS (:class:`~baselines.estimation.ClutchMapEstimator`) on the
-    clutch-torque map's friction scale s and kiss-point advance dx, fed by the engine-shaft
+    The same, plus an extended RLS (:class:`~clutch_gym.baselines.estimation.ClutchMapEstimator`)
+    on the clutch-torque map's friction scale s and kiss-point advance dx, fed by the engine-shaft
     torque balance (engine speed samples, the engine's torque estimate, the bearing position;
     no temperature). The controller inverts the corrected map itself
     (``action_mode="position"``) and bounds its clutch-torque request by the corrected map's
@@ -29,26 +28,27 @@ Neither reads a temperature: ``observe_temperature`` is False for both.
 
 Noise covariances (``speed_noise_rad_s`` = 0.5 rad/s): the env adds independent N(0, sigma)
 noise to omega_e and omega_c (``clutch_gym.envs.core.EnvCore.observations``), and the
-benchmark draws sigma per seed from ``eval.benchmark.NOISE_RANGE_RAD_S`` = (0, 0.5) rad/s; the
-filter is tuned for the largest (with less noise it is only a little slower than it could be).
+benchmark draws sigma per seed from ``clutch_gym.eval.benchmark.NOISE_RANGE_RAD_S`` =
+(0, 0.5) rad/s; the filter is tuned for the largest (with less noise it is only a little
+slower than it could be).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from baselines.estimation import (
+from clutch_gym import layout as L
+from clutch_gym.baselines.estimation import (
     ClutchMapEstimator,
     DisturbanceKalmanFilter,
     augmented_model,
     engine_side_clutch_torque,
 )
-from baselines.mpc import _I, CondensedMPC, SwitchedMPC
-from clutch_gym import layout as L
+from clutch_gym.baselines.mpc import _I, CondensedMPC, SwitchedMPC
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.driveline import discrete_model, total_ratio
 
-#: Largest speed-sensor noise std the benchmark draws (eval.benchmark.NOISE_RANGE_RAD_S), rad/s
+#: Largest speed-sensor noise std [rad/s] the benchmark draws (eval.benchmark.NOISE_RANGE_RAD_S)
 BENCHMARK_SPEED_NOISE_RAD_S = 0.5
 
 

@@ -88,20 +88,20 @@ def seed_conditions(seed: int) -> dict:
 
 
 def make_controller(spec: str, params=None, trust_pickle: bool = False):
-    """A name of :data:`baselines.registry.CONTROLLERS` (``mpc_paper``, ``mpc_thermal`` -- an
-    oracle that reads the true temperatures --, ``mpc_offset_free``, ``mpc_adaptive``,
-    ``pi``), or ``NAME=PATH`` (a PPO policy).
+    """A name of :data:`~clutch_gym.baselines.registry.CONTROLLERS` (``mpc_paper``,
+    ``mpc_thermal`` -- an oracle that reads the true temperatures --, ``mpc_offset_free``,
+    ``mpc_adaptive``, ``pi``), or ``NAME=PATH`` (a PPO policy).
 
     ``params``: the vehicle the model-based controllers are built for (a policy knows none).
     ``PATH`` is a policy folder (verified against its manifest); an SB3 ``model.zip`` is read
     only with ``trust_pickle`` (``--trust-pickle``), because reading it executes its code.
     """
-    from baselines.registry import CONTROLLERS
+    from clutch_gym.baselines.registry import CONTROLLERS
 
     if spec in CONTROLLERS:
         return CONTROLLERS[spec](params)
     if "=" in spec:
-        from training.agent import PPOAgent
+        from clutch_gym.training.agent import PPOAgent
 
         name, path = spec.split("=", 1)
         return PPOAgent.load(path, name=name, trust_pickle=trust_pickle)
@@ -122,9 +122,9 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
     import gymnasium as gym
 
     import clutch_gym  # noqa: F401
-    from baselines.protocol import compute_time_stats_us
+    from clutch_gym.baselines.protocol import compute_time_stats_us
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
     from clutch_gym.params import ClutchParams
-    from eval.rollout import TRAJECTORY_COLUMNS, run_episode
 
     theta_cs = paired_theta_cs(theta_cm)
     cond = seed_conditions(seed)
@@ -550,7 +550,7 @@ def main(argv=None) -> int:
                              "or both")
     args = parser.parse_args(argv)
     specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
-    from training.policy_io import PolicyFileError
+    from clutch_gym.training.policy_io import PolicyFileError
 
     for spec in specs:  # fail before running anything
         try:

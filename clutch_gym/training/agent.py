@@ -1,11 +1,12 @@
 """A trained PPO policy on the controller protocol (``reset(seed)``, ``act(obs, info)``).
 
-    agent = PPOAgent.load("policies/ppo_launch_upshift")      # a safe policy folder
+    agent = PPOAgent.load("shipped:ppo_launch_upshift")       # a policy installed with clutch-gym
+    agent = PPOAgent.load("clutch_gym/policies/ppo_launch_upshift")   # a policy folder
     agent = PPOAgent.load("runs/ppo")                         # a training run (its policy/)
     agent = PPOAgent.load("runs/ppo/best")                    # its best evaluation
     agent = PPOAgent.load("other/model.zip", "other/vecnormalize.pkl", trust_pickle=True)
 
-A policy folder (:mod:`training.policy_io`) holds only data and is checked against its
+A policy folder (:mod:`clutch_gym.training.policy_io`) holds only data and is checked against its
 SHA-256 manifest; an SB3 pickle is read only with ``trust_pickle=True``, because reading it
 executes whatever code it carries. Observations are normalised with the training run's
 VecNormalize statistics (frozen), and the deterministic action is returned.
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from training import policy_io
+from clutch_gym.training import policy_io
 
 
 class PPOAgent:
@@ -51,7 +52,7 @@ class PPOAgent:
              name: str | None = None, trust_pickle: bool = False) -> PPOAgent:
         """Load a policy folder (verified against its manifest), or -- only with
         ``trust_pickle=True`` -- an SB3 ``model.zip`` (+ ``vecnormalize.pkl``)."""
-        path = Path(path)
+        path = policy_io.resolve(path)
         folder = policy_io.policy_folder(path)
         if (folder / policy_io.MANIFEST).is_file():
             return cls.from_policy(policy_io.load_policy(folder), name)
@@ -73,7 +74,7 @@ class PPOAgent:
 
     @classmethod
     def from_policy(cls, loaded: policy_io.LoadedPolicy, name: str | None = None) -> PPOAgent:
-        """From :func:`training.policy_io.load_policy`'s result."""
+        """From :func:`clutch_gym.training.policy_io.load_policy`'s result."""
         kwargs = _env_keywords(loaded.spec.get("env_kwargs") or {}, name)
         norm = loaded.normalization
         if norm is None or not norm.norm_obs:

@@ -343,7 +343,7 @@ class SwitchedMPC:
         self.compute_times.append(time.perf_counter() - start)
         return action
 
-    # ---- hooks (the paper's behaviour; baselines.mpc_offset_free overrides them) ----------
+    # ---- hooks (the paper's behaviour; baselines.mpc_offset_free overrides them) ----
     def _speeds(self, o: np.ndarray, phase: int, gear: int) -> tuple[float, float, float]:
         """(omega_e, omega_c, omega_w) [rad/s] the controller uses: the measured ones."""
         return (float(o[_I["omega_e_rad_s"]]), float(o[_I["omega_c_rad_s"]]),

@@ -2,16 +2,16 @@
 
 ``CONTROLLERS[name](params)`` builds the controller for the vehicle ``params`` (a
 :class:`~clutch_gym.params.ClutchParams`, a TOML path or None for the defaults), as
-``SwitchedMPC(params)`` does. ``eval.benchmark.make_controller`` can look names up here.
+``SwitchedMPC(params)`` does. ``clutch_gym.eval.benchmark.make_controller`` can look names up here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from baselines.mpc import SwitchedMPC
-from baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
-from baselines.pi import PISlipController
+from clutch_gym.baselines.mpc import SwitchedMPC
+from clutch_gym.baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
+from clutch_gym.baselines.pi import PISlipController
 
 CONTROLLERS: dict[str, Callable] = {
     "mpc_paper": SwitchedMPC,

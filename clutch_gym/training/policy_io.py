@@ -34,6 +34,9 @@ import numpy as np
 from clutch_gym.files import atomic_write_json, replace_dir, sha256_file, temporary_dir
 
 FORMAT = "clutch-gym-policy/1"
+#: policies installed with the package, loadable as ``shipped:<name>``
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "policies"
+SHIPPED_PREFIX = "shipped:"
 MANIFEST = "manifest.json"
 SPEC = "policy.json"
 WEIGHTS = "policy.safetensors"
@@ -362,9 +365,26 @@ def normalization_from(spec: dict, tensors: dict) -> Normalization | None:
                          **scalars)
 
 
+def shipped_policies() -> list[str]:
+    return sorted(p.name for p in SHIPPED_DIR.iterdir() if (p / MANIFEST).is_file())
+
+
+def resolve(path: str | os.PathLike) -> Path:
+    """``shipped:<name>`` -> the installed policy folder; anything else as a path."""
+    text = os.fspath(path)
+    if not text.startswith(SHIPPED_PREFIX):
+        return Path(path)
+    name = text[len(SHIPPED_PREFIX):]
+    if name not in shipped_policies():
+        raise PolicyFileError(f"{text}: no shipped policy of that name; shipped: "
+                              f"{', '.join(shipped_policies())}")
+    return SHIPPED_DIR / name
+
+
 def policy_folder(path: str | os.PathLike) -> Path:
-    """The policy folder of ``path``: a policy folder itself, or a training run's ``policy/``."""
-    path = Path(path)
+    """The policy folder of ``path``: a policy folder itself, a training run's ``policy/``,
+    or ``shipped:<name>``."""
+    path = resolve(path)
     if (path / MANIFEST).is_file():
         return path
     if (path / "policy" / MANIFEST).is_file():

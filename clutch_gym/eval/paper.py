@@ -1,6 +1,7 @@
 """Reproduction of the paper's results (§IX): launch + upshift at its temperature pairs.
 
-Runs the paper MPC and the temperature-aware variant (``baselines.mpc.SwitchedMPC``) through
+Runs the paper MPC and the temperature-aware variant
+(``clutch_gym.baselines.mpc.SwitchedMPC``) through
 ``ClutchGym/LaunchUpshift-v0`` (upshift requested at 6 s) at (80, 80), (144, 110), (275, 213)
 and (350, 250) C, and writes into ``DIR``:
 
@@ -59,7 +60,7 @@ def with_tracked_references(traj: np.ndarray, ctl) -> np.ndarray:
     point (``SwitchedMPC.overshoot``), so the figures draw the latter. Row k + 1 of the
     trajectory is the sample the MPC's first reference at step k refers to.
     """
-    from eval.rollout import TRAJECTORY_COLUMNS
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS
 
     refs = np.asarray(ctl.tracked_references, dtype=float)
     out = traj.copy()
@@ -76,10 +77,10 @@ def run_paper(params=None, progress: bool = True) -> tuple[list[dict], dict]:
     from tqdm import tqdm
 
     import clutch_gym  # noqa: F401
-    from baselines.mpc import SwitchedMPC
-    from baselines.protocol import compute_time_stats_us
+    from clutch_gym.baselines.mpc import SwitchedMPC
+    from clutch_gym.baselines.protocol import compute_time_stats_us
+    from clutch_gym.eval.rollout import run_episode
     from clutch_gym.scenarios import PAPER_TEMPERATURES
-    from eval.rollout import run_episode
 
     controllers = [SwitchedMPC(params), SwitchedMPC(params, thermal_tcu=True)]
     jobs = [(c, name) for c in controllers for name in PAPER_TEMPERATURES]
@@ -195,11 +196,11 @@ def figures(trajectories: dict, out: Path, params=None) -> list[Path]:
     from matplotlib.figure import Figure
 
     from clutch_gym.envs.render import plot_speeds, plot_throwout
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS
     from clutch_gym.params import load_params, pack
     from clutch_gym.physics.clutch import clutch_torque
     from clutch_gym.scenarios import PAPER_TEMPERATURES
     from clutch_gym.tcu import nominal_torque
-    from eval.rollout import TRAJECTORY_COLUMNS
 
     col = {n: k for k, n in enumerate(TRAJECTORY_COLUMNS)}
     pv = pack(load_params(params))
@@ -359,9 +360,9 @@ def sensitivity(params=None, progress: bool = True) -> list[dict]:
     from tqdm import tqdm
 
     import clutch_gym  # noqa: F401
-    from baselines.mpc import SwitchedMPC
+    from clutch_gym.baselines.mpc import SwitchedMPC
+    from clutch_gym.eval.rollout import run_episode
     from clutch_gym.params import load_params
-    from eval.rollout import run_episode
 
     base = load_params(params)
     jobs = [(spec, v) for spec in SENSITIVITY_PARAMETERS for v in spec[3]]
