@@ -23,8 +23,11 @@ demo: install
 paper: install
 	$(PY) -m clutch_gym.cli paper --out $(OUT)/paper
 
+# two workers (pytest-xdist; a test file stays on one worker, so its module fixtures are built
+# once) and, through pytest-randomly, a new test order every run (the seed is printed first;
+# rerun that order with `pytest --randomly-seed=N`)
 test: install
-	$(PY) -m pytest
+	$(PY) -m pytest -n 2 --dist loadfile
 
 bench: install
 	$(PY) -m pip install -q -e ".[dev,bench]"
