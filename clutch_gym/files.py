@@ -102,23 +102,30 @@ def _exchange(a: Path, b: Path) -> bool:
     return rc == 0
 
 
-def replace_dir(tmp: str | os.PathLike, final: str | os.PathLike) -> Path:
+def replace_dir(tmp: str | os.PathLike, final: str | os.PathLike,
+                aside: str | os.PathLike | None = None) -> Path:
     """Put the complete folder ``tmp`` at ``final``, replacing what was there as a whole.
 
-    Where the kernel can swap two folders atomically (Linux), a kill at any instant leaves
-    either the old complete set or the new one at ``final``. Elsewhere the old folder is
-    first renamed aside, so a kill can leave ``final`` missing but never half old, half new.
+    The files of ``tmp`` are flushed first (a crash cannot swap in holes). Where the kernel can
+    swap two folders atomically (Linux), a kill at any instant leaves either the old complete
+    set or the new one at ``final``. Elsewhere the old folder is first renamed to ``aside``
+    (default ``.NAME.<random>.old`` beside it), so a kill can leave ``final`` missing -- the old
+    set is then at ``aside`` -- but never half old, half new.
     """
     tmp, final = Path(tmp), Path(final)
     if final.is_symlink() or (final.exists() and not final.is_dir()):
         raise FileExistsError(f"{final} exists and is not a folder; refusing to replace it")
+    for path in tmp.iterdir():
+        if path.is_file() and not path.is_symlink():
+            with open(path, "rb") as fh:
+                os.fsync(fh.fileno())
     if not final.exists():
         os.rename(tmp, final)
         return final
     if _exchange(tmp, final):
         shutil.rmtree(tmp)  # now holds the previous set
         return final
-    aside = final.with_name(f".{final.name}.{uuid.uuid4().hex[:8]}.old")
+    aside = Path(aside) if aside else final.with_name(f".{final.name}.{uuid.uuid4().hex[:8]}.old")
     os.rename(final, aside)
     os.rename(tmp, final)
     shutil.rmtree(aside)

@@ -24,14 +24,14 @@ or only files a diagnosis writes) or empty: ``--out ~/data`` must not delete ``~
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import os
 import re
 import shutil
 import time
 import uuid
 from pathlib import Path
+
+from clutch_gym.files import replace_dir
 
 #: marker file of a diagnosis output folder; holds the run id
 MARKER = ".clutch-gym-diagnosis"
@@ -58,20 +58,6 @@ def _pid_alive(pid: int) -> bool:
     except PermissionError:   # someone else's live process
         return True
     return True
-
-
-_RENAME_EXCHANGE = 2   # linux/fs.h
-
-
-def _exchange(a: Path, b: Path) -> bool:
-    """Swap two paths atomically (Linux renameat2); False where the system cannot."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        renameat2 = libc.renameat2
-    except (OSError, AttributeError):
-        return False
-    at_fdcwd = -100
-    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), _RENAME_EXCHANGE) == 0
 
 
 class OutputFolder:
@@ -145,19 +131,8 @@ class OutputFolder:
         tmp, final = self.staging, self.target
         if tmp is None:
             raise RuntimeError("nothing staged")
-        for f in tmp.iterdir():   # flushed before the swap: a crash cannot swap in holes
-            if f.is_file():
-                with open(f, "rb") as fh:
-                    os.fsync(fh.fileno())
-        if not final.exists():
-            os.rename(tmp, final)
-        elif _exchange(tmp, final):
-            shutil.rmtree(tmp)        # now holds the previous set
-        else:
-            aside = tmp.with_name(tmp.name[: -len(".tmp")] + ".old")
-            os.rename(final, aside)
-            os.rename(tmp, final)
-            shutil.rmtree(aside)
+        # the aside name is one recover() knows, should a kill strand the previous set there
+        replace_dir(tmp, final, aside=tmp.with_name(tmp.name[: -len(".tmp")] + ".old"))
         self.staging = None
         return final
 
