@@ -11,7 +11,15 @@ Targets (issue 2): single env >= 0.25x CartPole-v1; vector env at N = 1024 >= 0.
 native vector env (paper fidelity); issue 10: the vehicle fidelity's step time <= 2x the
 paper fidelity's.
 
+Rendering (issue 12): frames/s of ``render_mode="rgb_array"`` over a whole 1000-step
+LaunchUpshift episode (step + render every step), next to the full re-plot renderer it
+replaced (``clutch_gym.envs.render.episode_figure_rgb``: a new figure of the whole episode per
+frame) timed on frames spread evenly over the same episode, in alternation. CartPole's
+``rgb_array`` render needs pygame, which is not a dependency, so it is not the reference here.
+Target: >= 30 frames/s.
+
     python benchmarks/bench_env.py [--reps 5] [--id ClutchGym/LaunchUpshift-v0]
+    python benchmarks/bench_env.py --render-only [--render-reps 3]
 """
 
 from __future__ import annotations
@@ -45,6 +53,71 @@ def time_vector(venv, actions: np.ndarray) -> float:
     return actions.shape[0] * actions.shape[1] / (time.perf_counter() - start)
 
 
+def time_render(env, actions: np.ndarray) -> float:
+    """Frames per second of one episode of ``actions``: step, then ``env.render()``."""
+    env.reset(seed=0)
+    env.render()
+    start = time.perf_counter()
+    n = 0
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        env.render()
+        n += 1
+        if terminated or truncated:
+            break
+    return n / (time.perf_counter() - start)
+
+
+def time_full_replot(env, actions: np.ndarray, frames: int) -> float:
+    """Frames per second of the full re-plot renderer on ``frames`` frames spread evenly over
+    the episode of ``actions`` (the per-frame cost grows with the episode so far)."""
+    from clutch_gym.envs.render import episode_figure_rgb
+
+    env.reset(seed=0)
+    core = env.unwrapped.core
+    history = [core.trajectory_row(0)]
+    at = set(np.linspace(0, len(actions) - 1, frames).round().astype(int).tolist())
+    elapsed, n = 0.0, 0
+    for k, a in enumerate(actions):
+        _, _, terminated, truncated, _ = env.step(a)
+        history.append(core.trajectory_row(0))
+        if k in at:
+            start = time.perf_counter()
+            episode_figure_rgb(np.array(history), core.states[0])
+            elapsed += time.perf_counter() - start
+            n += 1
+        if terminated or truncated:
+            break
+    return n / elapsed
+
+
+def bench_render(reps: int, replot_frames: int = 20) -> None:
+    env_id, steps = "ClutchGym/LaunchUpshift-v0", 1000
+    # the paper MPC's launch + upshift would need the controller in the loop; a fixed
+    # action that keeps the episode running its whole 1000 steps is enough for rendering
+    actions = np.tile(np.float32([0.3, 0.2]), (steps, 1))
+    env = gym.make(env_id, render_mode="rgb_array")
+    plain = gym.make(env_id)
+    time_render(env, actions[:50])                    # compile / warm up
+    time_full_replot(plain, actions[:50], 2)
+    new, old = [], []
+    for _ in range(reps):
+        new.append(time_render(env, actions))
+        old.append(time_full_replot(plain, actions, replot_frames))
+    ratio = np.asarray(new) / np.asarray(old)
+    print(f"render: {env_id}, render_mode='rgb_array', {steps}-step episode, {reps} "
+          f"repetitions; reference: the full re-plot renderer on {replot_frames} frames spread "
+          f"over the same episode; median [min - max]")
+    print("| renderer | frames/s |")
+    print("|---|---|")
+    print(f"| incremental (env.render, step included) | {summarise(new)} |")
+    print(f"| full re-plot (episode_figure_rgb, render only) | {summarise(old)} |")
+    print(f"| ratio incremental / full re-plot | {summarise(ratio)} |")
+    rate = float(np.median(new))
+    print(f"target render >= 30 frames/s over a 1000-step episode: "
+          f"{'met' if rate >= 30 else 'NOT met'} ({rate:.3g} frames/s)")
+
+
 def summarise(values) -> str:
     v = np.asarray(values)
     return f"{np.median(v):.3g} [{v.min():.3g} - {v.max():.3g}]"
@@ -55,7 +128,14 @@ def main(argv=None) -> None:
     parser.add_argument("--reps", type=int, default=5)
     parser.add_argument("--id", default="ClutchGym/LaunchUpshift-v0")
     parser.add_argument("--single-steps", type=int, default=20000)
+    parser.add_argument("--render-reps", type=int, default=3,
+                        help="repetitions of the render section")
+    parser.add_argument("--render-only", action="store_true",
+                        help="only the render section (frames/s over a 1000-step episode)")
     args = parser.parse_args(argv)
+    if args.render_only:
+        bench_render(args.render_reps)
+        return
     rng = np.random.default_rng(0)
     fidelities = ("paper", "vehicle")
 
@@ -116,6 +196,8 @@ def main(argv=None) -> None:
           f"target vector N=1024 >= 0.2x: {'met' if vec1024 >= 0.2 else 'NOT met'} "
           f"({vec1024:.3g}x); target vehicle fidelity <= 2x the paper's step time: "
           f"{'met' if worst_cost <= 2.0 else 'NOT met'} (worst {worst_cost:.3g}x)")
+    print()
+    bench_render(args.render_reps)
 
 
 if __name__ == "__main__":
