@@ -46,6 +46,37 @@ def augmented_model(pv: np.ndarray, gear: int, engaged: bool, dt: float):
     return big_a, big_b, big_e
 
 
+def load_disturbance_model(pv: np.ndarray, gear: int, engaged: bool, dt: float):
+    """(A, B, E) of the driveline with a clutch-torque error and a load disturbance, (4,).
+
+    z = (omega_e, omega_c, d_fc, d_w): the ZOH model of
+    :func:`~clutch_gym.physics.driveline.discrete_model` with
+
+        x+ = a x + b_e T_e + b_fc (T_fc + d_fc) + e (T_w + d_w),   d+ = d,
+
+    inputs u = (T_e, T_fc) [N m] with T_e the torque the engine *delivered* (the ECU's
+    estimate, known one sample later), d_fc [N m] the error of the clutch torque the plant
+    transmits, d_w [N m, at the wheels] the error of the road load the model computes. Why
+    this split and not :func:`augmented_model`'s (d_e, d_fc): with T_e measured, the engine
+    shaft (engine, flywheel, the clutch's driving side: no compliance anywhere) sees the
+    clutch torque alone, so its row is what estimates d_fc; the clutch row then leaves d_w,
+    whatever loads the driven side that the rigid model does not know (grade, mass, the
+    compliance's transient torque). Engaged, d_fc has no effect (its column is zero; it is
+    held, not observed) and d_w lumps every load error of the locked driveline.
+    A (4, 4), B (4, 2), E (4, 1).
+    """
+    a, b, _ = discrete_model(pv, gear, engaged=engaged, dt=dt)
+    big_a = np.eye(4)
+    big_a[:2, :2] = a
+    big_a[:2, 2] = b[:, 1]
+    big_a[:2, 3] = b[:, 2]
+    big_b = np.zeros((4, 2))
+    big_b[:2] = b[:, :2]
+    big_e = np.zeros((4, 1))
+    big_e[:2, 0] = b[:, 2]
+    return big_a, big_b, big_e
+
+
 class DisturbanceKalmanFilter:
     """Kalman filter on z = (omega_e, omega_c, d_e, d_fc) with switched models.
 
@@ -74,22 +105,25 @@ class DisturbanceKalmanFilter:
         self.p = None
         self.key = None
 
-    def update(self, y: np.ndarray) -> np.ndarray:
+    def update(self, y: np.ndarray, r: np.ndarray | None = None) -> np.ndarray:
         """Measurement update with the speeds y (2,); the first call initialises z from y,
-        d = 0. Returns the filtered z (4,)."""
+        d = 0. ``r`` (2, 2): this sample's measurement covariance [(rad/s)^2] instead of the
+        one built in (a measurement whose composition changes with the gear). Returns the
+        filtered z (4,)."""
         y = np.asarray(y, dtype=float)
+        r = self.r if r is None else np.asarray(r, dtype=float)
         if self.z is None:
             self.z = np.array([y[0], y[1], 0.0, 0.0])
             self.p = np.zeros((4, 4))
-            self.p[:2, :2] = self.r
+            self.p[:2, :2] = r
             self.p[2:, 2:] = self.p_d0
             return self.z
         c, p = self.c, self.p
-        s = c @ p @ c.T + self.r
+        s = c @ p @ c.T + r
         k = np.linalg.solve(s, c @ p).T  # P C' S^-1 (S symmetric)
         self.z = self.z + k @ (y - c @ self.z)
         ikc = np.eye(4) - k @ c
-        self.p = ikc @ p @ ikc.T + k @ self.r @ k.T  # Joseph form: stays symmetric PSD
+        self.p = ikc @ p @ ikc.T + k @ r @ k.T  # Joseph form: stays symmetric PSD
         return self.z
 
     def predict(self, key, u: np.ndarray, w: float, speed_process_scale=(1.0, 1.0)) -> None:
@@ -216,4 +250,4 @@ class ClutchMapEstimator:
 
 
 __all__ = ["ClutchMapEstimator", "DisturbanceKalmanFilter", "augmented_model",
-           "engine_side_clutch_torque"]
+           "engine_side_clutch_torque", "load_disturbance_model"]

@@ -41,12 +41,19 @@ from clutch_gym import layout as L
 from clutch_gym.baselines.estimation import (
     ClutchMapEstimator,
     DisturbanceKalmanFilter,
-    augmented_model,
     engine_side_clutch_torque,
+    load_disturbance_model,
 )
 from clutch_gym.baselines.mpc import _I, CondensedMPC, SwitchedMPC
 from clutch_gym.params import ClutchParams, load_params, pack
-from clutch_gym.physics.driveline import discrete_model, total_ratio
+from clutch_gym.physics.driveline import (
+    clutch_side_inertia,
+    discrete_model,
+    primary_side_inertia,
+    total_ratio,
+)
+from clutch_gym.physics.engine import delivered_torque
+from clutch_gym.tcu import nominal_torque
 
 #: Largest speed-sensor noise std [rad/s] the benchmark draws (eval.benchmark.NOISE_RANGE_RAD_S)
 BENCHMARK_SPEED_NOISE_RAD_S = 0.5
@@ -56,28 +63,35 @@ class OffsetFreeMPC(SwitchedMPC):
     """The paper's switched MPC with a disturbance Kalman filter (offset-free, speed-filtered).
 
     Parameters beyond :class:`SwitchedMPC`'s (``params``, ``overshoot``, ``tuning``, ``eps``):
-    ``speed_noise_rad_s``: std of each speed measurement the filter assumes (R);
+    ``speed_noise_rad_s``: std of each speed sensor the filter assumes (R);
     ``speed_process_rad_s``: std per step of what the rigid model misses on the speeds;
     ``neutral_speed_process_rad_s``: the same on omega_c with the gearbox in neutral (the
     synchroniser drives the primary shaft, which no model here describes);
-    ``disturbance_process_Nm`` (d_e, d_fc): random-walk std per step of the disturbances;
-    ``disturbance_prior_Nm``: their prior std (and after a model switch).
+    ``disturbance_process_Nm`` (d_fc [N m at the clutch], d_w [N m at the wheels]):
+    random-walk std per step of the disturbances; ``disturbance_prior_Nm``: their prior std
+    (and after a model switch).
     """
 
     def __init__(self, params: ClutchParams | str | None = None, overshoot: float = 15.0,
                  tuning: dict | None = None, eps: float = 1e-5,
                  speed_noise_rad_s: float = BENCHMARK_SPEED_NOISE_RAD_S,
                  speed_process_rad_s: float = 0.02, neutral_speed_process_rad_s: float = 10.0,
-                 disturbance_process_Nm=(0.5, 2.0), disturbance_prior_Nm=(20.0, 50.0)):
+                 disturbance_process_Nm=(2.0, 5.0), disturbance_prior_Nm=(50.0, 150.0)):
         p = load_params(params)
         pv = pack(p)
         dt = p.scenario.control_period_s
         # one model per configuration the MPCs predict with: (gear, engaged)
-        models = {(g, eng): augmented_model(pv, g, eng, dt) for g in (1, 2)
+        models = {(g, eng): load_disturbance_model(pv, g, eng, dt) for g in (1, 2)
                   for eng in (False, True)}
         self.kf = DisturbanceKalmanFilter(models, speed_noise_rad_s, speed_process_rad_s,
                                           disturbance_process_Nm, disturbance_prior_Nm)
         self._neutral_scale = neutral_speed_process_rad_s / speed_process_rad_s
+        self._sigma2 = float(speed_noise_rad_s) ** 2
+        # the clutch-side momentum speed (see _measurement): disc share alpha of the rigid
+        # clutch-side inertia, per gear, and the ratio the env scales the wheel sensor by
+        self._ratio = {g: float(total_ratio(g, pv)) for g in (1, 2)}
+        self._alpha = {g: float(primary_side_inertia(pv) / clutch_side_inertia(r, pv))
+                       for g, r in self._ratio.items()}
         super().__init__(p, thermal_tcu=False, overshoot=overshoot, tuning=tuning, eps=eps)
         self.name = "mpc_offset_free"
         self.action_mode = "torque"
@@ -86,24 +100,88 @@ class OffsetFreeMPC(SwitchedMPC):
     def reset(self, seed: int | None = None) -> None:
         super().reset(seed)
         self.kf.reset()
-        #: (omega_e, omega_c, d_e, d_fc) filtered at each step (rad/s, rad/s, N m, N m)
+        #: (model key, x_to [mm], |slip| [rad/s], T_w [N m], process-noise scale) at the last
+        #: step, predicted once the torques over it are known (the next observation)
+        self._pending = None
+        #: (omega_e, omega_c, d_fc, d_w) filtered at each step (rad/s, rad/s, N m, N m)
         self.estimates: list[np.ndarray] = []
+
+    # ---- what the filter measures -----------------------------------------------------
+    def _measurement(self, o, gear):
+        """(y (2,), R (2, 2)): the engine speed and the clutch side's momentum speed.
+
+        In gear the rigid model's omega_c is the speed of the whole driven side lumped at
+        the primary shaft (J_c + J_a1 + (J_a2 + J_w) / r^2, eq. 6-7). On a compliant
+        driveline the disc turns at omega_c and the wheels at omega_w, the damper and the
+        half-shafts between them; their momentum referred to the primary shaft,
+
+            J_cs w = (J_c + J_a1) omega_c + (J_a2 + J_w) omega_w / r,
+
+        changes only by T_fc - b_g omega_c - T_w / r: the shaft torque is internal to it, so
+        the rigid model describes w exactly at either fidelity (on the rigid plant w =
+        omega_c). It is what the filter measures instead of omega_c, which carries the
+        shuffle: the light disc (alpha = 2 % of J_cs in 1st) swings against the spring. In
+        neutral the wheels are not connected; omega_c as measured.
+
+        Noise: independent sensor noise on omega_e, omega_c and the vehicle speed, the last
+        scaled by R_w / r_1 (``EnvCore.observations``), so at the wheels referred by r it
+        is sigma r / r_1.
+        """
+        we = float(o[_I["omega_e_rad_s"]])
+        wc = float(o[_I["omega_c_rad_s"]])
+        var = self._sigma2
+        if gear in (1, 2):
+            r, alpha = self._ratio[gear], self._alpha[gear]
+            ww = float(o[_I["vehicle_speed_m_s"]]) / self.params.vehicle.wheel_radius_m
+            w = alpha * wc + (1.0 - alpha) * r * ww
+            var_c = var * (alpha ** 2 + ((1.0 - alpha) * r / self._ratio[1]) ** 2)
+        else:
+            w, var_c = wc, var
+        return np.array([we, w]), np.diag([var, var_c])
 
     # ---- hooks of SwitchedMPC ------------------------------------------------------------
     def _speeds(self, o, phase, gear):
-        z = self.kf.update(np.array([o[_I["omega_e_rad_s"]], o[_I["omega_c_rad_s"]]],
-                                    dtype=float))
+        self._obs = o
+        if self._pending is not None:
+            # the last step's time update, now with the torque the engine delivered over it
+            # (o[T_e], the ECU's estimate after its delay and lag, at the crank through the
+            # plant's own delivered_torque): the request is not what the engine gave
+            key, x_prev, slip_prev, t_w, scale = self._pending
+            t_e = float(delivered_torque(float(o[_I["T_e_Nm"]]), self.pv))
+            # and the clutch torque the map gives at the bearing's measured position over
+            # the step: the actuator's lag, dead time, play and rate limit are then in
+            # the model's input, not in d_fc (see the module docstring)
+            x_mid = 0.5 * (x_prev + float(o[_I["x_to_mm"]]))
+            slip_mid = 0.5 * (slip_prev + abs(float(o[_I["slip_rad_s"]])))
+            self.kf.predict(key, np.array([t_e, self._map_torque(x_mid, slip_mid)]), t_w,
+                            scale)
+        y, r = self._measurement(o, gear)
+        z = self.kf.update(y, r)
         self.estimates.append(z.copy())
         we, wc = float(z[0]), float(z[1])
-        if gear > 0:  # in gear the wheels turn at omega_c / r: use the filtered speed
-            omega_w = wc / float(total_ratio(gear, self.pv))
+        if gear > 0:  # in gear the wheels turn at w / r: use the filtered speed
+            omega_w = wc / self._ratio[gear]
         else:
             omega_w = float(o[_I["vehicle_speed_m_s"]]) / self.params.vehicle.wheel_radius_m
         return we, wc, omega_w
 
+    def _map_torque(self, x_to_mm: float, slip_rad_s: float) -> float:
+        """The clutch torque [N m] the controller's clutch map gives at bearing position
+        x_to [mm]: the TCU's own (``tcu.nominal_torque``, what the env inverts the request
+        through), so d_fc is the TCU's map error."""
+        return float(nominal_torque(x_to_mm, self.pv))
+
+    def _offsets(self, mpc: CondensedMPC, t_w: float):
+        """(input offset (n_u,), load [N m]) the MPC predicts with: the request plus the
+        estimated clutch-torque error d_fc (none on T_e: the filter measures it), the road
+        load plus the estimated load error d_w."""
+        d_fc, d_w = (float(v) for v in self.kf.disturbance)
+        offset = np.array([0.0, d_fc])[:mpc.n_u]
+        return offset, t_w + d_w
+
     def _solve(self, mpc: CondensedMPC, x0, u_prev, reference, t_w):
-        d = self.kf.disturbance[:mpc.n_u]
-        return mpc.solve(x0, u_prev, reference, t_w, input_offset=d)
+        offset, load = self._offsets(mpc, t_w)
+        return mpc.solve(x0, u_prev, reference, load, input_offset=offset)
 
     def _applied(self, u, name, gear, t_w):
         # the filter predicts with the model of the plant's configuration: the engaged model
@@ -115,7 +193,9 @@ class OffsetFreeMPC(SwitchedMPC):
             key, scale = (gear, False), (1.0, 1.0)
         else:
             key, scale = (2, False), (1.0, self._neutral_scale)
-        self.kf.predict(key, u, t_w, scale)
+        o = self._obs
+        self._pending = (key, float(o[_I["x_to_mm"]]), abs(float(o[_I["slip_rad_s"]])),
+                         float(t_w), scale)
 
 
 class AdaptiveMPC(OffsetFreeMPC):
@@ -162,23 +242,28 @@ class AdaptiveMPC(OffsetFreeMPC):
             we0, x0, slip0 = self._last
             if min(slip0, slip_m) > self.min_slip:  # slipping over the whole step
                 # o[T_e] is the engine torque delivered over the step that led here
-                t_fc = engine_side_clutch_torque(we0, we_m, float(o[_I["T_e_Nm"]]),
-                                                 self._a_eng, self._b_eng)
+                t_e = float(delivered_torque(float(o[_I["T_e_Nm"]]), self.pv))
+                t_fc = engine_side_clutch_torque(we0, we_m, t_e, self._a_eng, self._b_eng)
                 self.map.update(0.5 * (x0 + x_to), 0.5 * (slip0 + slip_m), t_fc)
         self._last = (we_m, x_to, slip_m)
         self.map_history.append((float(self.map.theta[0]), float(self.map.theta[1])))
         return super()._speeds(o, phase, gear)
 
+    def _map_torque(self, x_to_mm: float, slip_rad_s: float) -> float:
+        """The corrected map's torque [N m]: the controller inverts it itself, so d_fc is
+        what the corrected map leaves."""
+        return self.map.torque(x_to_mm, slip_rad_s)
+
     def _slip(self) -> float:
         return float(self.kf.speeds[0] - self.kf.speeds[1])
 
     def _solve(self, mpc: CondensedMPC, x0, u_prev, reference, t_w):
-        d = self.kf.disturbance[:mpc.n_u]
+        offset, load = self._offsets(mpc, t_w)
         if mpc.n_u == 2:  # the clutch cannot carry more than its (estimated) capacity
             cap = min(self.u_max[1], self.map.capacity(max(abs(self._slip()), self.min_slip)))
             u_max = np.array([self.u_max[0], cap])
-            return mpc.solve(x0, u_prev, reference, t_w, input_offset=d, u_max=u_max)
-        return mpc.solve(x0, u_prev, reference, t_w, input_offset=d)
+            return mpc.solve(x0, u_prev, reference, load, input_offset=offset, u_max=u_max)
+        return mpc.solve(x0, u_prev, reference, load, input_offset=offset)
 
     def _clutch_action(self, t_fc, o, we, wc):
         pv = self.pv
