@@ -493,16 +493,23 @@ class ClutchParams:
             raise
 
 
-def load_params(params: ClutchParams | str | os.PathLike | None) -> ClutchParams:
-    """Accept a parameter object, a TOML path or None (defaults)."""
+def load_params(params: ClutchParams | dict | str | os.PathLike | None) -> ClutchParams:
+    """Accept a parameter object, a dict of sections as :meth:`ClutchParams.to_dict` gives
+    (validated like a TOML file: missing fields keep their defaults, errors name the field),
+    a TOML path or None (defaults)."""
     if params is None:
         return ClutchParams()
     if isinstance(params, ClutchParams):
         return params
+    if isinstance(params, dict):
+        try:
+            return ClutchParams.from_dict(params)
+        except ParameterError as exc:
+            raise ParameterError(f"params dict: {exc}") from None
     if isinstance(params, (str, os.PathLike)):
         return ClutchParams.from_toml(params)
-    raise ParameterError(f"params must be a ClutchParams, a TOML path or None, "
-                         f"got {type(params).__name__}")
+    raise ParameterError(f"params must be a ClutchParams, a dict (ClutchParams.to_dict()), "
+                         f"a TOML path or None, got {type(params).__name__}")
 
 
 def _section_from_dict(name: str, values: dict):

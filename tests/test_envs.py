@@ -141,13 +141,12 @@ def test_final_step_info_has_metrics():
                 env, pol, seed=0, max_steps=MAX_STEPS[env_id] + 10)
             end = "terminated" if terminated else "truncated" if truncated else "running"
             ends.add(end)
-            assert all("metrics" not in i for i in infos[:-1])
-            if "metrics" not in infos[-1]:
+            # issue 12: the metrics are in every step's info (the episode so far)
+            if not all(set(METRIC_NAMES) <= set(i) for i in infos):
                 missing.append(f"{env_id} {name}: {end} at step {len(rewards)}")
-            else:
-                assert set(METRIC_NAMES) <= set(infos[-1]["metrics"])
+            assert infos[-1]["episode_time_s"] == pytest.approx(infos[-1]["time_s"])
     assert ends == {"terminated", "truncated"}
-    assert not missing, "no info['metrics'] at the final step of: " + "; ".join(missing)
+    assert not missing, "metrics missing from a step's info: " + "; ".join(missing)
 
 
 # ---- seeding --------------------------------------------------------------------------------
@@ -237,13 +236,14 @@ def test_pi_baseline_completes_launch_upshift():
     _, obs, rewards, infos, terminated, truncated = run_episode(
         env, lambda o, i, k: ctrl.act(o, i), seed=0, max_steps=1100)
     assert terminated and not truncated
-    m = infos[-1]["metrics"]
-    assert m["success"] is True
-    assert m["stalled"] is False
+    m = env.unwrapped.episode_metrics()
+    assert m["success"] and infos[-1]["success"]
+    assert not m["stalled"]
     # the PI closes the last 1-2 rad/s of slip slowly (its integral action): 4.0 s with the
     # physically sized drag of issue 10 (2.3 s with the old 0.03 N m s/rad viscous drag)
     assert 1.5 <= m["engagement_time_s"] <= 4.5
-    assert m["upshift_time_s"] is not None and m["upshift_time_s"] > 0.0
+    assert np.isfinite(m["upshift_time_s"]) and m["upshift_time_s"] > 0.0
+    assert infos[-1]["upshift_time_s"] == m["upshift_time_s"]
     assert m["shift_time_s"] >= m["upshift_time_s"]
     assert obs[:, 0].min() >= 80.0
     assert m["min_omega_e_rad_s"] >= 80.0
@@ -257,13 +257,13 @@ def test_stall_terminates_with_penalty():
         env, const_policy(STALL_ACTION), seed=0, max_steps=500)
     assert terminated and not truncated
     assert len(rewards) < 100
-    m = infos[-1]["metrics"]
-    assert m["stalled"] is True and m["success"] is False
+    m = env.unwrapped.episode_metrics()
+    assert m["stalled"] and not m["success"] and infos[-1]["stalled"]
     assert obs[-1, 0] < 80.0
     stall = RewardWeights().stall
     assert rewards[-1] <= -stall
     assert np.all(rewards[:-1] > -stall)  # the penalty comes once
-    assert infos[-1]["constraints"]["stall"] > 0.0
+    assert infos[-1]["constraint_stall"] > 0.0
 
 
 def _time_only_weights():
@@ -302,10 +302,9 @@ def test_cost_counts_positive_constraints(policy):
     _, _, _, infos, _, _ = run_episode(env, pol, seed=4, max_steps=400)
     any_positive = False
     for info in infos:
-        cons = info["constraints"]
-        assert set(cons) == set(CONSTRAINT_NAMES)
+        cons = {name: info[f"constraint_{name}"] for name in CONSTRAINT_NAMES}
         assert all(v >= 0.0 for v in cons.values())
-        assert isinstance(info["cost"], float)
+        assert isinstance(info["cost"], np.float64)
         n_pos = sum(v > 0.0 for v in cons.values())
         assert info["cost"] == n_pos
         any_positive |= n_pos > 0

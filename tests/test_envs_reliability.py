@@ -50,7 +50,7 @@ def _stress(manoeuvre, fidelity, temperatures, randomization, steps, n=48, seed=
         obs, _, _, _, info = venv.step(a)
         seen.append(obs)
         if "final_obs" in info:
-            seen.append(info["final_obs"][info["_final_obs"]])
+            seen.append(np.stack(info["final_obs"][info["_final_obs"]]))  # object array
     seen = np.concatenate(seen)
     lo, hi = seen.min(axis=0), seen.max(axis=0)
     bad = [f"{OBS_NAMES[k]}: seen [{lo[k]:.4g}, {hi[k]:.4g}], bounds [{space.low[k]:.4g}, "
@@ -185,7 +185,7 @@ def test_gymnasium_make_keeps_its_order_enforcing_and_checker():
     while not (terminated or truncated) and steps < 400:
         _, _, terminated, truncated, info = env.step(gentle)
         steps += 1
-    assert truncated and not terminated and steps == 300 and "metrics" in info
+    assert truncated and not terminated and steps == 300 and info["episode_time_s"] == 3.0
     env.reset()
     env.step(gentle)
 

@@ -119,7 +119,7 @@ def test_paper_targets_275_213(paper):
 
 
 def test_paper_launch_does_not_engage_at_350_250(paper):
-    assert paper["350_250"].metrics["engagement_time_s"] is None
+    assert np.isnan(paper["350_250"].metrics["engagement_time_s"])
 
 
 def test_thermal_variant_engages_at_350_250(thermal):

@@ -65,7 +65,7 @@ def hot():
 # ---- closed loop ---------------------------------------------------------------------------
 def test_offset_free_closes_the_slip_offset_the_paper_mpc_leaves(hot):
     paper, _ = hot["mpc_paper"]
-    assert paper["engagement_time_s"] is None  # the paper's failure: a slip offset
+    assert np.isnan(paper["engagement_time_s"])  # the paper's failure: a slip offset
     for name in ("mpc_offset_free", "mpc_adaptive"):
         m, _ = hot[name]
         assert m["engagement_time_s"] is not None, f"{name}: launch not engaged at (350, 250)"
@@ -107,7 +107,7 @@ def test_heavy_car_uphill_at_80_engages():
         _, info, _ = run_episode(env, ctl, seed=0, record=False)
         env.close()
         results[name] = info["metrics"]
-    assert results["mpc_paper"]["engagement_time_s"] is None
+    assert np.isnan(results["mpc_paper"]["engagement_time_s"])
     for name in ("mpc_offset_free", "mpc_offset_free_1300"):
         assert results[name]["success"] and not results[name]["stalled"], name
 

@@ -30,7 +30,7 @@ def test_shipped_policy_completes_the_manoeuvre_without_stall():
         _, info, _ = run_episode(env, agent, seed=0)
         m = info["metrics"]
         assert not m["stalled"] and m["min_omega_e_rad_s"] >= 80.0, pair
-        assert m["engagement_time_s"] is not None and m["upshift_time_s"] is not None, pair
+        assert np.isfinite(m["engagement_time_s"]) and np.isfinite(m["upshift_time_s"]), pair
         assert m["success"], pair
 
 

@@ -43,7 +43,7 @@ def test_make_vec_returns_native_vector_env(env_id):
         assert venv.observation_space.contains(obs)
         assert rewards.shape == terminated.shape == truncated.shape == (8,)
         assert info["cost"].shape == (8,)
-        assert set(info["constraints"]) == set(CONSTRAINT_NAMES)
+        assert all(info[f"constraint_{n}"].shape == (8,) for n in CONSTRAINT_NAMES)
 
 
 def test_same_seed_same_batches():
@@ -120,14 +120,13 @@ def test_next_step_autoreset():
     venv = ClutchVectorEnv(num_envs=3, manoeuvre="launch", temperatures="144_110")
     assert venv.metadata["autoreset_mode"] is AutoresetMode.NEXT_STEP
     actions = _stall_and_gentle(3)
-    obs, rewards, terminated, truncated, info = _run_until_row0_ends(venv, "metrics")
+    obs, rewards, terminated, truncated, info = _run_until_row0_ends(venv, "final_info")
     assert obs[0, 0] < 80.0
     assert not terminated[1:].any() and not truncated.any()
-    assert "metrics" in info and "_metrics" in info
-    np.testing.assert_array_equal(info["_metrics"], [True, False, False])
-    assert set(METRIC_NAMES) <= set(info["metrics"])
-    assert info["metrics"]["stalled"][0]
-    assert np.isnan(info["metrics"]["episode_time_s"][1:]).all()  # masked rows
+    assert set(METRIC_NAMES) <= set(info)   # every step: the episodes so far
+    np.testing.assert_array_equal(info["stalled"], [True, False, False])
+    np.testing.assert_array_equal(venv.final_metrics["stalled"], [True, False, False])
+    assert np.isnan(venv.final_metrics["episode_time_s"][1:]).all()  # rows still running
     t_row1 = obs[1, T_IN_PHASE]
 
     # next step: row 0 restarts (its action ignored), the others keep going
@@ -138,7 +137,7 @@ def test_next_step_autoreset():
     assert obs[0, 0] == pytest.approx(IDLE, abs=1.0)
     assert obs[1, T_IN_PHASE] == pytest.approx(t_row1 + 0.01, abs=1e-4)
     assert rewards[1] != 0.0
-    assert "metrics" not in info
+    assert not info["stalled"][0] and info["time_s"][0] == 0.0   # the new episode's reset info
     # and the step after that is a normal step of the new episode
     obs, rewards, terminated, truncated, info = venv.step(actions)
     assert rewards[0] != 0.0
@@ -153,11 +152,12 @@ def test_same_step_autoreset():
     assert rewards[0] <= -20.0
     assert "final_obs" in info
     np.testing.assert_array_equal(info["_final_obs"], [True, False, False])
-    assert info["final_obs"][0, 0] < 80.0  # the stalled engine
+    assert info["final_obs"][0][0] < 80.0  # the stalled engine
     assert obs[0, 0] == pytest.approx(IDLE, abs=1.0)  # already a fresh episode
     assert obs[0, T_IN_PHASE] < 0.02
-    assert info["metrics"]["stalled"][0]
-    assert info["final_info"]["metrics"]["stalled"][0]
+    assert not info["stalled"][0]    # the info is the new episode's
+    assert info["final_info"]["stalled"][0] and info["final_info"]["_stalled"][0]
+    assert not info["final_info"]["_stalled"][1:].any()
     # the next step is the first step of the new episode
     obs, rewards, terminated, truncated, info = venv.step(actions)
     assert rewards[0] != 0.0 and not terminated[0]
@@ -175,8 +175,8 @@ def test_truncation_inside_vector_env():
         if k < 50:
             assert not truncated.any(), k
     assert truncated.all()
-    assert info["_metrics"].all()
-    np.testing.assert_allclose(info["metrics"]["episode_time_s"], 0.5)
+    np.testing.assert_allclose(info["episode_time_s"], 0.5)
+    np.testing.assert_allclose(venv.final_metrics["episode_time_s"], 0.5)
     obs, rewards, terminated, truncated, info = venv.step(actions)  # NEXT_STEP reset
     assert not truncated.any()
     np.testing.assert_array_equal(rewards, 0.0)

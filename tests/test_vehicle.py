@@ -248,7 +248,7 @@ def test_success_needs_every_manoeuvre_engaged():
                    action_mode=ctl.action_mode)
     _, info, _ = run_episode(env, ctl, seed=0, record=False)
     m = info["metrics"]
-    assert m["engagement_time_s"] is None and m["upshift_time_s"] is not None
+    assert np.isnan(m["engagement_time_s"]) and np.isfinite(m["upshift_time_s"])
     assert m["success"] is False
     ctl = SwitchedMPC(None)
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures="80_80",

@@ -124,18 +124,47 @@ ambient 0-80 C, theta_cs the steady state of eq. 1). Optional ``vehicle_randomiz
 
 ## Info
 
-Every step: ``cost`` (number of violated constraints), ``constraints`` (violation magnitude
-per constraint: ``stall`` and ``overspeed`` rad/s below 80 / above 600 rad/s, ``clutch_speed``
-rad/s below 0, ``engine_torque`` N m of command the engine could not deliver, ``clutch_torque``
-N m above 315), ``phase``, ``T_fc_Nm`` (transmitted clutch torque), ``time_s``. At the end of
-an episode also ``metrics``: engagement_time_s (launch, from t = 0 to |slip| < 1 rad/s),
-upshift_time_s (from the gear-out to |slip| < 1 rad/s in 2nd, the paper's convention),
-shift_time_s (from the request), jerk_rms_m_s3, jerk_peak_m_s3, lurch_rad_s2,
-friction_energy_J, stalled, success, max_theta_cm_C, max_theta_cs_C, min/max_omega_e_rad_s,
-constraint_violation_steps, episode_time_s, shuffle_m_s2, vdv_m_s1_75. Times are None when
-not reached. "The end" is
-termination or the registered ``max_episode_steps``; with another limit passed to
-``gymnasium.make``, read ``env.unwrapped.episode_metrics()`` when it truncates.
+One flat schema (``clutch_gym.envs.core.INFO_SCHEMA``): the same keys at ``reset`` and at
+every ``step``, numpy scalars of fixed dtypes (the vector envs: arrays of shape (N,), plus
+Gymnasium's ``_key`` masks), never None and never NaN, so Minari's ``DataCollector(
+record_infos=True)``, TorchRL's info readers and Tianshou's buffers (its trainer rejects
+NaN and None) take it as it is. The metric keys hold the episode so far; at the last step
+they are the episode's metrics.
+
+| key | dtype | unit | meaning (at reset) |
+|-----|-------|------|--------------------|
+| `time_s` | float64 | s | plant time (0) |
+| `phase` | int64 | - | phase as observation 12 |
+| `cost` | float64 | - | number of violated constraints this step (0) |
+| `T_fc_Nm` | float64 | N m | transmitted clutch torque |
+| `theta_cm_C`, `theta_cs_C`, `theta_a_C` | float64 | C | facing, cushion, ambient now (the draw) |
+| `constraint_stall`, `constraint_overspeed` | float64 | rad/s | below 80 / above 600 rad/s (0) |
+| `constraint_clutch_speed` | float64 | rad/s | clutch speed below 0 (0) |
+| `constraint_engine_torque` | float64 | N m | command the engine could not deliver (0) |
+| `constraint_clutch_torque` | float64 | N m | clutch torque above 315 N m (0) |
+| `engagement_time_s`, `upshift_time_s`, `shift_time_s` | float64 | s | **+inf until reached** |
+| `jerk_rms_m_s3`, `jerk_peak_m_s3` | float64 | m/s^3 | vehicle jerk so far (0) |
+| `lurch_rad_s2` | float64 | rad/s^2 | largest lurch so far; **0 before the first lock-up** |
+| `friction_energy_J` | float64 | J | dissipated by clutch slip so far |
+| `stalled`, `success` | bool | - | the engine stalled / the episode succeeded (False) |
+| `max_theta_cm_C`, `max_theta_cs_C` | float64 | C | highest temperatures so far |
+| `min_omega_e_rad_s`, `max_omega_e_rad_s` | float64 | rad/s | engine speed range so far |
+| `constraint_violation_steps` | int64 | - | steps with cost > 0 so far |
+| `episode_time_s` | float64 | s | episode time so far |
+| `shuffle_m_s2` | float64 | m/s^2 | shuffle so far (0) |
+| `vdv_m_s1_75` | float64 | m/s^1.75 | vibration dose so far (0) |
+
+``env.unwrapped.episode_metrics()`` gives the same metrics (names ``METRIC_NAMES``) for
+analysis, with NaN instead (a time not reached, lurch without a lock-up); the repo's tools
+(``clutch_gym.eval.rollout.run_episode``: ``info["metrics"]``, the benchmark, training's
+evaluation) use that form. There is no ``info["metrics"]`` from the env itself any more.
+
+``reset(options=...)``: ``temperatures`` (any form the constructor takes), ``mass_kg`` and
+``road_grade_rad`` (validated like the parameter; the grade must lie in the range the
+observation bounds cover, ``params.vehicle.road_grade_rad`` or
+``vehicle_randomization.road_grade_rad``, and with ``thermal_dynamics`` the mass no higher
+than the heaviest covered) apply to the episode that reset starts; an unknown key raises
+``ValueError`` naming it and the known ones.
 
 Metric definitions:
 
@@ -156,7 +185,9 @@ Metric definitions:
 
 ## Arguments
 
-``params`` (ClutchParams or TOML path), ``temperatures``, ``action_mode``,
+``params`` (ClutchParams, TOML path, or a dict as ``ClutchParams.to_dict()`` gives,
+validated like a file; ``env.spec`` stores it as that dict, so ``EnvSpec.to_json`` works),
+``temperatures``, ``action_mode``,
 ``observe_temperature``, ``sensor_noise``, ``thermal_dynamics`` (facing temperature heated by
 slip power instead of imposed; default: on at vehicle fidelity, off at paper fidelity),
 ``fidelity`` (``"paper"`` or ``"vehicle"``), ``vehicle_randomization``, ``reward_weights``,
@@ -164,6 +195,9 @@ slip power instead of imposed; default: on at vehicle fidelity, off at paper fid
 """
 
 from __future__ import annotations
+
+import dataclasses
+import os
 
 import gymnasium as gym
 import numpy as np
@@ -174,17 +208,21 @@ from gymnasium.error import ResetNeeded
 from clutch_gym import plant as P
 from clutch_gym.envs.core import (  # noqa: F401
     CONSTRAINT_NAMES,
-    M_PHASE,
-    M_STEPS,
+    INFO_KEYS,
+    INFO_SCHEMA,
+    RESET_OPTIONS,
     EnvCore,
     RewardWeights,
 )
+from clutch_gym.params import ClutchParams
 
 
 class ClutchEnv(gym.Env):
     """One vehicle; see the module docstring for spaces, reward and episode end."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    _spec = None
 
     def __init__(self, manoeuvre: str = "launch_upshift", params=None, temperatures="random",
                  action_mode: str = "torque", observe_temperature: bool = False,
@@ -212,18 +250,15 @@ class ClutchEnv(gym.Env):
         return self.core.params
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
+        episode = self.core.parse_options(options)   # before anything changes
         super().reset(seed=seed)
-        self.core.reset_indices(self._index, self.np_random)
+        self.core.reset_indices(self._index, self.np_random, episode)
         self._reset_needed = None
         obs = self.core.observations(self.np_random)[0]
-        s = self.core.states[0]
-        info = {"theta_cm_C": float(s[P.THETA_CM]), "theta_cs_C": float(s[P.THETA_CS]),
-                "theta_a_C": float(s[P.THETA_A]), "phase": int(self.core.env[0, M_PHASE]),
-                "time_s": 0.0}
         if self.render_mode == "rgb_array":
             self._history = []
             self._record()
-        return obs, info
+        return obs, self.core.info_row(0)
 
     def step(self, action):
         core = self.core
@@ -237,19 +272,13 @@ class ClutchEnv(gym.Env):
         obs = core.observations(self.np_random)[0]
         terminated = bool(core.terminated[0])
         truncated = bool(core.truncated[0])
-        s = core.states[0]
-        info = {"cost": float(core.cost[0]), "constraints": core.constraint_info(0),
-                "phase": int(core.env[0, M_PHASE]), "T_fc_Nm": float(s[P.T_FC]),
-                "time_s": float(s[P.TIME])}
         if terminated or truncated:
             self._reset_needed = (f"step() called after the episode ended ("
                                   f"{'terminated' if terminated else 'truncated'} at t = "
-                                  f"{s[P.TIME]:.2f} s)")
-        if terminated or core.env[0, M_STEPS] == self._registered_limit():
-            info["metrics"] = core.metrics(0)  # TimeLimit truncates on this same step
+                                  f"{core.states[0, P.TIME]:.2f} s)")
         if self._history is not None:
             self._record()
-        return obs, float(core.reward[0]), terminated, truncated, info
+        return obs, float(core.reward[0]), terminated, truncated, core.info_row(0)
 
     def _registered_limit(self) -> int | None:
         """max_episode_steps of this env's registration (``gymnasium.make`` gives the inner
@@ -260,8 +289,20 @@ class ClutchEnv(gym.Env):
         return self._limit
 
     def episode_metrics(self) -> dict:
-        """Metrics of the episode so far (also what ``info["metrics"]`` holds at its end)."""
+        """Metrics of the episode so far, numpy scalars; NaN for a time not reached and for
+        lurch before the first lock-up (the info's metric keys hold +inf and 0 there)."""
         return self.core.metrics(0)
+
+    # ---- spec: JSON-serialisable kwargs (EnvSpec.to_json, Minari's recover_environment) --
+    @property
+    def spec(self):
+        return self._spec
+
+    @spec.setter
+    def spec(self, value):
+        if value is not None and value.kwargs:
+            value = dataclasses.replace(value, kwargs=json_kwargs(value.kwargs))
+        self._spec = value
 
     # ---- rendering ------------------------------------------------------------------------
     def _record(self):
@@ -270,13 +311,29 @@ class ClutchEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        if getattr(self, "_renderer", None) is None:   # one figure, drawn incrementally
-            from clutch_gym.envs.render import EpisodeRenderer
+        from clutch_gym.envs.render import episode_figure_rgb
 
-            self._renderer = EpisodeRenderer(self.core)
-        if self._history is None:
-            self._history = []
-        return self._renderer.render(self._history, self.core.states[0])
+        return episode_figure_rgb(np.array(self._history or []), self.core.states[0])
+
+
+def json_kwargs(kwargs: dict) -> dict:
+    """``kwargs`` with the objects the environments accept replaced by the plain data they
+    also accept (a ClutchParams by its ``to_dict()``, a path by a string, a dataclass such as
+    TemperatureRange, VehicleRandomization or RewardWeights by its fields), so that
+    ``EnvSpec.to_json`` works and ``gymnasium.make(EnvSpec.from_json(...))`` makes the same
+    environment."""
+    out = dict(kwargs)
+    for key, value in kwargs.items():
+        if isinstance(value, ClutchParams):
+            out[key] = value.to_dict()
+        elif isinstance(value, os.PathLike):
+            out[key] = os.fspath(value)
+        elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+            out[key] = {f: list(v) if isinstance(v, tuple) else v
+                        for f, v in dataclasses.asdict(value).items()}
+        elif isinstance(value, tuple):
+            out[key] = list(value)
+    return out
 
 
 def _raise_bad_action(a: np.ndarray):

@@ -368,6 +368,69 @@ METRIC_NAMES = (
     "episode_time_s", "shuffle_m_s2", "vdv_m_s1_75",
 )
 
+#: Metrics that are the time at which something happened (not reached: NaN in
+#: :meth:`EnvCore.metrics_arrays`, +inf in the step info).
+TIME_METRICS = ("engagement_time_s", "upshift_time_s", "shift_time_s")
+
+# ---- the step info (issue 12): one flat schema at reset and at every step ---------------
+#: (key, dtype) of the info of ``reset`` and of every ``step``, in this order. The single env
+#: gives numpy scalars of these dtypes, the vector envs arrays of shape (N,) (plus
+#: Gymnasium's ``_key`` masks). Values are never None or NaN: Tianshou's trainer rejects a
+#: buffer holding either, Minari's DataCollector needs the same keys at every step and
+#: TorchRL's info readers need flat numpy values. The metrics are those of the episode so
+#: far; a time not reached is +inf, lurch before the first lock-up 0.
+INFO_SCHEMA = (
+    ("time_s", np.float64), ("phase", np.int64), ("cost", np.float64),
+    ("T_fc_Nm", np.float64), ("theta_cm_C", np.float64), ("theta_cs_C", np.float64),
+    ("theta_a_C", np.float64),
+    *((f"constraint_{name}", np.float64) for name in CONSTRAINT_NAMES),
+    *((name, np.bool_ if name in ("stalled", "success") else
+       np.int64 if name == "constraint_violation_steps" else np.float64)
+      for name in METRIC_NAMES),
+)
+INFO_KEYS = tuple(k for k, _ in INFO_SCHEMA)
+_INFO_INT = tuple(k for k, (_, t) in enumerate(INFO_SCHEMA) if t is not np.float64)
+N_INFO = len(INFO_SCHEMA)
+
+
+@njit
+def env_info_batch(states, env, cost, cons, out):
+    """The values of ``INFO_SCHEMA`` for every row, as float64 (in that order)."""
+    for i in range(states.shape[0]):
+        s, m, o = states[i], env[i], out[i]
+        o[0] = s[P.TIME]
+        o[1] = m[M_PHASE]
+        o[2] = cost[i]
+        o[3] = s[P.T_FC]
+        o[4] = s[P.THETA_CM]
+        o[5] = s[P.THETA_CS]
+        o[6] = s[P.THETA_A]
+        for k in range(5):
+            o[7 + k] = cons[i, k]
+        # METRIC_NAMES order; NaN-free (time not reached: inf, no lock-up yet: lurch 0)
+        o[12] = np.inf if np.isnan(m[M_LAUNCH_ENGAGED_TIME]) else m[M_LAUNCH_ENGAGED_TIME]
+        o[13] = np.inf if np.isnan(m[M_UPSHIFT_TIME]) else m[M_UPSHIFT_TIME]
+        o[14] = np.inf if np.isnan(m[M_SHIFT_TOTAL_TIME]) else m[M_SHIFT_TOTAL_TIME]
+        jt = m[M_JERK_TIME]
+        o[15] = math.sqrt(m[M_JERK_SQ_INTEGRAL] / jt) if jt > 0.0 else 0.0
+        o[16] = m[M_JERK_PEAK]
+        o[17] = 0.0 if np.isnan(m[M_LURCH_MAX]) else m[M_LURCH_MAX]
+        o[18] = s[P.WORK_FRICTION]
+        o[19] = 1.0 if m[M_STALLED] > 0.5 else 0.0
+        o[20] = 1.0 if m[M_SUCCESS] > 0.5 else 0.0
+        o[21] = m[M_MAX_THETA_CM]
+        o[22] = m[M_MAX_THETA_CS]
+        o[23] = m[M_MIN_OMEGA_E]
+        o[24] = m[M_MAX_OMEGA_E]
+        o[25] = m[M_VIOLATION_STEPS]
+        o[26] = s[P.TIME]
+        o[27] = m[M_SHUFFLE_MAX]
+        o[28] = m[M_VDV_SUM] ** 0.25
+
+
+#: Keys of ``reset(options=...)`` (issue 12); each applies to the episode(s) that reset starts.
+RESET_OPTIONS = ("temperatures", "mass_kg", "road_grade_rad")
+
 
 # ---- observation bounds ---------------------------------------------------------------
 #: Relative margin on the speed bounds for what the rigid argument below leaves out: the
@@ -591,24 +654,93 @@ class EnvCore:
                              if self._engaged_start else self.params.engine.idle_speed_rad_s)
         self._all = np.ones(self.n, dtype=bool)
         self.filters = filter_coefficients(self.params.scenario.control_period_s)
+        self._info_buffer = np.empty((1, N_INFO))
 
-    def reset_indices(self, idx: np.ndarray, rng: np.random.Generator) -> None:
-        """Start new episodes in rows ``idx`` with temperatures/vehicles drawn from ``rng``."""
+    def reset_indices(self, idx: np.ndarray, rng, episode: dict | None = None) -> None:
+        """Start new episodes in rows ``idx`` with temperatures/vehicles drawn from ``rng``.
+
+        ``rng``: one Generator for all rows (drawn as one batch), or a sequence of one
+        Generator per row of ``idx``, each drawn as a single env draws (what makes row k of
+        the vector env equal a single env seeded seed + k). ``episode``: what
+        :meth:`parse_options` made of reset's options, for these episodes only.
+        """
+        idx = np.asarray(idx, dtype=np.int64)
         k = len(idx)
         if k == 0:
             return
+        episode = episode or {}
+        spec = episode.get("temperatures", self.temperatures)
         self.param_rows[idx] = self.base_params
-        if self.vehicle_randomization is not None:
-            rows = self.param_rows[idx]
-            self.vehicle_randomization.apply(rows, rng)
-            self.param_rows[idx] = rows
-        theta_cm, theta_cs, theta_a = sample_temperatures(self.temperatures, k, rng,
-                                                          self.base_params)
+        vr = self.vehicle_randomization
+        if isinstance(rng, np.random.Generator):
+            if vr is not None:
+                rows = self.param_rows[idx]
+                vr.apply(rows, rng)
+                self.param_rows[idx] = rows
+            theta_cm, theta_cs, theta_a = sample_temperatures(spec, k, rng, self.base_params)
+        else:
+            if len(rng) != k:
+                raise ValueError(f"reset_indices: {len(rng)} generators for {k} rows")
+            theta = np.empty((3, k))
+            for j in range(k):
+                if vr is not None:
+                    vr.apply(self.param_rows[idx[j]:idx[j] + 1], rng[j])   # a view: in place
+                for t, v in enumerate(sample_temperatures(spec, 1, rng[j], self.base_params)):
+                    theta[t, j] = v[0]
+            theta_cm, theta_cs, theta_a = theta
+        for column, value in episode.get("vehicle", {}).items():
+            self.param_rows[idx, column] = value   # after the draws: the streams stay aligned
         origin = np.full(k, ramp_origin(self.manoeuvre, self.base_params))
-        env_reset_batch(self.states, self.param_rows, self.env, self.obs_full,
-                        np.asarray(idx, dtype=np.int64), self._engaged_start,
-                        self._omega_start, theta_cm, theta_cs, theta_a, self._request_time,
-                        origin, self._final_gear, self.position_mode, self._fidelity)
+        env_reset_batch(self.states, self.param_rows, self.env, self.obs_full, idx,
+                        self._engaged_start, self._omega_start, theta_cm, theta_cs, theta_a,
+                        self._request_time, origin, self._final_gear, self.position_mode,
+                        self._fidelity)
+        self.cost[idx] = 0.0
+        self.constraints[idx] = 0.0
+
+    def parse_options(self, options: dict | None) -> dict:
+        """Check reset's ``options`` (``RESET_OPTIONS``) and resolve them for
+        :meth:`reset_indices`; an unknown key or a value out of range raises ValueError
+        naming it."""
+        if not options:
+            return {}
+        if not isinstance(options, dict):
+            raise ValueError(f"reset options must be a dict, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(RESET_OPTIONS))
+        if unknown:
+            raise ValueError(f"reset options: unknown key(s) {unknown}; known keys: "
+                             f"{list(RESET_OPTIONS)}")
+        out: dict = {}
+        if "temperatures" in options:
+            spec = resolve_temperatures(options["temperatures"])
+            check_temperatures(spec, self.params)
+            out["temperatures"] = spec
+        vehicle = {}
+        vr = self.vehicle_randomization
+        for name, column in (("mass_kg", L.VEHICLE_MASS_KG),
+                             ("road_grade_rad", L.VEHICLE_ROAD_GRADE_RAD)):
+            if name not in options:
+                continue
+            value = options[name]
+            try:   # the parameter's own validation (type, bounds), naming the field
+                self.params.replace(vehicle={name: value})
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"reset options: {name} = {value!r}: {exc}") from None
+            value = float(value)
+            span = getattr(vr, name, None) if vr is not None else None
+            lo, hi = span if span is not None else (getattr(self.params.vehicle, name),) * 2
+            covered = (lo <= value <= hi if name == "road_grade_rad"
+                       else (not self.thermal_dynamics or value <= hi))
+            if not covered:
+                raise ValueError(
+                    f"reset options: {name} = {value} lies outside [{lo}, {hi}], the range "
+                    f"the observation bounds were derived for (params.vehicle.{name} or "
+                    f"vehicle_randomization.{name}); make the env with vehicle_randomization"
+                    f"={{'{name}': (low, high)}} covering it")
+            vehicle[column] = value
+        if vehicle:
+            out["vehicle"] = vehicle
+        return out
 
     def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> None:
         """Advance the active rows one control period (results in the arrays of ``self``)."""
@@ -703,24 +835,30 @@ class EnvCore:
         return out
 
     def metrics(self, i: int) -> dict:
-        """Episode metrics of row i as Python scalars (times None where not reached)."""
-        row = {k: v[i] for k, v in self.metrics_arrays().items()}
-        out = {}
-        for name, value in row.items():
-            if value.dtype == np.bool_:
-                out[name] = bool(value)
-            elif value.dtype.kind == "i":
-                out[name] = int(value)
-            elif np.isnan(value):
-                out[name] = None
-            else:
-                out[name] = float(value)
-        return out
+        """Episode metrics of row i as numpy scalars; NaN for a time not reached and for
+        lurch before the first lock-up (the step info has +inf and 0 there instead)."""
+        return {k: v[i] for k, v in self.metrics_arrays().items()}
 
-    def constraint_info(self, i: int | None = None) -> dict:
-        if i is None:
-            return {name: self.constraints[:, k].copy() for k, name in enumerate(CONSTRAINT_NAMES)}
-        return {name: float(self.constraints[i, k]) for k, name in enumerate(CONSTRAINT_NAMES)}
+    def info_arrays(self, rows: np.ndarray | None = None) -> dict:
+        """The step info (``INFO_SCHEMA``) of every row, or of ``rows``: arrays."""
+        out = np.empty((self.n, N_INFO))
+        env_info_batch(self.states, self.env, self.cost, self.constraints, out)
+        if rows is not None:
+            out = out[rows]
+        return {key: (out[:, k].astype(dtype) if dtype is not np.float64 else out[:, k].copy())
+                for k, (key, dtype) in enumerate(INFO_SCHEMA)}
+
+    def info_row(self, i: int = 0) -> dict:
+        """The step info (``INFO_SCHEMA``) of row i: numpy scalars of the schema's dtypes."""
+        out = self._info_buffer
+        env_info_batch(self.states[i:i + 1], self.env[i:i + 1], self.cost[i:i + 1],
+                       self.constraints[i:i + 1], out)
+        row = out[0]
+        info = dict(zip(INFO_KEYS, row, strict=True))   # numpy float64 scalars
+        for k in _INFO_INT:
+            key, dtype = INFO_SCHEMA[k]
+            info[key] = dtype(row[k])
+        return info
 
 
 def _resolve_noise(sensor_noise):

@@ -5,7 +5,9 @@ SB3 cannot consume a Gymnasium ``VectorEnv`` (SB3 issues #1608, #1745). This ada
 SB3's protocol: ``dones`` = terminated or truncated, ``infos`` a list of dicts with
 ``terminal_observation`` and ``TimeLimit.truncated`` where an episode ended, plus
 ``episode`` = {"r": return, "l": length, "t": wall time} so SB3's logger reports episode
-returns without a Monitor wrapper, and ``metrics``, ``cost`` as in the Gymnasium env.
+returns without a Monitor wrapper, ``is_success`` (SB3's success-rate logging), and
+``metrics`` (the episode's metrics, NaN for a time not reached, as ``episode_metrics()``);
+every step ``cost`` (the rest of the step info is in the vector env's info).
 
 >>> from clutch_gym.envs.sb3 import ClutchSB3VecEnv
 >>> venv = ClutchSB3VecEnv(num_envs=64, manoeuvre="launch")   # then PPO("MlpPolicy", venv)
@@ -62,14 +64,16 @@ class ClutchSB3VecEnv(VecEnv):
         self._lengths += 1
         costs = info["cost"]
         infos: list[dict[str, Any]] = [{"cost": costs[i]} for i in range(self.num_envs)]
+        final_metrics = self.venv.final_metrics
         for i in np.flatnonzero(dones):
-            metrics = {k: v[i] for k, v in info["metrics"].items()}
+            metrics = {k: v[i] for k, v in final_metrics.items()}
             infos[i].update({
                 "terminal_observation": info["final_obs"][i],
                 "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                 "episode": {"r": float(self._returns[i]), "l": int(self._lengths[i]),
                             "t": round(time.time() - self._t0, 6)},
                 "metrics": metrics,
+                "is_success": bool(metrics["success"]),
             })
             self._returns[i] = 0.0
             self._lengths[i] = 0

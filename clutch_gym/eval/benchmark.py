@@ -138,7 +138,9 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
                    sensor_noise=cond["sensor_noise_rad_s"], fidelity=fidelity)
     traj, info, _ = run_episode(env, ctl, seed=seed, record=trajectory)
     magnitude = info["violation_magnitude"]
-    m = info["metrics"]
+    # the rows keep None for "not reached" (an empty CSV cell): the env's metrics give NaN
+    m = {k: None if isinstance(v, float) and math.isnan(v) else v
+         for k, v in info["metrics"].items()}
     timing = compute_time_stats_us(ctl)
     row = {
         "controller": controller_name(spec), "theta_cm": theta_cm, "theta_cs": theta_cs,

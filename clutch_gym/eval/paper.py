@@ -26,6 +26,7 @@ and (350, 250) C, and writes into ``DIR``:
 from __future__ import annotations
 
 import json
+import math
 import os
 from pathlib import Path
 
@@ -39,6 +40,11 @@ PAPER_NUMBERS = {
     "275_213": {"launch_time_s": 2.32, "upshift_time_s": 1.11},
     "350_250": {"launch_time_s": "no engagement", "upshift_time_s": "not reported"},
 }
+
+
+def _none_if_nan(metrics: dict) -> dict:
+    """run_episode's metrics with None for "not reached" (NaN there), as this module reads."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()}
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
@@ -90,7 +96,7 @@ def run_paper(params=None, progress: bool = True) -> tuple[list[dict], dict]:
                        action_mode=ctl.action_mode, observe_temperature=ctl.observe_temperature)
         traj, info, _ = run_episode(env, ctl, seed=0)
         traj = with_tracked_references(traj, ctl)
-        m = info["metrics"]
+        m = _none_if_nan(info["metrics"])
         theta_cm, theta_cs = PAPER_TEMPERATURES[name]
         timing = compute_time_stats_us(ctl)
         rows.append({
@@ -375,7 +381,7 @@ def sensitivity(params=None, progress: bool = True) -> list[dict]:
             ctl = SwitchedMPC(base, overshoot=value) if apply is None else SwitchedMPC(base)
             env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=pair, params=plant)
             _, info, _ = run_episode(env, ctl, seed=0, record=False)
-            m = info["metrics"]
+            m = _none_if_nan(info["metrics"])
             times[pair] = (m["engagement_time_s"], m["upshift_time_s"])
         outcome[(name, value)] = _conclusions(times)
     rows = []

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from clutch_gym.envs.core import TRAJECTORY_COLUMNS
+from clutch_gym.envs.core import CONSTRAINT_NAMES, TRAJECTORY_COLUMNS
+
+CONSTRAINT_KEYS = tuple(f"constraint_{name}" for name in CONSTRAINT_NAMES)
 
 __all__ = ["TRAJECTORY_COLUMNS", "run_episode"]
 
@@ -13,7 +15,9 @@ def run_episode(env, controller, seed: int | None = 0, record: bool = True):
     """Roll ``controller`` (``reset(seed)``, ``act(obs, info)``) through a single ``env``.
 
     Returns (trajectory (T+1, len(TRAJECTORY_COLUMNS)) or None, final info, total reward);
-    the final info also holds ``violation_magnitude``, the summed constraint magnitudes.
+    the final info also holds ``violation_magnitude``, the summed constraint magnitudes, and
+    ``metrics``: the episode's metrics (``env.unwrapped.episode_metrics()``) as Python
+    scalars, NaN for a time not reached and for lurch without a lock-up.
     """
     core = env.unwrapped.core
     obs, info = env.reset(seed=seed)
@@ -24,10 +28,11 @@ def run_episode(env, controller, seed: int | None = 0, record: bool = True):
     while True:
         obs, reward, terminated, truncated, info = env.step(controller.act(obs, info))
         total += reward
-        magnitude += sum(info["constraints"].values())
+        magnitude += sum(float(info[k]) for k in CONSTRAINT_KEYS)
         if rows is not None:
             rows.append(core.trajectory_row(0))
         if terminated or truncated:
             break
     info["violation_magnitude"] = magnitude
+    info["metrics"] = {k: v.item() for k, v in env.unwrapped.episode_metrics().items()}
     return (np.array(rows) if rows is not None else None), info, total

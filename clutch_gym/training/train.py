@@ -182,7 +182,7 @@ def evaluate_policy_on_pairs(model, vecnorm, cfg: dict, pairs=None, seed: int = 
     for pair in pairs or (cfg.get("eval") or {}).get("temperatures", ["80_80", "350_250"]):
         env = gym.make(cfg["env_id"], temperatures=pair, **kwargs)
         _, info, total = run_episode(env, agent, seed=seed)
-        out[pair] = {"return": total, **info.get("metrics", env.unwrapped.episode_metrics())}
+        out[pair] = {"return": total, **info["metrics"]}   # NaN: a time not reached
     return out
 
 
