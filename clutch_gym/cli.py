@@ -17,6 +17,11 @@
                                    second, structurally independent generator
     clutch-gym evaluate-diagnosis --out DIR [--generator synth|proving_ground]   score the
                                    diagnosis on a generator's fixed-seed suite
+    clutch-gym --version           the installed version
+
+A user error (a bad parameter, config or recording file, a missing input, an unusable --out,
+an unknown controller) is one line ``clutch-gym <cmd>: <message>`` on stderr and exit status
+2; a traceback means a bug.
 """
 
 from __future__ import annotations
@@ -82,42 +87,116 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
     return results
 
 
-def main(argv=None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv and argv[0] == "train":
-        from clutch_gym.training.train import main as train_main
+#: The project's user-error exceptions, by module: a CLI run that raises one prints
+#: ``clutch-gym <cmd>: <message>`` and exits 2. Looked up in ``sys.modules`` when an error
+#: arrives (a class can only be raised once its module is imported), so ``main`` imports no
+#: heavy module to catch them. Anything else is a bug and keeps its traceback.
+USER_ERRORS = {
+    "clutch_gym.params": ("ParameterError",),
+    "clutch_gym.recordings": ("RecordingError",),
+    "clutch_gym.diagnose.output": ("OutputError",),
+    "clutch_gym.training.train": ("ConfigError",),
+    "clutch_gym.training.policy_io": ("PolicyFileError",),
+    "clutch_gym.eval.benchmark": ("SpecError", "OutputFolderBusy"),
+}
+#: OS errors about a path the user named (a missing input, a file where a folder goes, ...)
+PATH_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
+               PermissionError)
+_PREFIX = {"RecordingError": "bad recording: "}
 
-        return train_main(argv[1:])
-    if argv and argv[0] == "benchmark":
-        from clutch_gym.eval.benchmark import main as benchmark_main
 
-        return benchmark_main(argv[1:])
-    if argv and argv[0] == "convert-policy":
-        from clutch_gym.training.policy_io import main as convert_main
+def user_error_classes() -> tuple[type[BaseException], ...]:
+    """The classes of :data:`USER_ERRORS` whose modules are imported, and the path errors."""
+    classes = list(PATH_ERRORS)
+    for module, names in USER_ERRORS.items():
+        mod = sys.modules.get(module)
+        classes += [getattr(mod, n) for n in names if mod is not None and hasattr(mod, n)]
+    return tuple(classes)
 
-        return convert_main(argv[1:])
-    parser = argparse.ArgumentParser(prog="clutch-gym", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+
+def _option_of(path, argv) -> str | None:
+    """The option (``--out``, ...) of ``argv`` whose value is ``path``, if one is."""
+    import os
+
+    target = os.path.abspath(os.fspath(path))
+    for k, arg in enumerate(argv):
+        opt, eq, value = arg.partition("=")
+        if not eq:
+            opt, value = arg, (argv[k + 1] if k + 1 < len(argv) else None)
+        if opt.startswith("--") and value and os.path.abspath(value) == target:
+            return opt
+    return None
+
+
+def user_error_message(exc: BaseException, argv=()) -> str:
+    """One line saying what is wrong (and, for an OS error, which path of which option)."""
+    import os
+
+    if isinstance(exc, OSError) and exc.filename is not None:
+        what = exc.strerror or type(exc).__name__
+        if isinstance(exc, FileExistsError) and os.path.isfile(exc.filename):
+            what = "is a file, not a folder"
+        where = f"{exc.filename}" + (f" -> {exc.filename2}" if exc.filename2 else "")
+        option = _option_of(exc.filename, argv)
+        text = f"{option + ' ' if option else ''}{where}: {what}"
+    else:
+        text = str(exc) or type(exc).__name__
+    text = " ".join(part.strip() for part in text.splitlines() if part.strip())
+    return _PREFIX.get(type(exc).__name__, "") + text
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argparse parser whose usage errors are one line (``PROG: MESSAGE (see --help)``)
+    with exit status 2, like the project's other user errors."""
+
+    #: the prog errors name: main sets the subcommand's, as the top parser reports some of
+    #: a subcommand's errors (unrecognised arguments)
+    error_prog: str | None = None
+
+    def error(self, message):
+        prog = self.error_prog or self.prog
+        self.exit(2, f"{prog}: {message} (see {prog} --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``clutch-gym`` parser (train, benchmark and convert-policy parse their own
+    arguments: :func:`main` hands them everything after the subcommand)."""
+    from clutch_gym import __version__
+
+    parser = _Parser(prog="clutch-gym", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"clutch-gym {__version__}",
+                        help="print the installed clutch-gym version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     p_demo = sub.add_parser("demo", help="launch + upshift at the paper's temperature pairs")
-    p_demo.add_argument("--out", type=Path, default=Path("out/demo"))
+    p_demo.add_argument("--out", type=Path, default=Path("out/demo"), metavar="DIR",
+                        help="output folder for demo_overview.png, demo_<pair>.png and "
+                             "demo_metrics.json (created if missing; default out/demo)")
     p_demo.add_argument("--params", help="parameter file (TOML); default parameters if omitted")
-    p_demo.add_argument("--controller", choices=("mpc", "pi"), default="mpc")
+    p_demo.add_argument("--controller", choices=("mpc", "pi"), default="mpc",
+                        help="the paper's switched MPC (default) or the PI slip controller")
     p_paper = sub.add_parser("paper", help="reproduce the paper's results (JSON, table, figures)")
-    p_paper.add_argument("--out", type=Path, default=Path("out/paper"))
-    p_paper.add_argument("--params", help="parameter file (TOML)")
+    p_paper.add_argument("--out", type=Path, default=Path("out/paper"), metavar="DIR",
+                         help="output folder for paper_results.json, paper_results.md and the "
+                              "paper-style figures (created if missing; default out/paper)")
+    p_paper.add_argument("--params", help="parameter file (TOML); default parameters if "
+                         "omitted")
     p_paper.add_argument("--no-sensitivity", action="store_true",
                          help="skip the sensitivity of the conclusions (~1 min)")
-    sub.add_parser("train", help="train PPO from a YAML config (see clutch_gym/training/train.py)")
-    sub.add_parser("benchmark", help="benchmark controllers (see clutch_gym/eval/benchmark.py)")
+    sub.add_parser("train", help="train PPO from a YAML config (see clutch_gym/training/train.py)",
+                   add_help=False)
+    sub.add_parser("benchmark", help="benchmark controllers (see clutch_gym/eval/benchmark.py)",
+                   add_help=False)
     sub.add_parser("convert-policy", help="turn an SB3 model.zip (+ vecnormalize.pkl) into a "
-                   "pickle-free policy folder (needs --trust-pickle)")
+                   "pickle-free policy folder (needs --trust-pickle)", add_help=False)
     p_params = sub.add_parser("params", help="write the default parameter file")
-    p_params.add_argument("--out", type=Path, required=True)
+    p_params.add_argument("--out", type=Path, required=True, metavar="FILE",
+                          help="the TOML file to write (its folder must exist; an existing "
+                               "file is replaced)")
     p_diag = sub.add_parser("diagnose", help="locate and explain simulator-vs-recording "
                             "mismatch in a folder of recordings")
     p_diag.add_argument("recordings", type=Path, metavar="RECORDINGS_DIR",
                         help="folder of CSV/Parquet recordings with TOML sidecars")
-    p_diag.add_argument("--out", type=Path, required=True,
+    p_diag.add_argument("--out", type=Path, required=True, metavar="DIR",
                         help="output folder (diagnosis.json, report.md, fitted_params.toml); "
                              "a new, empty or earlier diagnosis folder, replaced as a whole")
     p_diag.add_argument("--no-plots", action="store_true", help="skip the report's figures")
@@ -132,10 +211,51 @@ def main(argv=None) -> int:
     add_synth_cli(sub)
     add_proving_ground_cli(sub)
     add_evaluate_cli(sub)
+    return parser
+
+
+#: subcommands with their own parser: module, function taking the remaining arguments
+DELEGATED = {
+    "train": ("clutch_gym.training.train", "main"),
+    "benchmark": ("clutch_gym.eval.benchmark", "main"),
+    "convert-policy": ("clutch_gym.training.policy_io", "main"),
+}
+
+
+def main(argv=None) -> int:
+    """Run ``clutch-gym``; a user error (see :data:`USER_ERRORS`) is one line on stderr and
+    exit status 2, never a traceback."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = argv[0] if argv and argv[0] in (*DELEGATED, *_OWN) else None
+    try:
+        return _run(argv)
+    except user_error_classes() as exc:
+        print(f"clutch-gym{' ' + command if command else ''}: {user_error_message(exc, argv)}",
+              file=sys.stderr)
+        return 2
+
+
+_OWN = ("demo", "paper", "params", "diagnose", "synth-recordings", "synth-proving-ground",
+        "evaluate-diagnosis")
+
+
+def _run(argv: list) -> int:
+    if argv and argv[0] in DELEGATED:
+        import importlib
+
+        module, func = DELEGATED[argv[0]]
+        return int(getattr(importlib.import_module(module), func)(argv[1:]) or 0)
+    parser = build_parser()
+    if argv and argv[0] in _OWN:
+        parser.error_prog = f"clutch-gym {argv[0]}"
     args = parser.parse_args(argv)
     if getattr(args, "func", None) is not None:
         return int(args.func(args) or 0)
 
+    if args.command in ("demo", "paper") and args.params:
+        from clutch_gym.params import load_params
+
+        load_params(args.params)          # a bad file is refused before anything is written
     if args.command == "demo":
         results = demo(args.out, args.params, args.controller)
         print(f"{'pair':>9} {'launch s':>9} {'upshift s':>10} {'jerk rms':>9} "
@@ -158,18 +278,10 @@ def main(argv=None) -> int:
               f"targets missed: {missed or 'none'}")
     elif args.command == "diagnose":
         from clutch_gym.diagnose import diagnose
-        from clutch_gym.diagnose.output import OutputError
-        from clutch_gym.recordings import RecordingError
 
-        try:
-            result = diagnose(args.recordings, args.out, progress=not args.quiet,
-                              plots=not args.no_plots, params_root=args.params_root)
-        except RecordingError as exc:
-            print(f"clutch-gym diagnose: bad recording: {exc}", file=sys.stderr)
-            return 2
-        except OutputError as exc:
-            print(f"clutch-gym diagnose: {exc}", file=sys.stderr)
-            return 2
+        # RecordingError and OutputError: one line, exit 2 (main)
+        result = diagnose(args.recordings, args.out, progress=not args.quiet,
+                          plots=not args.no_plots, params_root=args.params_root)
         print(f"verdict: {result['verdict']}")
         if result["verdict"] == "insufficient_excitation":
             print(f"  {result['why']}")
@@ -193,7 +305,6 @@ def main(argv=None) -> int:
             return 2
         print(f"wrote {args.out}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -456,8 +456,11 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
 def add_cli(subparsers) -> None:
     p = subparsers.add_parser("evaluate-diagnosis",
                               help="score the diagnosis tool on the fixed-seed suite")
-    p.add_argument("--out", type=Path, required=True, help="suite folder (cases, scores)")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="suite folder: the generated cases, their diagnoses and the scores "
+                        "(created if missing; finished cases are reused)")
+    p.add_argument("--workers", type=int, default=2,
+                   help="cases diagnosed in parallel processes (default 2)")
     p.add_argument("--limit", type=int, default=None, help="only the first N cases")
     p.add_argument("--generator", choices=GENERATORS, default="synth",
                    help="which truth generator's suite (default synth)")

@@ -37,8 +37,10 @@ import io
 import math
 import multiprocessing
 import os
+import re
 import sys
 import threading
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -56,14 +58,20 @@ CSV_COLUMNS = (
     "min_omega_e_rad_s", "stalled", "violations", "friction_energy_J", "max_theta_cm_C",
     "compute_us_per_step", "violation_magnitude", "compute_p99_us", "success",
     "mass_kg", "road_grade_rad", "sensor_noise_rad_s", "fidelity", "shuffle_m_s2",
-    "vdv_m_s1_75",
+    "vdv_m_s1_75", "manoeuvre",
 )
 #: Columns a CSV of an earlier version lacks, with the value they had implicitly there
-OPTIONAL_COLUMNS = {"fidelity": "paper", "shuffle_m_s2": None, "vdv_m_s1_75": None}
+OPTIONAL_COLUMNS = {"fidelity": "paper", "shuffle_m_s2": None, "vdv_m_s1_75": None,
+                    "manoeuvre": "launch_upshift"}
 FIDELITIES = ("paper", "vehicle")
+#: --manoeuvre -> the environment the rows run
+MANOEUVRES = {"launch": "ClutchGym/Launch-v0", "upshift": "ClutchGym/Upshift-v0",
+              "launch_upshift": "ClutchGym/LaunchUpshift-v0"}
+#: Columns read back as text
+TEXT_COLUMNS = ("controller", "fidelity", "manoeuvre")
 #: Columns that measure time on this machine (excluded when comparing runs for identity).
 TIMING_COLUMNS = ("compute_us_per_step", "compute_p99_us")
-KEY_COLUMNS = ("controller", "fidelity", "theta_cm", "theta_cs", "seed")
+KEY_COLUMNS = ("controller", "fidelity", "manoeuvre", "theta_cm", "theta_cs", "seed")
 
 #: Per-seed randomisation of the vehicle and the sensors.
 MASS_RANGE_KG = (1150.0, 1500.0)
@@ -87,35 +95,201 @@ def seed_conditions(seed: int) -> dict:
             "sensor_noise_rad_s": float(rng.uniform(*NOISE_RANGE_RAD_S))}
 
 
-def make_controller(spec: str, params=None, trust_pickle: bool = False):
-    """A name of :data:`~clutch_gym.baselines.registry.CONTROLLERS` (``mpc_paper``,
-    ``mpc_thermal`` -- an oracle that reads the true temperatures --, ``mpc_offset_free``,
-    ``mpc_adaptive``, ``pi``), or ``NAME=PATH`` (a PPO policy).
+class SpecError(ValueError):
+    """A controller spec that cannot be built; the message names the spec."""
 
-    ``params``: the vehicle the model-based controllers are built for (a policy knows none).
-    ``PATH`` is a policy folder (verified against its manifest); an SB3 ``model.zip`` is read
-    only with ``trust_pickle`` (``--trust-pickle``), because reading it executes its code.
+
+class ObjectSpec:
+    """A controller given from Python: an object on the controller protocol (used as is,
+    reset at each episode) or a factory ``factory(params) -> controller`` (called per row
+    with the row's vehicle). The row's controller name is ``name``."""
+
+    def __init__(self, name: str, obj, factory: bool):
+        self.name, self.obj, self.factory = name, obj, factory
+
+    def __repr__(self):
+        return f"<controller {self.name}: {'factory ' if self.factory else ''}{self.obj!r}>"
+
+
+_PROTOCOL = ("reset", "act", "action_mode", "observe_temperature", "compute_times")
+
+
+def _check_protocol(ctl, what: str):
+    missing = [a for a in _PROTOCOL if not hasattr(ctl, a)]
+    if missing:
+        raise SpecError(f"{what}: not a controller (clutch_gym.baselines.protocol.Controller): "
+                        f"no {', '.join(missing)}")
+    return ctl
+
+
+def as_spec(spec):
+    """A spec string as is; a Controller object or a factory as an :class:`ObjectSpec`."""
+    if isinstance(spec, (str, ObjectSpec)):
+        return spec
+    if all(hasattr(spec, a) for a in ("reset", "act")):
+        name = getattr(spec, "name", None)
+        if not isinstance(name, str) or not name:
+            raise SpecError(f"controller object {spec!r} has no name (its .name is used as the "
+                            "benchmark's controller column)")
+        _check_protocol(spec, f"controller object {name}")
+        return ObjectSpec(name, spec, factory=False)
+    if callable(spec):
+        try:
+            built = spec(None)
+        except Exception as exc:
+            raise SpecError(f"controller factory {spec!r}: factory(None) failed: "
+                            f"{exc.__class__.__name__}: {exc}") from None
+        name = getattr(built, "name", None) or getattr(spec, "__name__", None)
+        _check_protocol(built, f"controller factory {name}")
+        return ObjectSpec(str(name), spec, factory=True)
+    raise SpecError(f"controller spec {spec!r}: expected a string, a Controller or a factory")
+
+
+def parse_spec(spec: str) -> tuple[str, str, object]:
+    """(kind, name, payload) of a spec string: ``("builtin", name, None)``, ``("model", name,
+    (algo, path))``, ``("factory", name, (module, attribute))`` or ``("path", name, path)``."""
+    from clutch_gym.baselines.registry import CONTROLLERS
+    from clutch_gym.training.models import algo_name
+
+    if spec in CONTROLLERS:
+        return "builtin", spec, None
+    if "=" not in spec:
+        raise SpecError(f"unknown controller {spec!r}: use {', '.join(CONTROLLERS)}, "
+                        "NAME=PPO_POLICY_FOLDER, NAME=ALGO:PATH or NAME=module:factory")
+    name, rest = spec.split("=", 1)
+    if not name or not rest:
+        raise SpecError(f"{spec!r}: NAME=... needs a name and a value")
+    head, sep, tail = rest.partition(":")
+    if sep and algo_name(head):
+        return "model", name, (algo_name(head), tail)
+    if sep and head != "shipped" and not Path(rest).exists() and \
+            re.fullmatch(r"[A-Za-z_][\w.]*", head) and re.fullmatch(r"[A-Za-z_][\w.]*", tail):
+        return "factory", name, (head, tail)
+    return "path", name, rest
+
+
+def make_controller(spec, params=None, trust_pickle: bool = False,
+                    observe_temperature: bool | None = None, action_mode: str | None = None,
+                    manoeuvre: str = "launch_upshift"):
+    """The controller of one spec:
+
+    * a name of :data:`~clutch_gym.baselines.registry.CONTROLLERS` (``mpc_paper``,
+      ``mpc_thermal`` -- an oracle that reads the true temperatures --, ``mpc_offset_free``,
+      ``mpc_adaptive``, ``pi``);
+    * ``NAME=PATH``: a PPO policy folder (verified against its manifest); anything else at
+      PATH as in ``NAME=ALGO:PATH`` with the algorithm read from the zip;
+    * ``NAME=ALGO:PATH``: an SB3 / sb3-contrib model (``ppo``, ``a2c``, ``sac``, ``td3``,
+      ``tqc``, ``trpo``, ``recurrentppo`` / ``ppo_lstm``) in any layout of
+      :func:`clutch_gym.training.models.locate` (a zip, clutch-gym's, rl_zoo3's logs);
+      these are pickles, read only with ``trust_pickle`` (``--trust-pickle``);
+    * ``NAME=module:factory``: ``factory(params)`` of an importable module, a Controller;
+    * from Python, a Controller object or a factory (:func:`as_spec`).
+
+    ``params``: the vehicle the model-based controllers (and factories) are built for.
+    ``observe_temperature`` / ``action_mode``: for models whose training metadata does not
+    say (None: from the metadata, ``observe_temperature`` else from the observation length).
+    ``manoeuvre`` picks the run in an rl_zoo3 log folder.
     """
     from clutch_gym.baselines.registry import CONTROLLERS
 
-    if spec in CONTROLLERS:
+    spec = as_spec(spec)
+    if isinstance(spec, ObjectSpec):
+        if not spec.factory:
+            return spec.obj
+        return _check_protocol(spec.obj(params), f"controller factory {spec.name}")
+    kind, name, payload = parse_spec(spec)
+    if kind == "builtin":
         return CONTROLLERS[spec](params)
-    if "=" in spec:
-        from clutch_gym.training.agent import PPOAgent
+    if kind == "factory":
+        import importlib
 
-        name, path = spec.split("=", 1)
+        module, attr = payload
+        try:
+            factory = getattr(importlib.import_module(module), attr)
+        except ImportError as exc:
+            raise SpecError(f"{spec}: cannot import module {module!r} ({exc}); NAME=ALGO:PATH "
+                            "takes an algorithm of clutch_gym.training.models.ALGOS") from None
+        except AttributeError:
+            raise SpecError(f"{spec}: module {module!r} has no {attr!r}") from None
+        if not callable(factory):
+            raise SpecError(f"{spec}: {module}:{attr} is not callable")
+        ctl = _check_protocol(factory(params), spec)
+        with contextlib.suppress(AttributeError):
+            ctl.name = name
+        return ctl
+    from clutch_gym.training import policy_io
+    from clutch_gym.training.models import load_model_agent
+
+    options = {"observe_temperature": observe_temperature, "action_mode": action_mode,
+               "env_id": MANOEUVRES[manoeuvre], "trust_pickle": trust_pickle, "name": name}
+    if kind == "model":
+        algo, path = payload
+        return load_model_agent(policy_io.resolve(path), algo, **options)
+    from clutch_gym.training.agent import PPOAgent
+
+    path = policy_io.resolve(payload)
+    if (policy_io.policy_folder(path) / policy_io.MANIFEST).is_file():
         return PPOAgent.load(path, name=name, trust_pickle=trust_pickle)
-    raise ValueError(f"unknown controller {spec!r}: use {', '.join(CONTROLLERS)} or "
-                     f"NAME=PATH_TO_PPO_POLICY")
+    return load_model_agent(path, None, **options)
 
 
-def controller_name(spec: str) -> str:
+def controller_name(spec) -> str:
+    if isinstance(spec, ObjectSpec):
+        return spec.name
+    if not isinstance(spec, str):
+        return as_spec(spec).name
     return spec.split("=", 1)[0]
 
 
-def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
-            fidelity: str = "paper", trust_pickle: bool = False):
-    """One benchmark row (and optionally the trajectory) on the plant of ``fidelity``.
+def validate_specs(specs, trust_pickle: bool = False, manoeuvre: str = "launch_upshift",
+                   observe_temperature: bool | None = None,
+                   action_mode: str | None = None) -> list:
+    """Build every controller once, before the first row runs; the specs (objects and
+    factories as :class:`ObjectSpec`). Raises :class:`SpecError` naming the first bad one
+    (``PolicyFileError`` messages included) and on two controllers of one name."""
+    from clutch_gym.training.policy_io import PolicyFileError
+
+    if manoeuvre not in MANOEUVRES:
+        raise SpecError(f"manoeuvre must be one of {', '.join(MANOEUVRES)}, got {manoeuvre!r}")
+    out, names = [], {}
+    for spec in specs:
+        label = spec if isinstance(spec, str) else repr(spec)
+        try:
+            spec = as_spec(spec)
+            make_controller(spec, None, trust_pickle, observe_temperature, action_mode,
+                            manoeuvre)
+        except SpecError as exc:
+            raise SpecError(str(exc) if label in str(exc) else f"{label}: {exc}") from None
+        except (PolicyFileError, ValueError, TypeError) as exc:
+            raise SpecError(f"{label}: {exc}") from None
+        name = controller_name(spec)
+        if name in names:
+            raise SpecError(f"{label}: controller name {name!r} is also {names[name]!r}; the "
+                            "rows would share one key")
+        names[name] = label
+        out.append(spec)
+    return out
+
+
+def _picklable(specs) -> str | None:
+    """None if every spec pickles (for the process pool), else why not."""
+    import pickle
+
+    for spec in specs:
+        if isinstance(spec, ObjectSpec):
+            try:
+                pickle.dumps(spec)
+            except Exception as exc:
+                return f"controller {spec.name} cannot be pickled ({exc.__class__.__name__})"
+    return None
+
+
+def run_one(spec, theta_cm: float, seed: int, trajectory: bool = False,
+            fidelity: str = "paper", trust_pickle: bool = False,
+            manoeuvre: str = "launch_upshift", model_options: dict | None = None):
+    """One benchmark row (and optionally the trajectory) on the plant of ``fidelity``, of
+    the ``manoeuvre`` (``MANOEUVRES``); ``model_options``: ``observe_temperature`` /
+    ``action_mode`` for models (:func:`make_controller`).
 
     The model-based controllers keep their paper (rigid 2-state) model at either fidelity:
     what they meet on the vehicle plant is what they were not designed for."""
@@ -131,8 +305,11 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
     params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
                                              "road_grade_rad": cond["road_grade_rad"]})
     # model-based controllers know the vehicle they drive
-    ctl = make_controller(spec, params, trust_pickle)
-    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
+    extra = {k: v for k, v in (model_options or {}).items() if v is not None}
+    if manoeuvre != "launch_upshift":
+        extra["manoeuvre"] = manoeuvre
+    ctl = make_controller(spec, params, trust_pickle, **extra)
+    env = gym.make(MANOEUVRES[manoeuvre], temperatures=(theta_cm, theta_cs),
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
                    sensor_noise=cond["sensor_noise_rad_s"], fidelity=fidelity)
@@ -158,6 +335,7 @@ def run_one(spec: str, theta_cm: float, seed: int, trajectory: bool = False,
         "fidelity": fidelity, "shuffle_m_s2": m["shuffle_m_s2"],
         "vdv_m_s1_75": m["vdv_m_s1_75"],
     }
+    row["manoeuvre"] = manoeuvre
     if trajectory:
         return row, (TRAJECTORY_COLUMNS, traj)
     return row
@@ -200,6 +378,8 @@ def _worker_init(parent_pid: int | None = None) -> None:
     """One thread per worker (the pool already uses the cores); end with the parent."""
     if parent_pid is not None:
         _exit_with_parent(parent_pid)
+    # the pickle and missing-normalisation warnings were shown once, at validation
+    warnings.simplefilter("ignore", UserWarning)
     os.environ["OMP_NUM_THREADS"] = "1"
     try:
         import torch
@@ -211,6 +391,7 @@ def _worker_init(parent_pid: int | None = None) -> None:
 
 def _key(row: dict) -> tuple:
     return (str(row["controller"]), str(row.get("fidelity") or "paper"),
+            str(row.get("manoeuvre") or "launch_upshift"),
             float(row["theta_cm"]), float(row["theta_cs"]), int(row["seed"]))
 
 
@@ -304,7 +485,7 @@ def read_csv(path: Path) -> list[dict]:
                     row[k] = OPTIONAL_COLUMNS[k]
                     continue
                 v = raw[k]
-                if k in ("controller", "fidelity"):
+                if k in TEXT_COLUMNS:
                     row[k] = v
                 elif v == "":
                     row[k] = None
@@ -320,34 +501,49 @@ def read_csv(path: Path) -> list[dict]:
     return rows
 
 
-def run_grid(out: Path, specs: list[str], seeds: list[int], theta_cm=THETA_CM_GRID,
+def run_grid(out: Path, specs: list, seeds: list[int], theta_cm=THETA_CM_GRID,
              workers: int = 2, backend: str = "process", resume: bool = False,
-             progress: bool = True, fidelities=("paper",)) -> list[dict]:
+             progress: bool = True, fidelities=("paper",), trust_pickle: bool = False,
+             manoeuvre: str = "launch_upshift", model_options: dict | None = None
+             ) -> list[dict]:
     """Run the missing rows of the grid, writing the CSV after each finished row (holding
-    the output folder's lock, :func:`output_lock`)."""
+    the output folder's lock, :func:`output_lock`); every spec is validated first
+    (:func:`validate_specs`)."""
+    specs = validate_specs(specs, trust_pickle, manoeuvre, **(model_options or {}))
     with output_lock(out):
         return _run_grid(Path(out), specs, seeds, theta_cm, workers, backend, resume,
-                         progress, fidelities)
+                         progress, fidelities, trust_pickle, manoeuvre, model_options)
 
 
 def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progress,
-              fidelities, trust_pickle=False) -> list[dict]:
+              fidelities, trust_pickle=False, manoeuvre="launch_upshift",
+              model_options=None) -> list[dict]:
     from tqdm import tqdm
+
+    if backend in ("process", "ray") and workers > 1:
+        why = _picklable(specs)
+        if why is not None:  # a pool needs to send each controller to its workers
+            print(f"clutch-gym benchmark: {why}; running serially instead of --backend "
+                  f"{backend}", file=sys.stderr)
+            backend = "serial"
 
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "benchmark.csv"
     rows = (drop_duplicates(read_csv(csv_path), str(csv_path))
             if resume and csv_path.exists() else [])
     done = {_key(r) for r in rows}
-    jobs = [(spec, float(t), int(s), False, f, trust_pickle) for f in fidelities for spec in specs
-            for t in theta_cm for s in seeds
-            if (controller_name(spec), f, float(t), paired_theta_cs(t), int(s)) not in done]
+    jobs = [(spec, float(t), int(s), False, f, trust_pickle, manoeuvre, model_options)
+            for f in fidelities for spec in specs for t in theta_cm for s in seeds
+            if (controller_name(spec), f, manoeuvre, float(t), paired_theta_cs(t), int(s))
+            not in done]
     bar = tqdm(total=len(jobs), desc="benchmark", unit="run", disable=not progress)
     if backend == "serial" or workers <= 1:
-        for job in jobs:
-            rows.append(run_one(*job))
-            write_csv(csv_path, rows)
-            bar.update()
+        with warnings.catch_warnings():  # shown once, at validation
+            warnings.simplefilter("ignore", UserWarning)
+            for job in jobs:
+                rows.append(run_one(*job))
+                write_csv(csv_path, rows)
+                bar.update()
     elif backend == "process":
         # spawn, not fork: a forked child of a process that already started torch's or
         # OpenMP's threads can deadlock (seen: the pool hung with PPO controllers)
@@ -475,13 +671,15 @@ def plot_metrics(rows: list[dict], out: Path) -> list[Path]:
     return written
 
 
-def plot_trajectories(specs: list[str], out: Path, trust_pickle: bool = False) -> Path | None:
+def plot_trajectories(specs: list, out: Path, trust_pickle: bool = False,
+                      manoeuvre: str = "launch_upshift", model_options: dict | None = None
+                      ) -> Path | None:
     """Side by side: the paper MPC and the first PPO policy (else the first two controllers)
     at (80, 80) and (350, 250), seed 0."""
     from matplotlib.figure import Figure
 
     mpc = [s for s in specs if s == "mpc_paper"]
-    ppo = [s for s in specs if "=" in s]
+    ppo = [s for s in specs if isinstance(s, str) and "=" in s]
     chosen = (mpc + ppo)[:2] if mpc and ppo else specs[:2]
     if not chosen:
         return None
@@ -490,7 +688,8 @@ def plot_trajectories(specs: list[str], out: Path, trust_pickle: bool = False) -
     for j, theta_cm in enumerate((80.0, 350.0)):
         for spec, style in zip(chosen, ("-", "--"), strict=False):
             _, (cols, traj) = run_one(spec, theta_cm, 0, trajectory=True,
-                                      trust_pickle=trust_pickle)
+                                      trust_pickle=trust_pickle, manoeuvre=manoeuvre,
+                                      model_options=model_options)
             col = {n: k for k, n in enumerate(cols)}
             t = traj[:, col["time"]]
             name = controller_name(spec)
@@ -513,35 +712,65 @@ def plot_trajectories(specs: list[str], out: Path, trust_pickle: bool = False) -
 
 def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="process",
               resume=False, progress=True, plots=True, fidelities=("paper",),
-              trust_pickle=False) -> list[dict]:
+              trust_pickle=False, manoeuvre="launch_upshift", observe_temperature=None,
+              action_mode=None) -> list[dict]:
+    """Run the grid and write the CSV, the summary and the figures.
+
+    ``specs``: spec strings (:func:`make_controller`), Controller objects or factories
+    ``factory(params) -> controller``. All are built once before the first row
+    (:class:`SpecError` naming the bad one). The process and Ray backends send each
+    controller to their workers by pickling: an object or factory that does not pickle
+    (a lambda, a local class) makes the run serial, with a message on stderr.
+    ``manoeuvre``: launch, upshift or launch_upshift (``MANOEUVRES``).
+    ``observe_temperature`` / ``action_mode``: for models whose metadata does not say."""
     for f in fidelities:
         if f not in FIDELITIES:
             raise ValueError(f"fidelity must be one of {FIDELITIES}, got {f!r}")
+    model_options = {"observe_temperature": observe_temperature, "action_mode": action_mode}
+    specs = validate_specs(specs, trust_pickle, manoeuvre, **model_options)
     out = Path(out)
     with output_lock(out):  # the CSV, the summary and the figures of one run
         rows = _run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
-                         tuple(fidelities), trust_pickle)
+                         tuple(fidelities), trust_pickle, manoeuvre, model_options)
         atomic_write_text(out / "benchmark.md", summary_markdown(rows))
         if plots:
-            plot_metrics(rows, out)
-            plot_trajectories(specs, out, trust_pickle)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                plot_metrics(rows, out)
+                plot_trajectories(specs, out, trust_pickle, manoeuvre, model_options)
     return rows
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-gym benchmark",
                                      description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path("out/benchmark"))
+    parser.add_argument("--out", type=Path, default=Path("out/benchmark"), metavar="DIR",
+                        help="output folder for benchmark.csv, benchmark.md and the figures "
+                             "(created if missing, locked while running; default "
+                             "out/benchmark)")
     parser.add_argument("--controllers", default="mpc_paper,mpc_thermal,pi",
                         help="comma-separated: mpc_paper, mpc_thermal (oracle: true "
                              "temperatures), mpc_offset_free, mpc_adaptive, pi, "
-                             "NAME=PPO_POLICY_FOLDER")
-    parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--theta-cm", default=",".join(f"{t:g}" for t in THETA_CM_GRID))
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process")
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--no-plots", action="store_true")
+                             "NAME=PPO_POLICY_FOLDER, NAME=ALGO:PATH (an SB3/sb3-contrib "
+                             "model: ppo, a2c, sac, td3, tqc, trpo, recurrentppo; a zip, a "
+                             "clutch-gym run or an rl_zoo3 logs folder; needs --trust-pickle), "
+                             "NAME=module:factory (factory(params) -> Controller)")
+    parser.add_argument("--seeds", type=int, default=5,
+                        help="episodes per controller and temperature, seeds 0..N-1 "
+                             "(default 5)")
+    parser.add_argument("--theta-cm", default=",".join(f"{t:g}" for t in THETA_CM_GRID),
+                        help="comma-separated facing temperatures [C]; each gets its paired "
+                             "cushion-spring temperature (default: %(default)s)")
+    parser.add_argument("--workers", type=int, default=2,
+                        help="parallel worker processes (default 2)")
+    parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process",
+                        help="how rows run: a process pool (default), in this process, or "
+                             "on ray")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the rows already in --out/benchmark.csv and run only the "
+                             "missing ones")
+    parser.add_argument("--no-plots", action="store_true",
+                        help="write the CSV and the table, no figures")
     parser.add_argument("--trust-pickle", action="store_true",
                         help="allow NAME=PATH to be an SB3 model.zip (+ vecnormalize.pkl): "
                              "reading those runs any code they carry; policy folders need "
@@ -550,22 +779,32 @@ def main(argv=None) -> int:
                         help="plant the controllers drive: the paper's rigid 2-DOF model, the "
                              "vehicle-fidelity one (compliance, engine and actuator dynamics), "
                              "or both")
+    parser.add_argument("--manoeuvre", choices=tuple(MANOEUVRES), default="launch_upshift",
+                        help="the environment every row runs (recorded in the manoeuvre "
+                             "column)")
+    parser.add_argument("--observe-temperature", choices=("auto", "true", "false"),
+                        default="auto",
+                        help="for NAME=ALGO:PATH models: whether they observe the two "
+                             "temperatures (auto: from their env_kwargs, else from their "
+                             "observation length, 14 or 16)")
+    parser.add_argument("--action-mode", choices=("auto", "torque", "position"),
+                        default="auto",
+                        help="for NAME=ALGO:PATH models: the env action mode (auto: from their "
+                             "env_kwargs, else torque)")
     args = parser.parse_args(argv)
     specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
-    from clutch_gym.training.policy_io import PolicyFileError
-
-    for spec in specs:  # fail before running anything
-        try:
-            make_controller(spec, trust_pickle=args.trust_pickle)
-        except (PolicyFileError, ValueError) as exc:
-            print(f"clutch-gym benchmark: --controllers {spec}: {exc}", file=sys.stderr)
-            return 2
     theta = [float(t) for t in args.theta_cm.split(",")]
     fidelities = FIDELITIES if args.fidelity == "both" else (args.fidelity,)
-    try:
+    observe = None if args.observe_temperature == "auto" else args.observe_temperature == "true"
+    try:  # every spec is built before the first row runs
         benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers,
                   args.backend, args.resume, plots=not args.no_plots, fidelities=fidelities,
-                  trust_pickle=args.trust_pickle)
+                  trust_pickle=args.trust_pickle, manoeuvre=args.manoeuvre,
+                  observe_temperature=observe,
+                  action_mode=None if args.action_mode == "auto" else args.action_mode)
+    except SpecError as exc:
+        print(f"clutch-gym benchmark: --controllers: {exc}", file=sys.stderr)
+        return 2
     except OutputFolderBusy as exc:
         print(f"clutch-gym benchmark: {exc}", file=sys.stderr)
         return 2

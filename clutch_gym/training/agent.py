@@ -97,6 +97,46 @@ class PPOAgent:
         return action
 
 
+class SB3Agent(PPOAgent):
+    """Any SB3 / sb3-contrib model (PPO, A2C, SAC, TD3, TQC, TRPO, RecurrentPPO) on the
+    controller protocol, with frozen observation normalisation; a recurrent policy's LSTM
+    state is carried from step to step and reset (``episode_start``) at each ``reset``.
+    Built by :func:`clutch_gym.training.models.load_model_agent`."""
+
+    def __init__(self, model, obs_rms=None, clip_obs: float = 10.0, epsilon: float = 1e-8,
+                 name: str = "ppo", observe_temperature: bool = False,
+                 action_mode: str = "torque", algo: str = "ppo", recurrent: bool = False,
+                 files=None):
+        super().__init__(model, obs_rms, clip_obs, epsilon, name, observe_temperature,
+                         action_mode)
+        self.algo = algo
+        self.recurrent = recurrent
+        self.files = files          # clutch_gym.training.models.ModelFiles, where it came from
+        self.lstm_state = None
+        self.episode_start = np.ones((1,), dtype=bool)
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self.lstm_state = None
+        self.episode_start = np.ones((1,), dtype=bool)
+
+    def act(self, observation: np.ndarray, info: dict | None = None) -> np.ndarray:
+        if not self.recurrent:
+            return super().act(observation, info)
+        start = time.perf_counter()
+        obs = np.asarray(observation, dtype=np.float64)
+        if self.obs_rms is not None:
+            obs = np.clip((obs - self.obs_rms.mean) / np.sqrt(self.obs_rms.var + self.epsilon),
+                          -self.clip_obs, self.clip_obs)
+        action, self.lstm_state = self.model.predict(
+            obs.astype(np.float32), state=self.lstm_state, episode_start=self.episode_start,
+            deterministic=True)
+        self.episode_start = np.zeros((1,), dtype=bool)
+        action = np.clip(np.asarray(action, dtype=np.float32), -1.0, 1.0)
+        self.compute_times.append(time.perf_counter() - start)
+        return action
+
+
 class _Moments:
     """Frozen observation mean and variance (the part of RunningMeanStd the agent reads)."""
 

@@ -411,8 +411,9 @@ def load_policy(path: str | os.PathLike) -> LoadedPolicy:
 
 
 def load_sb3_pickle(model_path: str | os.PathLike, vecnormalize_path=None, *,
-                    trust_pickle: bool = False):
-    """(model, VecNormalize or None) from SB3's own pickle-based files, only when trusted."""
+                    trust_pickle: bool = False, algo_class=None):
+    """(model, VecNormalize or None) from SB3's own pickle-based files, only when trusted.
+    ``algo_class``: the SB3 / sb3-contrib class to load with (default PPO)."""
     if not trust_pickle:
         raise UnsafePolicyError(f"{model_path}: {PICKLE_RISK}. Pass trust_pickle=True "
                                 "(CLI --trust-pickle) to load it anyway.")
@@ -421,12 +422,18 @@ def load_sb3_pickle(model_path: str | os.PathLike, vecnormalize_path=None, *,
                   f"trust_pickle=True: {PICKLE_RISK}", stacklevel=2)
     import pickle
 
-    from stable_baselines3 import PPO
+    if algo_class is None:
+        from stable_baselines3 import PPO as algo_class
 
     model_path = Path(model_path)
     if not model_path.is_file():
-        raise PolicyFileError(f"PPO model not found: {model_path}")
-    model = PPO.load(str(model_path), device="cpu")
+        raise PolicyFileError(f"{algo_class.__name__} model not found: {model_path}")
+    try:
+        model = algo_class.load(str(model_path), device="cpu")
+    except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
+        raise PolicyFileError(f"{model_path}: cannot be read as a {algo_class.__name__} model "
+                              f"({exc.__class__.__name__}: {(str(exc).splitlines() or [''])[0]})"
+                              ) from None
     vn = None
     if vecnormalize_path is not None:
         with open(vecnormalize_path, "rb") as fh:

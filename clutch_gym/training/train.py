@@ -376,11 +376,16 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-gym train", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument("--timesteps", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=None)
-    parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="run folder: checkpoints/, the final policy/ and metadata.json "
+                             "(created if missing)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from the latest checkpoint in --out (PPO)")
+    parser.add_argument("--timesteps", type=int, default=None,
+                        help="total environment steps (default: the config's n_timesteps)")
+    parser.add_argument("--seed", type=int, default=None,
+                        help="random seed (default: the config's seed, else 0)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     from clutch_gym.training.policy_io import PolicyFileError
 

@@ -56,15 +56,21 @@ def add_cli(subparsers) -> None:
     p.add_argument("--effect", action="append", type=_effect_arg, metavar="NAME[=SIZE]",
                    help="effect to conceal (repeatable; size 0..1, default 0.6; 'none' for a "
                         "null case)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, required=True, help="output folder")
-    p.add_argument("--launches", type=int, default=6)
-    p.add_argument("--upshifts", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0,
+                   help="campaign seed: the same seed writes the same recordings (default 0)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="output folder for the recordings, their TOML sidecars and "
+                        "answer_key.json (created if missing)")
+    p.add_argument("--launches", type=int, default=6,
+                   help="number of launch recordings (default 6)")
+    p.add_argument("--upshifts", type=int, default=4,
+                   help="number of 1st->2nd upshift recordings (default 4)")
     p.add_argument("--no-position-sensor", action="store_true",
                    help="omit x_to_mm (only the command is recorded)")
     p.add_argument("--no-temperature-channels", action="store_true",
                    help="omit the theta_cm_C / theta_cs_C estimate channels")
-    p.add_argument("--format", choices=("csv", "parquet"), default="csv")
+    p.add_argument("--format", choices=("csv", "parquet"), default="csv",
+                   help="recording file format (default csv)")
     p.add_argument("--tolerances", action="store_true",
                    help="per-run tolerances: each recording its own vehicle mass (+-2 %%) and "
                         "road grade (+-0.003 rad), the campaign one ECU torque bias (+-2 %%); "
