@@ -198,6 +198,10 @@ class OffsetFreeMPC(SwitchedMPC):
                          float(t_w), scale)
 
 
+#: Fraction of the capacity bound from which the adaptive MPC closes the clutch fully
+_AT_CAPACITY = 0.99
+
+
 class AdaptiveMPC(OffsetFreeMPC):
     """:class:`OffsetFreeMPC` plus online estimation of the clutch map (kiss point, mu scale).
 
@@ -231,6 +235,7 @@ class AdaptiveMPC(OffsetFreeMPC):
         if hasattr(self, "map"):  # the base constructor resets before the map exists
             self.map.reset()
         self._last: tuple[float, float, float] | None = None  # (omega_e, x_to, slip) measured
+        self._cap = np.inf  # this step's clutch-torque bound [N m] (the map's capacity)
         #: (s, dx) after each step
         self.map_history: list[tuple[float, float]] = []
 
@@ -261,6 +266,7 @@ class AdaptiveMPC(OffsetFreeMPC):
         offset, load = self._offsets(mpc, t_w)
         if mpc.n_u == 2:  # the clutch cannot carry more than its (estimated) capacity
             cap = min(self.u_max[1], self.map.capacity(max(abs(self._slip()), self.min_slip)))
+            self._cap = cap
             u_max = np.array([self.u_max[0], cap])
             return mpc.solve(x0, u_prev, reference, load, input_offset=offset, u_max=u_max)
         return mpc.solve(x0, u_prev, reference, load, input_offset=offset)
@@ -269,6 +275,12 @@ class AdaptiveMPC(OffsetFreeMPC):
         pv = self.pv
         lo, hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
         if self._engaged_gear:  # MPC2 holds the clutch shut, whatever the map says
+            x_ref = hi
+        elif t_fc >= _AT_CAPACITY * self._cap:
+            # a request at the capacity bound means "fully closed": near the closed end
+            # the map is flat in x_to (the cushion is compressed), so inverting a torque a
+            # solver tolerance below the capacity leaves the bearing up to a millimetre
+            # short and the clutch below the torque the bound allows
             x_ref = hi
         else:
             x_ref = self.map.position_for_torque(t_fc, abs(we - wc))
