@@ -311,9 +311,13 @@ class ClutchEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from clutch_gym.envs.render import episode_figure_rgb
+        if getattr(self, "_renderer", None) is None:   # one figure, drawn incrementally
+            from clutch_gym.envs.render import EpisodeRenderer
 
-        return episode_figure_rgb(np.array(self._history or []), self.core.states[0])
+            self._renderer = EpisodeRenderer(self.core)
+        if self._history is None:
+            self._history = []
+        return self._renderer.render(self._history, self.core.states[0])
 
 
 def json_kwargs(kwargs: dict) -> dict:
