@@ -18,9 +18,12 @@ their ``compute_times``. Sections:
    max over scenarios).
 4. **compute cost per act()**: median and p99 us (``compute_time_stats_us``) pooled over the
    noisy grid episodes of section 3.
-5. **vehicle fidelity**: section 2's grid on ``fidelity="vehicle"`` (not tuned on it).
+5. **vehicle fidelity**: section 2's grid on ``fidelity="vehicle"``, with the shuffle metric.
+6. **an untuned plant variant**: section 5 on a vehicle plant with a softer half-shaft and a
+   longer actuator dead time (``UNTUNED_VARIANT``), the controllers built for the nominal
+   car; a check after the design was frozen, not a design target.
 
-    python benchmarks/bench_baselines.py [--seeds 5] [--sections 1,2,3,4,5]
+    python benchmarks/bench_baselines.py [--seeds 5] [--sections 1,2,3,4,5,6]
 
 The host is shared: p99 picks up scheduler preemptions; the medians much less.
 """
@@ -38,6 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import clutch_gym.eval.benchmark as bench  # noqa: E402
 from clutch_gym.baselines.registry import make  # noqa: E402
+from clutch_gym.params import ClutchParams  # noqa: E402
 
 CONTROLLERS = ("mpc_paper", "mpc_offset_free", "mpc_adaptive")
 _built: list = []  # controllers made by run_one in this process (for their compute_times)
@@ -90,8 +94,41 @@ def episode(spec, temps, mass_kg=None, grade=0.0, noise=0.0, ctl_mass_kg=None, s
     return info["metrics"]
 
 
-def _engaged(m):
-    return m["engagement_time_s"] is not None, m["upshift_time_s"] is not None
+#: Section 6's plant variant, not tuned on: a 40 % softer half-shaft (first mode ~2.8 Hz
+#: in 1st instead of 3.5) and a three-period actuator dead time (0.03 s instead of 0.01)
+UNTUNED_VARIANT = {
+    "compliance": {"halfshaft_stiffness_Nm_rad":
+                   0.6 * ClutchParams().compliance.halfshaft_stiffness_Nm_rad},
+    "actuator": {"dead_time_s": 3 * ClutchParams().scenario.control_period_s}}
+
+
+def variant_row(spec, theta_cm, seed, changes, fidelity="vehicle"):
+    """run_one's scenario (paired theta_cs, the seed's mass, grade and noise) on a plant
+    changed by ``changes`` (a ``ClutchParams.replace`` mapping); the controller is built
+    for the nominal vehicle of the seed, as a production TCU meets a car it was not
+    calibrated on. Returns the episode metrics."""
+    import gymnasium as gym
+
+    import clutch_gym  # noqa: F401
+    from clutch_gym.eval.rollout import run_episode
+
+    cond = bench.seed_conditions(seed)
+    known = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
+                                            "road_grade_rad": cond["road_grade_rad"]})
+    ctl = make(spec, known)
+    env = gym.make("ClutchGym/LaunchUpshift-v0",
+                   temperatures=(theta_cm, bench.paired_theta_cs(theta_cm)),
+                   params=known.replace(**changes), action_mode=ctl.action_mode,
+                   observe_temperature=ctl.observe_temperature,
+                   sensor_noise=cond["sensor_noise_rad_s"], fidelity=fidelity)
+    _, info, _ = run_episode(env, ctl, seed=seed, record=False)
+    env.close()
+    return info["metrics"]
+
+
+def _reached(time_s) -> bool:
+    """A metric time reached: run_episode gives NaN (run_one None) for one not reached."""
+    return time_s is not None and not np.isnan(time_s)
 
 
 def section_1():
@@ -112,14 +149,21 @@ def grid(seeds, fidelity):
     print(f"\n{len(bench.THETA_CM_GRID)} temperatures x {len(seeds)} seeds, fidelity "
           f"{fidelity!r}")
     print("| controller | runs | stalled | launch not engaged | upshift not engaged | "
-          "min omega_e rad/s | jerk rms m/s^3 (mean) |\n|---|---|---|---|---|---|---|")
+          "min omega_e rad/s | jerk rms m/s^3 (mean) | shuffle m/s^2 (mean) |\n"
+          "|---|---|---|---|---|---|---|---|")
     for spec, rs in rows.items():
-        fails = [(r["theta_cm"], r["seed"]) for r in rs if not r["launch_engaged"]]
-        print(f"| {spec} | {len(rs)} | {sum(bool(r['stalled']) for r in rs)} | {len(fails)} "
-              f"{fails if fails else ''} | {sum(not r['upshift_engaged'] for r in rs)} | "
-              f"{min(r['min_omega_e_rad_s'] for r in rs):.1f} | "
-              f"{np.mean([r['jerk_rms_m_s3'] for r in rs]):.1f} |")
+        _summary_row(spec, rs)
     return rows
+
+
+def _summary_row(spec, rs):
+    """One table row of :func:`grid` from rows with run_one's keys."""
+    fails = [(r["theta_cm"], r["seed"]) for r in rs if not r["launch_engaged"]]
+    print(f"| {spec} | {len(rs)} | {sum(bool(r['stalled']) for r in rs)} | {len(fails)} "
+          f"{fails if fails else ''} | {sum(not r['upshift_engaged'] for r in rs)} | "
+          f"{min(r['min_omega_e_rad_s'] for r in rs):.1f} | "
+          f"{np.mean([r['jerk_rms_m_s3'] for r in rs]):.1f} | "
+          f"{np.mean([r['shuffle_m_s2'] for r in rs]):.2f} |")
 
 
 def section_2(seeds):
@@ -172,10 +216,27 @@ def section_5(seeds):
     grid(seeds, "vehicle")
 
 
+def section_6(seeds):
+    print("\n## 6. vehicle fidelity, plant variant not tuned on (controllers built for the "
+          f"nominal car): {UNTUNED_VARIANT}")
+    print("| controller | runs | stalled | launch not engaged | upshift not engaged | "
+          "min omega_e rad/s | jerk rms m/s^3 (mean) | shuffle m/s^2 (mean) |\n"
+          "|---|---|---|---|---|---|---|---|")
+    for spec in CONTROLLERS:
+        rs = []
+        for t in bench.THETA_CM_GRID:
+            for s in seeds:
+                m = variant_row(spec, t, s, UNTUNED_VARIANT)
+                rs.append({"theta_cm": t, "seed": s,
+                           "launch_engaged": _reached(m["engagement_time_s"]),
+                           "upshift_engaged": _reached(m["upshift_time_s"]), **m})
+        _summary_row(spec, rs)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
-    parser.add_argument("--sections", default="1,2,3,4,5")
+    parser.add_argument("--sections", default="1,2,3,4,5,6")
     args = parser.parse_args(argv)
     seeds = list(range(args.seeds))
     chosen = {s.strip() for s in args.sections.split(",")}
@@ -188,6 +249,8 @@ def main(argv=None) -> int:
         section_3_4(seeds)
     if "5" in chosen:
         section_5(seeds)
+    if "6" in chosen:
+        section_6(seeds)
     print(f"\n({time.perf_counter() - start:.0f} s)")
     return 0
 

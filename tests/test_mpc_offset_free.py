@@ -17,6 +17,7 @@ from clutch_gym.baselines.estimation import (
     DisturbanceKalmanFilter,
     augmented_model,
     engine_side_clutch_torque,
+    load_disturbance_model,
 )
 from clutch_gym.baselines.mpc import SwitchedMPC
 from clutch_gym.baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
@@ -68,8 +69,8 @@ def test_offset_free_closes_the_slip_offset_the_paper_mpc_leaves(hot):
     assert np.isnan(paper["engagement_time_s"])  # the paper's failure: a slip offset
     for name in ("mpc_offset_free", "mpc_adaptive"):
         m, _ = hot[name]
-        assert m["engagement_time_s"] is not None, f"{name}: launch not engaged at (350, 250)"
-        assert m["upshift_time_s"] is not None, f"{name}: upshift not engaged at (350, 250)"
+        assert not np.isnan(m["engagement_time_s"]), f"{name}: launch not engaged at (350, 250)"
+        assert not np.isnan(m["upshift_time_s"]), f"{name}: upshift not engaged at (350, 250)"
         assert not m["stalled"] and m["success"]
 
 
@@ -110,6 +111,68 @@ def test_heavy_car_uphill_at_80_engages():
     assert np.isnan(results["mpc_paper"]["engagement_time_s"])
     for name in ("mpc_offset_free", "mpc_offset_free_1300"):
         assert results[name]["success"] and not results[name]["stalled"], name
+
+
+@pytest.mark.parametrize("temperatures,launch", [((80.0, 80.0), True), ((350.0, 250.0), False)])
+def test_vehicle_fidelity_engages_without_stalling(temperatures, launch):
+    """The compliant driveline with engine delay/lag and actuator dead time (fidelity
+    "vehicle"): the filter measures the clutch side's momentum speed and predicts with the
+    delivered torques, so neither controller reads the shuffle as a clutch-torque error and
+    stalls the engine (both did, in every run, before); the upshift locks. At (350, 250) on
+    the level road the hot launch does not lock within the episode for any MPC here, the
+    paper's included (an open item), so there only the stall and the upshift are checked."""
+    for cls in (OffsetFreeMPC, AdaptiveMPC):
+        ctl = cls()
+        env = gymnasium.make(ENV_ID, temperatures=temperatures, action_mode=ctl.action_mode,
+                             observe_temperature=False, fidelity="vehicle")
+        _, info, _ = run_episode(env, ctl, seed=0, record=False)
+        env.close()
+        m = info["metrics"]
+        assert not m["stalled"], f"{cls.__name__} stalled at {temperatures}"
+        if launch:
+            assert not np.isnan(m["engagement_time_s"]), f"{cls.__name__}: launch"
+        assert not np.isnan(m["upshift_time_s"]), f"{cls.__name__}: upshift at {temperatures}"
+
+
+def test_momentum_speed_is_the_rigid_models_clutch_speed():
+    """The filter's clutch measurement, J_cs w = (J_c + J_a1) omega_c + (J_a2 + J_w) omega_w
+    / r, equals omega_c on the rigid plant (omega_w = omega_c / r) and lies between the disc
+    and the wheel speed (referred) when the compliance twists."""
+    ctl = OffsetFreeMPC()
+    o = np.zeros(N_OBS_BASE)
+    idx = {n: k for k, n in enumerate(clutch_gym.envs.core.OBS_NAMES)}
+    r_w = ctl.params.vehicle.wheel_radius_m
+    for gear in (1, 2):
+        r = ctl._ratio[gear]
+        o[idx["omega_e_rad_s"]], o[idx["omega_c_rad_s"]] = 150.0, 120.0
+        o[idx["vehicle_speed_m_s"]] = 120.0 / r * r_w
+        y, _ = ctl._measurement(o, gear)
+        assert y[1] == pytest.approx(120.0, rel=1e-12)
+        o[idx["omega_c_rad_s"]] = 130.0  # the disc ahead of the wheels: the shaft twists
+        y, _ = ctl._measurement(o, gear)
+        assert 120.0 < y[1] < 120.0 + 0.05 * 10.0  # the disc is ~2 % of the momentum
+
+
+def test_load_disturbance_filter_separates_clutch_error_and_load():
+    """On the ZOH model with the engine torque known: an error on the clutch torque (seen
+    by the engine shaft) and on the road load (seen only by the driven side) are told apart."""
+    gear = 1
+    a, b, _ = discrete_model(PV, gear, engaged=False, dt=DT)
+    kf = DisturbanceKalmanFilter({0: load_disturbance_model(PV, gear, False, DT)}, 0.5, 0.02,
+                                 (2.0, 5.0), (50.0, 150.0))
+    rng = np.random.default_rng(5)
+    d_fc, d_w = -30.0, 60.0
+    x = np.array([250.0, 120.0])
+    estimates = []
+    for k in range(800):
+        u = np.array([90.0 + 10.0 * np.sin(0.05 * k), 80.0 + 20.0 * np.cos(0.03 * k)])
+        kf.update(x + rng.normal(0.0, 0.5, 2))
+        estimates.append(kf.disturbance.copy())
+        kf.predict(0, u, 40.0)
+        x = a @ x + b[:, 0] * u[0] + b[:, 1] * (u[1] + d_fc) + b[:, 2] * (40.0 + d_w)
+    d_hat = np.mean(estimates[-200:], axis=0)
+    assert d_hat[0] == pytest.approx(d_fc, abs=3.0)
+    assert d_hat[1] == pytest.approx(d_w, abs=25.0)  # at the wheels: 1/r as strong a signal
 
 
 # ---- the Kalman filter on the linear model ---------------------------------------------------
