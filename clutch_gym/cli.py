@@ -98,6 +98,7 @@ USER_ERRORS = {
     "clutch_gym.training.train": ("ConfigError",),
     "clutch_gym.training.policy_io": ("PolicyFileError",),
     "clutch_gym.eval.benchmark": ("SpecError", "OutputFolderBusy"),
+    "clutch_gym.eval.dataset": ("DatasetError",),
 }
 #: OS errors about a path the user named (a missing input, a file where a folder goes, ...)
 PATH_ERRORS = (FileNotFoundError, FileExistsError, IsADirectoryError, NotADirectoryError,
@@ -188,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
                    add_help=False)
     sub.add_parser("convert-policy", help="turn an SB3 model.zip (+ vecnormalize.pkl) into a "
                    "pickle-free policy folder (needs --trust-pickle)", add_help=False)
+    sub.add_parser("dataset", help="record controllers' episodes as Minari datasets "
+                   "(see clutch_gym/eval/dataset.py)", add_help=False)
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True, metavar="FILE",
                           help="the TOML file to write (its folder must exist; an existing "
@@ -219,6 +222,7 @@ DELEGATED = {
     "train": ("clutch_gym.training.train", "main"),
     "benchmark": ("clutch_gym.eval.benchmark", "main"),
     "convert-policy": ("clutch_gym.training.policy_io", "main"),
+    "dataset": ("clutch_gym.eval.dataset", "main"),
 }
 
 

@@ -36,11 +36,12 @@ def _parser_of(main) -> argparse.ArgumentParser:
 
 def _delegated_parsers() -> dict:
     from clutch_gym.eval.benchmark import main as benchmark_main
+    from clutch_gym.eval.dataset import main as dataset_main
     from clutch_gym.training.policy_io import main as convert_main
     from clutch_gym.training.train import main as train_main
 
     return {"train": _parser_of(train_main), "benchmark": _parser_of(benchmark_main),
-            "convert-policy": _parser_of(convert_main)}
+            "convert-policy": _parser_of(convert_main), "dataset": _parser_of(dataset_main)}
 
 
 def _all_parsers() -> dict:
@@ -90,13 +91,14 @@ def test_version_from_the_installed_command():
 def test_every_subcommand_is_covered():
     parsers = _all_parsers()
     assert {"demo", "paper", "params", "diagnose", "synth-recordings", "synth-proving-ground",
-            "evaluate-diagnosis", "train", "benchmark", "convert-policy"} <= set(parsers)
+            "evaluate-diagnosis", "train", "benchmark", "convert-policy",
+            "dataset"} <= set(parsers)
 
 
 @pytest.mark.parametrize("name", ["clutch-gym", "demo", "paper", "params", "diagnose",
                                   "synth-recordings", "synth-proving-ground",
                                   "evaluate-diagnosis", "train", "benchmark",
-                                  "convert-policy"])
+                                  "convert-policy", "dataset"])
 def test_every_option_has_help(name):
     parser = _all_parsers()[name]
     assert _missing_help(parser) == [], f"{name}: options without --help text"
@@ -105,7 +107,7 @@ def test_every_option_has_help(name):
 @pytest.mark.parametrize("argv", [["demo"], ["paper"], ["params"], ["diagnose"],
                                   ["synth-recordings"], ["synth-proving-ground"],
                                   ["evaluate-diagnosis"], ["train"], ["benchmark"],
-                                  ["convert-policy"]])
+                                  ["convert-policy"], ["dataset"]])
 def test_help_explains_out(argv, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main([*argv, "--help"])
