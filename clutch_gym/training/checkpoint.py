@@ -91,6 +91,9 @@ def _env_state(venv) -> tuple[dict, dict]:
     _plain_state(adapter, "adapter", arrays, scalars)
     scalars = {"plain": scalars, "adapter_seeds": list(adapter._seeds),
                "vector_rng": adapter.venv.np_random.bit_generator.state}
+    rows = getattr(adapter.venv, "_row_rngs", None)  # one generator per row (vector_env.py)
+    if rows is not None:
+        scalars["row_rngs"] = [g.bit_generator.state for g in rows]
     if norm is not None:
         arrays["vecnormalize.returns"] = np.asarray(norm.returns, np.float64)
         for name in ("old_obs", "old_reward"):
@@ -108,6 +111,16 @@ def _restore_env(venv, arrays: dict, scalars: dict, where: Path) -> None:
     _restore_plain(adapter, "adapter", arrays, plain, where)
     adapter._seeds = list(scalars["adapter_seeds"])
     adapter.venv.np_random.bit_generator.state = scalars["vector_rng"]
+    if "row_rngs" in scalars:
+        rngs = []
+        for state in scalars["row_rngs"]:
+            if state.get("bit_generator") != "PCG64":
+                raise policy_io.PolicyFileError(
+                    f"{where}: row generator {state.get('bit_generator')!r}, expected PCG64")
+            g = np.random.Generator(np.random.PCG64())
+            g.bit_generator.state = state
+            rngs.append(g)
+        adapter.venv._row_rngs = rngs
     if norm is not None:
         norm.returns = arrays["vecnormalize.returns"].copy()
         for name in ("old_obs", "old_reward"):
