@@ -1,11 +1,32 @@
-"""Train stable-baselines3 PPO on a clutch environment from a YAML config.
+"""Train stable-baselines3 PPO (or SAC, sb3-contrib TQC) on a clutch environment from a YAML config.
 
     clutch-gym train --config shipped:ppo_launch_upshift --out runs/ppo    # a shipped config
     clutch-gym train --config my_config.yaml --out runs/ppo
     clutch-gym train --config ... --out runs/ppo --resume      # continue after a kill
 
-The config follows rl-baselines3-zoo (``n_envs``, ``normalize``, ``policy_kwargs``,
-``lin_<x>`` schedules, ``n_timesteps``, ``env_kwargs``). Training steps the native batched
+Two config formats:
+
+- clutch-gym's (``configs/*.yaml``): ``env_id``, ``n_envs``, ``n_timesteps``, ``policy``,
+  ``normalize``, ``env_kwargs``, ``hyperparams`` (to the algorithm), ``eval``,
+  ``checkpoint_freq``, ``init_from``, ``algo`` (ppo, sac, tqc; default ppo);
+- rl_zoo3's (``hyperparams/*.yml``, e.g. ``--config shipped:ppo``): the env id as the
+  top-level key, its ``n_envs``, ``n_timesteps``, ``policy``, ``normalize`` (bool, mapping or
+  ``"dict(...)"``, VecNormalize's gamma set to the algorithm's as zoo does), ``env_kwargs``
+  and the algorithm's hyperparameters inline; ``--env ID`` picks the entry when the file
+  holds several, and ``--algo`` names the algorithm (default: the file's stem when it is one,
+  as in zoo's ``hyperparams/<algo>.yml``, else ppo). ``env_wrapper``, ``frame_stack``,
+  ``callback`` and the like are refused (the native vector env is not wrapped).
+
+Env ids may carry the ``clutch_gym:`` prefix. Both formats read ``lin_<x>`` schedules and
+``policy_kwargs`` as a mapping or ``"dict(...)"`` of literals (activations as ``nn.ReLU``
+and the like).
+
+PPO runs checkpoint and resume bit for bit (below). SAC and TQC do not resume: their replay
+buffer (up to ``buffer_size`` transitions) is not checkpointed, and a run restarted without
+it would not be the same run, so ``--resume`` is refused for them; and their ``policy/`` and
+``best/`` hold SB3's ``model.zip`` + ``vecnormalize.pkl`` + ``metadata.json`` (pickles: the
+benchmark reads them as ``NAME=sac:OUT`` with ``--trust-pickle``), not the pickle-free format,
+which covers PPO's ActorCriticPolicy only. Training steps the native batched
 vector env through :class:`clutch_gym.envs.sb3.ClutchSB3VecEnv`, normalises with
 ``VecNormalize`` (statistics saved beside every model), evaluates the deterministic policy on
 the paper's fixed temperature pairs, checkpoints every ``checkpoint_freq`` timesteps, logs to
@@ -48,7 +69,16 @@ from clutch_gym.files import atomic_write_json
 
 REQUIRED_KEYS = {"env_id", "n_envs", "n_timesteps", "hyperparams"}
 KNOWN_KEYS = REQUIRED_KEYS | {"seed", "policy", "normalize", "env_kwargs", "eval",
-                              "checkpoint_freq", "torch_threads", "init_from"}
+                              "checkpoint_freq", "torch_threads", "init_from", "algo"}
+#: algorithms ``clutch-gym train`` trains (module, class)
+TRAIN_ALGOS = {"ppo": ("stable_baselines3", "PPO"), "sac": ("stable_baselines3", "SAC"),
+               "tqc": ("sb3_contrib", "TQC")}
+#: rl_zoo3 keys handled outside the algorithm's keywords
+ZOO_KEYS = {"n_envs", "n_timesteps", "policy", "normalize", "env_kwargs"}
+#: rl_zoo3 keys clutch-gym train cannot honour (it steps the native, unwrapped vector env)
+ZOO_UNSUPPORTED = ("env_wrapper", "vec_env_wrapper", "frame_stack", "callback",
+                   "monitor_kwargs", "replay_buffer_class", "normalize_kwargs")
+ENV_PREFIX = "clutch_gym:"
 
 
 class ConfigError(ValueError):
@@ -57,21 +87,98 @@ class ConfigError(ValueError):
 
 #: training configs installed with the package, usable as ``--config shipped:<name>``
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+#: rl_zoo3 hyperparameter files installed with the package (``--config shipped:ppo``)
+ZOO_DIR = Path(__file__).resolve().parent / "hyperparams"
+
+
+def _shipped() -> dict[str, Path]:
+    found = {p.stem: p for p in ZOO_DIR.glob("*.yml")}
+    found.update({p.stem: p for p in CONFIG_DIR.glob("*.yaml")})
+    return found
 
 
 def shipped_configs() -> list[str]:
-    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+    return sorted(_shipped())
 
 
-def load_config(path: str | os.PathLike) -> dict:
-    """Read and check a training config: a YAML path or ``shipped:<name>``."""
+def strip_env_prefix(env_id: str) -> str:
+    """``clutch_gym:ClutchGym/Launch-v0`` -> ``ClutchGym/Launch-v0`` (gymnasium's module
+    prefix, as in ``gymnasium.make("clutch_gym:...")``)."""
+    return env_id[len(ENV_PREFIX):] if isinstance(env_id, str) and env_id.startswith(
+        ENV_PREFIX) else env_id
+
+
+def is_zoo_format(data) -> bool:
+    """rl_zoo3's layout: no ``env_id`` key, every top-level value a mapping of hyperparameters
+    with ``n_timesteps``."""
+    return isinstance(data, dict) and bool(data) and "env_id" not in data and all(
+        isinstance(v, dict) and "n_timesteps" in v for v in data.values())
+
+
+def _zoo_normalize(value, gamma, where: str):
+    from clutch_gym.training.models import parse_dict_string
+
+    if value is None or value is False:
+        return None
+    if isinstance(value, str):
+        try:
+            value = parse_dict_string(value, where)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+    kwargs = dict(value) if isinstance(value, dict) else {"norm_obs": True,
+                                                           "norm_reward": True}
+    if gamma is not None:  # as rl_zoo3's _preprocess_normalization
+        kwargs["gamma"] = gamma
+    return kwargs
+
+
+def from_zoo(data: dict, path: Path, env_id: str | None = None,
+             algo: str | None = None) -> dict:
+    """clutch-gym's config of one env entry of an rl_zoo3 hyperparameter file."""
+    wanted = strip_env_prefix(env_id) if env_id else None
+    entries = {strip_env_prefix(k): v for k, v in data.items()}
+    if wanted is None:
+        if len(entries) != 1:
+            raise ConfigError(f"{path}: holds {', '.join(sorted(entries))}; pick one with --env")
+        wanted = next(iter(entries))
+    if wanted not in entries:
+        raise ConfigError(f"{path}: no entry for env {wanted!r}; it holds "
+                          f"{', '.join(sorted(entries))}")
+    entry = dict(entries[wanted])
+    bad = [k for k in ZOO_UNSUPPORTED if entry.get(k) not in (None, [], {})]
+    if bad:
+        raise ConfigError(f"{path}: {wanted}: {', '.join(bad)} not supported by clutch-gym "
+                          "train (it trains on the native, unwrapped vector env)")
+    for k in ZOO_UNSUPPORTED:
+        entry.pop(k, None)
+    hyper = {k: v for k, v in entry.items() if k not in ZOO_KEYS}
+    cfg = {"env_id": wanted, "n_envs": entry.get("n_envs", 1),
+           "n_timesteps": entry["n_timesteps"], "policy": entry.get("policy", "MlpPolicy"),
+           "env_kwargs": entry.get("env_kwargs") or {}, "hyperparams": hyper,
+           "algo": algo or (path.stem if path.stem in TRAIN_ALGOS else "ppo")}
+    norm = _zoo_normalize(entry.get("normalize"), hyper.get("gamma"),
+                          f"{path}: {wanted}: normalize")
+    if norm is not None:
+        cfg["normalize"] = norm
+    if isinstance(cfg["env_kwargs"], str):
+        from clutch_gym.training.models import parse_dict_string
+
+        cfg["env_kwargs"] = parse_dict_string(cfg["env_kwargs"], f"{path}: env_kwargs")
+    return cfg
+
+
+def load_config(path: str | os.PathLike, env_id: str | None = None,
+                algo: str | None = None) -> dict:
+    """Read and check a training config: a YAML path or ``shipped:<name>``, in clutch-gym's
+    format or rl_zoo3's (module docstring). ``env_id`` (``--env``): the entry of a zoo file,
+    or replaces a clutch-gym config's ``env_id``; ``algo`` (``--algo``) overrides the file's."""
     text = os.fspath(path)
     if text.startswith("shipped:"):
         name = text[len("shipped:"):]
         if name not in shipped_configs():
             raise ConfigError(f"{text}: no shipped config of that name; shipped: "
                               f"{', '.join(shipped_configs())}")
-        text = str(CONFIG_DIR / f"{name}.yaml")
+        text = str(_shipped()[name])
     path = Path(text)
     try:
         cfg = yaml.safe_load(path.read_text())
@@ -81,6 +188,13 @@ def load_config(path: str | os.PathLike) -> dict:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if not isinstance(cfg, dict):
         raise ConfigError(f"{path}: the config must be a mapping")
+    zoo = is_zoo_format(cfg)
+    if zoo:
+        cfg = from_zoo(cfg, path, env_id, algo)
+    elif env_id:
+        cfg["env_id"] = env_id
+    if algo:
+        cfg["algo"] = algo
     missing = REQUIRED_KEYS - set(cfg)
     if missing:
         raise ConfigError(f"{path}: missing key(s) {sorted(missing)}")
@@ -89,6 +203,10 @@ def load_config(path: str | os.PathLike) -> dict:
         raise ConfigError(f"{path}: unknown key(s) {sorted(unknown)}; known {sorted(KNOWN_KEYS)}")
     import clutch_gym
 
+    cfg["env_id"] = strip_env_prefix(cfg["env_id"])
+    if cfg.get("algo", "ppo") not in TRAIN_ALGOS:
+        raise ConfigError(f"{path}: algo {cfg['algo']!r} is not one clutch-gym train trains "
+                          f"({', '.join(TRAIN_ALGOS)}); rl_zoo3 trains the others")
     if cfg["env_id"] not in clutch_gym.ENV_IDS:
         raise ConfigError(f"{path}: env_id {cfg['env_id']!r} is not one of "
                           f"{sorted(clutch_gym.ENV_IDS)}")
@@ -109,8 +227,12 @@ def load_config(path: str | os.PathLike) -> dict:
                               f"{policy_io.MANIFEST})" + (
                                   "; it holds an SB3 pickle: convert it once with `clutch-gym "
                                   "convert-policy --trust-pickle`" if pickled else ""))
+    if init is not None and cfg.get("algo", "ppo") != "ppo":
+        raise ConfigError(f"{path}: init_from is for PPO (the policy folder format holds a PPO "
+                          "policy)")
     cfg = copy.deepcopy(cfg)
     cfg["_path"] = str(path)
+    cfg["_format"] = "rl_zoo3" if zoo else "clutch-gym"
     return cfg
 
 
@@ -122,19 +244,52 @@ def _schedule(value):
     return value
 
 
+def _kwarg_value(node, where: str):
+    """A literal, or ``nn.<Activation>`` of the safe policy format's allow-list."""
+    if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and \
+            node.value.id in ("nn", "torch.nn"):
+        from clutch_gym.training.policy_io import _activations
+
+        allowed = _activations()
+        if node.attr in allowed:
+            return allowed[node.attr]
+        raise ConfigError(f"{where}: nn.{node.attr} is not an allowed activation "
+                          f"({', '.join(sorted(allowed))})")
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        raise ConfigError(f"{where}: {ast.unparse(node)!r} is not a literal") from None
+
+
 def _hyperparams(cfg: dict) -> dict:
     hp = dict(cfg["hyperparams"])
-    for key in ("learning_rate", "clip_range"):
+    for key in ("learning_rate", "clip_range", "clip_range_vf"):
         if key in hp:
             hp[key] = _schedule(hp[key])
+    if isinstance(hp.get("train_freq"), list):  # as rl_zoo3: [n, "step"] -> (n, "step")
+        hp["train_freq"] = tuple(hp["train_freq"])
     pk = hp.get("policy_kwargs")
     if isinstance(pk, str):
         m = re.fullmatch(r"\s*dict\((.*)\)\s*", pk, re.S)
         if not m:
             raise ConfigError(f"{cfg['_path']}: policy_kwargs must be a mapping or 'dict(...)'")
         call = ast.parse(f"f({m.group(1)})", mode="eval").body
-        hp["policy_kwargs"] = {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+        where = f"{cfg['_path']}: policy_kwargs"
+        hp["policy_kwargs"] = {kw.arg: _kwarg_value(kw.value, where) for kw in call.keywords}
     return hp
+
+
+def algo_class(cfg: dict):
+    """The SB3 / sb3-contrib class of the config's ``algo``."""
+    import importlib
+
+    algo = cfg.get("algo", "ppo")
+    module, name = TRAIN_ALGOS[algo]
+    try:
+        return getattr(importlib.import_module(module), name)
+    except ImportError:
+        raise ConfigError(f"{cfg['_path']}: algo {algo} needs {module.replace('_', '-')}: "
+                          "pip install 'clutch-gym[zoo]'") from None
 
 
 def env_kwargs(cfg: dict) -> dict:
@@ -210,18 +365,46 @@ def _normalization(vn):
     return Normalization.from_vecnormalize(vn) if vn is not None else None
 
 
+def save_sb3_folder(folder: Path, model, vn, extra_json: dict) -> Path:
+    """SB3's ``model.zip`` (+ ``vecnormalize.pkl``) and JSON files, as one folder swapped into
+    place (a kill leaves the previous folder or the new one): SAC / TQC runs' output."""
+    import shutil
+
+    from clutch_gym.files import replace_dir, temporary_dir
+
+    tmp = temporary_dir(folder)
+    try:
+        model.save(str(tmp / "model.zip"))
+        if vn is not None:
+            vn.save(str(tmp / "vecnormalize.pkl"))
+        for name, data in extra_json.items():
+            _atomic_json(tmp / name, data)
+        replace_dir(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return folder
+
+
 def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
-          n_timesteps: int | None = None, progress: bool = True, seed: int | None = None) -> Path:
-    """Train (or resume) and return the output folder."""
+          n_timesteps: int | None = None, progress: bool = True, seed: int | None = None,
+          env_id: str | None = None, algo: str | None = None) -> Path:
+    """Train (or resume, PPO) and return the output folder. ``env_id`` / ``algo``: as
+    :func:`load_config`'s."""
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback, CallbackList
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
 
     from clutch_gym.training import checkpoint, policy_io
 
-    cfg = load_config(config)
+    cfg = load_config(config, env_id, algo)
+    algo = cfg.get("algo", "ppo")
+    on_policy = algo == "ppo"
+    if resume and not on_policy:
+        raise ConfigError(f"{cfg['_path']}: --resume: {algo} runs do not resume (the replay "
+                          "buffer is not checkpointed); start a new run")
+    cls = algo_class(cfg)
     seed = int(cfg.get("seed", 0) if seed is None else seed)
     total = int(n_timesteps or cfg["n_timesteps"])
     out = Path(out)
@@ -249,8 +432,11 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         init_policy = policy_io.load_policy(init)
         if isinstance(venv, VecNormalize) and init_policy.normalization is not None:
             init_policy.normalization.apply_to(venv)
-    model = PPO(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
-                tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
+    try:
+        model = cls(cfg.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
+                    tensorboard_log=str(out / "tb"), **_hyperparams(cfg))
+    except TypeError as exc:  # an unknown or misspelt hyperparameter
+        raise ConfigError(f"{cfg['_path']}: hyperparameters for {algo}: {exc}") from None
     if init:
         model.policy.load_state_dict(init_policy.policy.state_dict(), strict=True)
         print(f"starting from the weights of {init}")
@@ -340,23 +526,30 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
             _atomic_json(evaluations_path, evaluations)
             if mean_return > self.best:
                 self.best = mean_return
+                if not on_policy:
+                    save_sb3_folder(out / "best", self.model, vn, {
+                        "evaluation.json": evaluations[-1],
+                        "metadata.json": {"config": public_cfg}})
+                    return
                 policy_io.save_policy(out / "best", self.model.policy, _normalization(vn),
                                       env_kw, extra_json={"evaluation.json": evaluations[-1]})
 
     timing = Timing()
     eval_cfg = cfg.get("eval") or {}
-    callbacks = [timing, AtRolloutBoundary(int(eval_cfg.get("freq") or 0),
-                                           int(cfg.get("checkpoint_freq", 100_000)))]
+    public_cfg = {k: v for k, v in cfg.items() if not k.startswith("_")}
+    # off-policy runs take no checkpoints: they do not resume (module docstring)
+    ckpt_freq = int(cfg.get("checkpoint_freq", 100_000)) if on_policy else 0
+    callbacks = [timing, AtRolloutBoundary(int(eval_cfg.get("freq") or 0), ckpt_freq)]
     remaining = max(total - model.num_timesteps, 0)
     start = time.perf_counter()
     model.learn(remaining, callback=CallbackList(callbacks), progress_bar=progress,
-                reset_num_timesteps=latest is None, tb_log_name="ppo")
+                reset_num_timesteps=latest is None, tb_log_name=algo)
     wall = time.perf_counter() - start
     vn = model.get_vec_normalize_env()
     meta = {
         "command": " ".join(["python"] + sys.orig_argv[1:]),
         "config_file": cfg["_path"],
-        "config": {k: v for k, v in cfg.items() if not k.startswith("_")},
+        "config": public_cfg,
         "seed": seed,
         "timesteps": int(model.num_timesteps),
         "wall_time_s": previous_wall + wall,
@@ -367,18 +560,31 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
         "initialised_from": cfg.get("init_from"),
         "versions": _versions(),
     }
-    policy_io.save_policy(out / "policy", model.policy, _normalization(vn), env_kw,
-                          extra_json={"metadata.json": meta, "evaluations.json": evaluations})
+    if on_policy:
+        policy_io.save_policy(out / "policy", model.policy, _normalization(vn), env_kw,
+                              extra_json={"metadata.json": meta,
+                                          "evaluations.json": evaluations})
+    else:
+        save_sb3_folder(out / "policy", model, vn, {"metadata.json": meta,
+                                                    "evaluations.json": evaluations})
     _atomic_json(meta_path, meta)
     return out
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="clutch-gym train", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", required=True)
+    parser.add_argument("--config", required=True,
+                        help="a YAML file (clutch-gym's format or an rl_zoo3 hyperparameter "
+                             f"file) or shipped:NAME ({', '.join(shipped_configs())})")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="run folder: checkpoints/, the final policy/ and metadata.json "
                              "(created if missing)")
+    parser.add_argument("--env", default=None,
+                        help="env id (clutch_gym: prefix allowed): the entry of an rl_zoo3 "
+                             "file holding several; replaces a clutch-gym config's env_id")
+    parser.add_argument("--algo", choices=tuple(TRAIN_ALGOS), default=None,
+                        help="algorithm (default: the config's algo key, an rl_zoo3 file's "
+                             "stem when it names one, else ppo)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from the latest checkpoint in --out (PPO)")
     parser.add_argument("--timesteps", type=int, default=None,
@@ -391,7 +597,7 @@ def main(argv=None) -> int:
 
     try:
         out = train(args.config, args.out, args.resume, args.timesteps, not args.no_progress,
-                    args.seed)
+                    args.seed, env_id=args.env, algo=args.algo)
     except (ConfigError, PolicyFileError) as exc:
         print(f"clutch-gym train: {exc}", file=sys.stderr)
         return 2

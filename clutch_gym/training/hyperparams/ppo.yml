@@ -1,0 +1,41 @@
+# rl_zoo3 hyperparameters (its format: the env id at the top, everything inline) of PPO on the
+# paper's manoeuvre. The same values as clutch-gym's configs/ppo_launch_upshift.yaml.
+#
+#   python -m rl_zoo3.train --algo ppo --env ClutchGym/LaunchUpshift-v0 \
+#       --gym-packages clutch_gym --conf-file clutch_gym.training.hyperparams.ppo
+#   clutch-gym train --config shipped:ppo --out runs/ppo     # the same file, native vector env
+#
+# rl_zoo3 steps n_envs single environments (DummyVecEnv); clutch-gym train steps the native
+# batched vector env. "lin_<x>": linear schedule from x to 0 (both read it).
+ClutchGym/LaunchUpshift-v0:
+  n_envs: 64
+  n_timesteps: !!float 1e7
+  policy: MlpPolicy
+  # zoo sets VecNormalize's gamma to the algorithm's
+  normalize: "dict(norm_obs=True, norm_reward=True, clip_obs=10.0)"
+  env_wrapper: null
+  env_kwargs:
+    action_mode: torque
+    reward_weights:
+      tracking_per_100rad_s: 2.0
+      constraint_per_s: 5.0
+      stall: 50.0
+      slip_progress_per_rad_s: 0.05
+      shift_progress: 20.0
+    temperatures:
+      theta_cm_C: [80.0, 350.0]
+      theta_a_C: [0.0, 80.0]
+    vehicle_randomization:
+      mass_kg: [1150.0, 1500.0]
+      road_grade_rad: [-0.03, 0.03]
+      friction_scale: [0.9, 1.1]
+  n_steps: 128
+  batch_size: 2048
+  n_epochs: 5
+  learning_rate: lin_3e-4
+  gamma: 0.995
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.001
+  max_grad_norm: 0.5
+  policy_kwargs: "dict(net_arch=[64, 64], log_std_init=-1.5)"
