@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 
 import clutch_gym  # noqa: F401
 from clutch_gym.eval.rollout import run_episode
