@@ -185,7 +185,8 @@ def test_gymnasium_make_keeps_its_order_enforcing_and_checker():
     while not (terminated or truncated) and steps < 400:
         _, _, terminated, truncated, info = env.step(gentle)
         steps += 1
-    assert truncated and not terminated and steps == 300 and info["episode_time_s"] == 3.0
+    assert truncated and not terminated and steps == 300
+    assert info["episode_time_s"] == pytest.approx(3.0)
     env.reset()
     env.step(gentle)
 
