@@ -2,7 +2,14 @@
 
     clutch-gym benchmark --out DIR [--controllers mpc_paper,mpc_thermal,pi,ppo=PATH]
                          [--seeds 5] [--workers 2] [--backend process|serial|ray] [--resume]
-                         [--fidelity paper|vehicle|both]
+                         [--fidelity paper|vehicle|both] [--manoeuvre launch|upshift|launch_upshift]
+                         [--trust-pickle] [--observe-temperature auto|true|false]
+                         [--action-mode auto|torque|position]
+
+Controllers: the registry's names, ``NAME=PPO_POLICY_FOLDER``, ``NAME=ALGO:PATH`` (any SB3 /
+sb3-contrib model, rl_zoo3's logs layout found, its VecNormalize used; pickles, so only with
+``--trust-pickle``), ``NAME=module:factory``, and from Python Controller objects or factories
+(:func:`make_controller`, :func:`benchmark`). Every spec is built before the first row.
 
 Every controller (paper MPC, temperature-aware MPC, the PI baseline, PPO policies by path)
 runs ``ClutchGym/LaunchUpshift-v0`` at each facing temperature of the grid with its paired
