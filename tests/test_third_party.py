@@ -35,19 +35,21 @@ def test_minari_records_infos_and_recovers_the_environment(tmp_path, monkeypatch
     minari.delete_dataset("clutchgym/launch/test-v0")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "TorchRL fills the final observation of rows that did not end with zeros and checks it "
-    "against the observation Box; observation 3 (omega_e set-point) has low = idle "
-    "(100 rad/s) > 0, so its spec check fails at construction. Needs a bound <= 0 there "
-    "(changes the observation space the shipped policies were saved with) or a TorchRL fix"))
 def test_torchrl_gymenv_with_num_envs_and_info_reader():
+    """TorchRL fills the final observation of rows that did not end with zeros and checks it
+    against the Box: every bound must include 0 (the set-points' low was idle, 100 rad/s)."""
     pytest.importorskip("torchrl")
+    import torch
+    from torchrl.data import Unbounded
     from torchrl.envs import GymEnv
     from torchrl.envs.libs.gym import default_info_dict_reader
 
     env = GymEnv(ID, num_envs=4)
-    env.set_info_dict_reader(default_info_dict_reader(["time_s", "cost", "constraint_stall",
-                                                       "engagement_time_s"]))
+    assert env.rollout(3).batch_size == (4, 3)        # the zero-filled final obs is in-space
+    keys = ["time_s", "cost", "constraint_stall", "engagement_time_s"]
+    # with num_envs TorchRL cannot infer the info specs' batch shape: give them
+    specs = {k: Unbounded(shape=(4,), dtype=torch.float64) for k in keys}
+    env.set_info_dict_reader(default_info_dict_reader(keys, spec=specs))
     td = env.rollout(5)
     assert td.batch_size == (4, 5)
     assert td["next", "time_s"].shape == (4, 5)

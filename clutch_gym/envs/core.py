@@ -571,6 +571,11 @@ def observation_bounds(p: ClutchParams, manoeuvre: str, horizon_s: float,
            0, 0, 0, th_lo, th_lo]
     high = [we_hi, wc_hi, we_hi - wc_lo, sp_e[1], sp_c[1], v_hi, x_hi, ref_hi, t_hi, 1, 1,
             2, 4, horizon_s, th_hi, th_hi]
+    # every bound includes 0: batched clients fill rows without a final observation with
+    # zeros and check them against the space (TorchRL GymEnv(num_envs=N)); the set-points
+    # (>= idle) and temperatures (>= the fade table's first point) would refuse that
+    low = [min(v, 0.0) for v in low]
+    high = [max(v, 0.0) for v in high]
     low32, high32 = np.array(low, dtype=np.float32), np.array(high, dtype=np.float32)
     # float32 rounding must not move a bound inwards
     low32 = np.where(low32 > np.array(low), np.nextafter(low32, np.float32(-np.inf)), low32)
