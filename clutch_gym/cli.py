@@ -53,7 +53,7 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
     from clutch_gym.baselines.mpc import SwitchedMPC
     from clutch_gym.baselines.pi import PISlipController
     from clutch_gym.envs.render import plot_speeds, plot_throwout
-    from clutch_gym.eval.rollout import run_episode
+    from clutch_gym.eval.rollout import metrics_with_none, run_episode
     from clutch_gym.scenarios import PAPER_TEMPERATURES
 
     out.mkdir(parents=True, exist_ok=True)
@@ -66,7 +66,7 @@ def demo(out: Path, params=None, controller: str = "mpc") -> dict:
         env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=name, params=params,
                        action_mode=ctl.action_mode)
         traj, info, total = run_episode(env, ctl, seed=0)
-        metrics = info["metrics"]
+        metrics = metrics_with_none(info["metrics"])     # null, not NaN, for "not reached"
         results[name] = {"theta_cm": theta_cm, "theta_cs": theta_cs, "controller": ctl.name,
                          "return": total, **metrics}
         fig = Figure(figsize=(7, 5), dpi=100)

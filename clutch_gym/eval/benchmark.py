@@ -304,7 +304,7 @@ def run_one(spec, theta_cm: float, seed: int, trajectory: bool = False,
 
     import clutch_gym  # noqa: F401
     from clutch_gym.baselines.protocol import compute_time_stats_us
-    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, metrics_with_none, run_episode
     from clutch_gym.params import ClutchParams
 
     theta_cs = paired_theta_cs(theta_cm)
@@ -323,8 +323,7 @@ def run_one(spec, theta_cm: float, seed: int, trajectory: bool = False,
     traj, info, _ = run_episode(env, ctl, seed=seed, record=trajectory)
     magnitude = info["violation_magnitude"]
     # the rows keep None for "not reached" (an empty CSV cell): the env's metrics give NaN
-    m = {k: None if isinstance(v, float) and math.isnan(v) else v
-         for k, v in info["metrics"].items()}
+    m = metrics_with_none(info["metrics"])
     timing = compute_time_stats_us(ctl)
     row = {
         "controller": controller_name(spec), "theta_cm": theta_cm, "theta_cs": theta_cs,

@@ -26,11 +26,12 @@ and (350, 250) C, and writes into ``DIR``:
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 
 import numpy as np
+
+from clutch_gym.files import atomic_write_text
 
 #: The paper's numbers (§IX): launch and upshift times in s; None where it reports no
 #: engagement; (144, 110) appears only in Fig. 4.
@@ -40,17 +41,6 @@ PAPER_NUMBERS = {
     "275_213": {"launch_time_s": 2.32, "upshift_time_s": 1.11},
     "350_250": {"launch_time_s": "no engagement", "upshift_time_s": "not reported"},
 }
-
-
-def _none_if_nan(metrics: dict) -> dict:
-    """run_episode's metrics with None for "not reached" (NaN there), as this module reads."""
-    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in metrics.items()}
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _save(fig, path: Path) -> None:
@@ -85,7 +75,7 @@ def run_paper(params=None, progress: bool = True) -> tuple[list[dict], dict]:
     import clutch_gym  # noqa: F401
     from clutch_gym.baselines.mpc import SwitchedMPC
     from clutch_gym.baselines.protocol import compute_time_stats_us
-    from clutch_gym.eval.rollout import run_episode
+    from clutch_gym.eval.rollout import metrics_with_none, run_episode
     from clutch_gym.scenarios import PAPER_TEMPERATURES
 
     controllers = [SwitchedMPC(params), SwitchedMPC(params, thermal_tcu=True)]
@@ -96,7 +86,7 @@ def run_paper(params=None, progress: bool = True) -> tuple[list[dict], dict]:
                        action_mode=ctl.action_mode, observe_temperature=ctl.observe_temperature)
         traj, info, _ = run_episode(env, ctl, seed=0)
         traj = with_tracked_references(traj, ctl)
-        m = _none_if_nan(info["metrics"])
+        m = metrics_with_none(info["metrics"])
         theta_cm, theta_cs = PAPER_TEMPERATURES[name]
         timing = compute_time_stats_us(ctl)
         rows.append({
@@ -367,7 +357,7 @@ def sensitivity(params=None, progress: bool = True) -> list[dict]:
 
     import clutch_gym  # noqa: F401
     from clutch_gym.baselines.mpc import SwitchedMPC
-    from clutch_gym.eval.rollout import run_episode
+    from clutch_gym.eval.rollout import metrics_with_none, run_episode
     from clutch_gym.params import load_params
 
     base = load_params(params)
@@ -381,7 +371,7 @@ def sensitivity(params=None, progress: bool = True) -> list[dict]:
             ctl = SwitchedMPC(base, overshoot=value) if apply is None else SwitchedMPC(base)
             env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=pair, params=plant)
             _, info, _ = run_episode(env, ctl, seed=0, record=False)
-            m = _none_if_nan(info["metrics"])
+            m = metrics_with_none(info["metrics"])
             times[pair] = (m["engagement_time_s"], m["upshift_time_s"])
         outcome[(name, value)] = _conclusions(times)
     rows = []
@@ -430,7 +420,7 @@ def reproduce(out: str | os.PathLike, params=None, progress: bool = True,
         sens = sensitivity(params, progress)
         data["sensitivity"] = sens
         md += "\n" + sensitivity_markdown(sens)
-    _atomic_write_text(out / "paper_results.json", json.dumps(data, indent=2))
-    _atomic_write_text(out / "paper_results.md", md)
+    atomic_write_text(out / "paper_results.json", json.dumps(data, indent=2))
+    atomic_write_text(out / "paper_results.md", md)
     figures(trajectories, out, params)
     return rows

@@ -8,7 +8,13 @@ from clutch_gym.envs.core import CONSTRAINT_NAMES, TRAJECTORY_COLUMNS
 
 CONSTRAINT_KEYS = tuple(f"constraint_{name}" for name in CONSTRAINT_NAMES)
 
-__all__ = ["TRAJECTORY_COLUMNS", "run_episode"]
+__all__ = ["TRAJECTORY_COLUMNS", "metrics_with_none", "run_episode"]
+
+
+def metrics_with_none(metrics: dict) -> dict:
+    """``metrics`` with None for NaN ("not reached"): what JSON (null) and the benchmark CSV
+    (an empty cell) hold, since NaN is not valid JSON."""
+    return {k: None if isinstance(v, float) and v != v else v for k, v in metrics.items()}
 
 
 def run_episode(env, controller, seed: int | None = 0, record: bool = True):

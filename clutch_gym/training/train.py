@@ -55,6 +55,7 @@ import argparse
 import ast
 import copy
 import json
+import math
 import os
 import platform
 import re
@@ -396,6 +397,7 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecNormalize
 
+    from clutch_gym.eval.rollout import metrics_with_none
     from clutch_gym.training import checkpoint, policy_io
 
     cfg = load_config(config, env_id, algo)
@@ -518,11 +520,12 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
             self.logger.record("eval/success_rate", success)
             for pair, r in result.items():
                 self.logger.record(f"eval/{pair}/jerk_rms", r["jerk_rms_m_s3"])
-                if r["engagement_time_s"] is not None:
+                if not math.isnan(r["engagement_time_s"]):
                     self.logger.record(f"eval/{pair}/launch_time", r["engagement_time_s"])
+            # JSON has no NaN: a time not reached is null there
             evaluations.append({"timesteps": int(self.num_timesteps),
                                 "mean_return": mean_return, "success_rate": success,
-                                "pairs": result})
+                                "pairs": {p: metrics_with_none(r) for p, r in result.items()}})
             _atomic_json(evaluations_path, evaluations)
             if mean_return > self.best:
                 self.best = mean_return
