@@ -104,17 +104,17 @@ def thermal():
 # ---- 1. paper targets --------------------------------------------------------------------
 def test_paper_targets_80_80(cold):
     m = cold.metrics
-    assert m["engagement_time_s"] is not None, "launch did not engage at (80, 80) C"
+    assert not np.isnan(m["engagement_time_s"]), "launch did not engage at (80, 80) C"
     assert m["engagement_time_s"] == pytest.approx(PAPER_ENGAGEMENT_S, rel=0.10)
-    assert m["upshift_time_s"] is not None, "upshift did not engage at (80, 80) C"
+    assert not np.isnan(m["upshift_time_s"]), "upshift did not engage at (80, 80) C"
     assert m["upshift_time_s"] == pytest.approx(PAPER_UPSHIFT_S, rel=0.10)
 
 
 def test_paper_targets_275_213(paper):
     hot, ref = paper["275_213"].metrics, paper["80_80"].metrics
-    assert hot["engagement_time_s"] is not None
+    assert not np.isnan(hot["engagement_time_s"])
     assert hot["engagement_time_s"] < ref["engagement_time_s"]
-    assert hot["upshift_time_s"] is not None
+    assert not np.isnan(hot["upshift_time_s"])
     assert hot["upshift_time_s"] == pytest.approx(ref["upshift_time_s"], rel=0.05)
 
 
@@ -123,7 +123,7 @@ def test_paper_launch_does_not_engage_at_350_250(paper):
 
 
 def test_thermal_variant_engages_at_350_250(thermal):
-    assert thermal["350_250"].metrics["engagement_time_s"] is not None
+    assert not np.isnan(thermal["350_250"].metrics["engagement_time_s"])
 
 
 @pytest.mark.parametrize("pair", PAIRS)
@@ -142,7 +142,7 @@ def test_thermal_variant_attributes():
 # ---- 2. closed loop at (80, 80): constraints ---------------------------------------------
 def test_closed_loop_engages_without_stalling(cold):
     m = cold.metrics
-    assert m["engagement_time_s"] is not None and not m["stalled"]
+    assert not np.isnan(m["engagement_time_s"]) and not m["stalled"]
     assert m["min_omega_e_rad_s"] >= STALL_SPEED
     omega_e = cold.column("omega_e")
     assert omega_e.min() >= STALL_SPEED, f"omega_e dips to {omega_e.min():.3f} rad/s"
