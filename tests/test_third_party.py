@@ -86,3 +86,12 @@ def test_tianshou_collector_fills_a_buffer_without_nulls():
     assert stats.n_collected_episodes >= 4
     assert not buffer.hasnull()
     assert set(INFO_KEYS) <= set(buffer.info.keys())
+
+
+def test_the_suite_never_imports_rl_zoo3_in_process():
+    """rl_zoo3's import patches gymnasium.wrappers.TimeLimit for the whole process; the Minari
+    tests (same keys at every step) must not run after it. The zoo tests use subprocesses."""
+    import gymnasium.wrappers
+
+    assert gymnasium.wrappers.TimeLimit.__module__.startswith("gymnasium"), \
+        gymnasium.wrappers.TimeLimit.__module__

@@ -2,6 +2,7 @@
 (rl_zoo3.train accepts them and its output benchmarks as trained), and ``clutch-gym train``
 reads the same files, the ``clutch_gym:`` prefix, and trains SAC and TQC."""
 
+import importlib.util
 import json
 import os
 import subprocess
@@ -20,7 +21,11 @@ ENV = "ClutchGym-LaunchUpshift-v0"
 
 
 def _zoo_train(tmp_path, algo, conf, *params):
-    pytest.importorskip("rl_zoo3")
+    # find, not import: importing rl_zoo3 patches gymnasium's TimeLimit for the whole process
+    # (rl_zoo3.gym_patches adds "TimeLimit.truncated" to the last step's info), which broke
+    # the Minari tests that ran later on the same worker
+    if importlib.util.find_spec("rl_zoo3") is None:
+        pytest.skip("rl_zoo3 is not installed")
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", algo, "--env", ENV_ID,
            "--gym-packages", "clutch_gym", "--conf-file", conf, "--log-folder",
            str(tmp_path / "logs"), "--eval-freq", "-1", "--seed", "0", "--device", "cpu",
