@@ -46,6 +46,12 @@ PICKLE_RISK = ("SB3 model.zip and vecnormalize.pkl files are read with (cloud)pi
                "executes any code the file carries; load them only from a source you trust")
 
 
+#: SB3 zip entries replaced at load (not unpickled): training schedules, unused when acting
+INFERENCE_CUSTOM_OBJECTS = {"learning_rate": 0.0, "lr_schedule": lambda _: 0.0,
+                            "clip_range": lambda _: 0.0, "clip_range_vf": None,
+                            "exploration_schedule": lambda _: 0.0}
+
+
 class PolicyFileError(ValueError):
     """A policy folder is missing, incomplete, tampered with or of an unknown format; the
     message names the folder and the file."""
@@ -429,7 +435,11 @@ def load_sb3_pickle(model_path: str | os.PathLike, vecnormalize_path=None, *,
     if not model_path.is_file():
         raise PolicyFileError(f"{algo_class.__name__} model not found: {model_path}")
     try:
-        model = algo_class.load(str(model_path), device="cpu")
+        # the schedules are closures pickled by the training code (rl_zoo3's linear_schedule
+        # imports rl_zoo3, whose import patches gymnasium's TimeLimit process-wide); acting
+        # needs none of them, so they are not unpickled at all
+        model = algo_class.load(str(model_path), device="cpu",
+                                custom_objects=INFERENCE_CUSTOM_OBJECTS)
     except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as exc:
         raise PolicyFileError(f"{model_path}: cannot be read as a {algo_class.__name__} model "
                               f"({exc.__class__.__name__}: {(str(exc).splitlines() or [''])[0]})"
