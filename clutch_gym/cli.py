@@ -159,6 +159,10 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{prog}: {message} (see {prog} --help)\n")
 
 
+#: the parser the delegated commands (train, benchmark, convert-policy, dataset) build too
+Parser = _Parser
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``clutch-gym`` parser (train, benchmark and convert-policy parse their own
     arguments: :func:`main` hands them everything after the subcommand)."""

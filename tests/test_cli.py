@@ -211,6 +211,17 @@ def test_bad_option_is_one_line(capsys):
     assert err.startswith("clutch-gym demo: ") and "--controler" in err
 
 
+@pytest.mark.parametrize("command", ["train", "benchmark", "convert-policy", "dataset"])
+def test_delegated_commands_bad_option_is_one_line(command, capsys):
+    """The commands that parse their own arguments printed argparse's usage + error."""
+    with pytest.raises(SystemExit) as exc:
+        cli.main([command, "--bogus-option"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2
+    assert err.strip().splitlines() == [err.strip()]
+    assert err.startswith(f"clutch-gym {command}: ") and "--bogus-option" in err
+
+
 def test_bad_choice_is_one_line(capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main(["demo", "--controller", "lqr"])

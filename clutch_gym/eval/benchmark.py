@@ -37,7 +37,6 @@ between them elsewhere (``paired_theta_cs``).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import csv
 import io
@@ -748,7 +747,9 @@ def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="pro
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="clutch-gym benchmark",
+    from clutch_gym.cli import Parser  # one-line usage errors, exit 2
+
+    parser = Parser(prog="clutch-gym benchmark",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("out/benchmark"), metavar="DIR",
                         help="output folder for benchmark.csv, benchmark.md and the figures "

@@ -15,7 +15,6 @@ Episode k is seeded ``seed + k`` for the env and the controller. Read them back 
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import os
 import shutil
@@ -118,8 +117,9 @@ def record(out, controller: str, episodes: int, manoeuvre: str = "launch_upshift
 
 def main(argv=None) -> int:
     from clutch_gym.baselines import registry
+    from clutch_gym.cli import Parser  # one-line usage errors, exit 2
 
-    parser = argparse.ArgumentParser(prog="clutch-gym dataset",
+    parser = Parser(prog="clutch-gym dataset",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--controllers", default="mpc_paper,mpc_thermal,pi",
                         help=f"comma-separated controllers, one dataset each "

@@ -474,9 +474,10 @@ def convert_sb3(src: str | os.PathLike, dst: str | os.PathLike, *, trust_pickle:
 
 def main(argv=None) -> int:
     """``clutch-gym convert-policy SRC --out DST --trust-pickle``"""
-    import argparse
 
-    parser = argparse.ArgumentParser(
+    from clutch_gym.cli import Parser  # one-line usage errors, exit 2
+
+    parser = Parser(
         prog="clutch-gym convert-policy",
         description="Convert an SB3 model.zip (+ vecnormalize.pkl) into a safe policy folder.")
     parser.add_argument("src", help="SB3 model.zip, or a folder holding model.zip")

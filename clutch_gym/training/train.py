@@ -51,7 +51,6 @@ an uninterrupted one.
 
 from __future__ import annotations
 
-import argparse
 import ast
 import copy
 import json
@@ -575,7 +574,9 @@ def train(config: str | os.PathLike, out: str | os.PathLike, resume: bool = Fals
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="clutch-gym train", description=__doc__.splitlines()[0])
+    from clutch_gym.cli import Parser  # one-line usage errors, exit 2
+
+    parser = Parser(prog="clutch-gym train", description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True,
                         help="a YAML file (clutch-gym's format or an rl_zoo3 hyperparameter "
                              f"file) or shipped:NAME ({', '.join(shipped_configs())})")
