@@ -219,7 +219,7 @@ def test_delegated_commands_bad_option_is_one_line(command, capsys):
     err = capsys.readouterr().err
     assert exc.value.code == 2
     assert err.strip().splitlines() == [err.strip()]
-    assert err.startswith(f"clutch-gym {command}: ") and "--bogus-option" in err
+    assert err.startswith(f"clutch-gym {command}: ") and "--help" in err
 
 
 def test_bad_choice_is_one_line(capsys):
