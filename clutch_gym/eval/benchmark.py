@@ -299,22 +299,35 @@ def run_one(spec, theta_cm: float, seed: int, trajectory: bool = False,
 
     The model-based controllers keep their paper (rigid 2-state) model at either fidelity:
     what they meet on the vehicle plant is what they were not designed for."""
+    from clutch_gym.params import ClutchParams
+
+    cond = seed_conditions(seed)
+    params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
+                                             "road_grade_rad": cond["road_grade_rad"]})
+    # model-based controllers know the vehicle they drive
+    return run_row(spec, theta_cm, seed, params, params, cond["sensor_noise_rad_s"],
+                   trajectory, fidelity, trust_pickle, manoeuvre, model_options)
+
+
+def run_row(spec, theta_cm: float, seed: int, params, controller_params, sensor_noise: float,
+            trajectory: bool = False, fidelity: str = "paper", trust_pickle: bool = False,
+            manoeuvre: str = "launch_upshift", model_options: dict | None = None):
+    """One row on the plant ``params`` (a ClutchParams) with ``sensor_noise`` [rad/s], the
+    controller built for ``controller_params`` (:func:`run_one` gives both the seed's
+    vehicle; the robustness matrix gives the controller the nominal one)."""
     import gymnasium as gym
 
     import clutch_gym  # noqa: F401
     from clutch_gym.baselines.protocol import compute_time_stats_us
     from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, metrics_with_none, run_episode
-    from clutch_gym.params import ClutchParams
 
     theta_cs = paired_theta_cs(theta_cm)
-    cond = seed_conditions(seed)
-    params = ClutchParams().replace(vehicle={"mass_kg": cond["mass_kg"],
-                                             "road_grade_rad": cond["road_grade_rad"]})
-    # model-based controllers know the vehicle they drive
+    cond = {"mass_kg": params.vehicle.mass_kg, "road_grade_rad": params.vehicle.road_grade_rad,
+            "sensor_noise_rad_s": sensor_noise}
     extra = {k: v for k, v in (model_options or {}).items() if v is not None}
     if manoeuvre != "launch_upshift":
         extra["manoeuvre"] = manoeuvre
-    ctl = make_controller(spec, params, trust_pickle, **extra)
+    ctl = make_controller(spec, controller_params, trust_pickle, **extra)
     env = gym.make(MANOEUVRES[manoeuvre], temperatures=(theta_cm, theta_cs),
                    params=params, action_mode=ctl.action_mode,
                    observe_temperature=ctl.observe_temperature,
@@ -443,54 +456,57 @@ def output_lock(out: Path):
         os.close(fd)  # releases the lock
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
-    """All rows, sorted, written atomically (:func:`atomic_write_text`)."""
+def write_csv(path: Path, rows: list[dict], columns=CSV_COLUMNS, key=None) -> None:
+    """All rows, sorted (by ``key``, default the benchmark's), written atomically
+    (:func:`atomic_write_text`)."""
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=CSV_COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     writer.writeheader()
-    for row in sorted(rows, key=_key):
-        writer.writerow({k: _format(row.get(k)) for k in CSV_COLUMNS})
+    for row in sorted(rows, key=key or _key):
+        writer.writerow({k: _format(row.get(k)) for k in columns})
     atomic_write_text(path, buf.getvalue())
 
 
-def drop_duplicates(rows: list[dict], where: str = "benchmark.csv") -> list[dict]:
-    """One row per key (``KEY_COLUMNS``), the first of each; says on stderr how many
-    were dropped and which keys."""
+def drop_duplicates(rows: list[dict], where: str = "benchmark.csv", key=None,
+                    key_columns=KEY_COLUMNS) -> list[dict]:
+    """One row per key (``KEY_COLUMNS``, or ``key`` / ``key_columns``), the first of each;
+    says on stderr how many were dropped and which keys."""
     seen, kept, dropped = set(), [], []
     for row in rows:
-        key = _key(row)
-        if key in seen:
-            dropped.append(key)
+        key_ = (key or _key)(row)
+        if key_ in seen:
+            dropped.append(key_)
             continue
-        seen.add(key)
+        seen.add(key_)
         kept.append(row)
     if dropped:
-        shown = "; ".join(", ".join(f"{c}={v}" for c, v in zip(KEY_COLUMNS, k, strict=True))
+        shown = "; ".join(", ".join(f"{c}={v}" for c, v in zip(key_columns, k, strict=True))
                           for k in dropped[:3])
         more = f" and {len(dropped) - 3} more" if len(dropped) > 3 else ""
         print(f"{where}: dropped {len(dropped)} duplicate row(s) with the same "
-              f"{', '.join(KEY_COLUMNS)} (kept the first of each): {shown}{more}",
+              f"{', '.join(key_columns)} (kept the first of each): {shown}{more}",
               file=sys.stderr)
     return kept
 
 
-def read_csv(path: Path) -> list[dict]:
-    """Rows of a benchmark CSV with types restored (empty cells -> None)."""
+def read_csv(path: Path, columns=CSV_COLUMNS, text_columns=TEXT_COLUMNS) -> list[dict]:
+    """Rows of a benchmark CSV (or one of ``columns``) with types restored (empty cells ->
+    None)."""
     rows = []
     with open(path, newline="") as fh:
         reader = csv.DictReader(fh)
         present = set(reader.fieldnames or [])
-        missing = set(CSV_COLUMNS) - present - set(OPTIONAL_COLUMNS)
+        missing = set(columns) - present - set(OPTIONAL_COLUMNS)
         if missing:
             raise ValueError(f"{path}: missing column(s) {sorted(missing)}")
         for line, raw in enumerate(reader, start=2):
             row = {}
-            for k in CSV_COLUMNS:
+            for k in columns:
                 if k not in present:
                     row[k] = OPTIONAL_COLUMNS[k]
                     continue
                 v = raw[k]
-                if k in TEXT_COLUMNS:
+                if k in text_columns:
                     row[k] = v
                 elif v == "":
                     row[k] = None
@@ -520,18 +536,21 @@ def run_grid(out: Path, specs: list, seeds: list[int], theta_cm=THETA_CM_GRID,
                          progress, fidelities, trust_pickle, manoeuvre, model_options)
 
 
-def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progress,
-              fidelities, trust_pickle=False, manoeuvre="launch_upshift",
-              model_options=None) -> list[dict]:
-    from tqdm import tqdm
-
+def pool_backend(specs, backend: str, workers: int) -> str:
+    """``backend``, or serial (saying so on stderr) where a pool cannot pickle a spec."""
     if backend in ("process", "ray") and workers > 1:
         why = _picklable(specs)
         if why is not None:  # a pool needs to send each controller to its workers
             print(f"clutch-gym benchmark: {why}; running serially instead of --backend "
                   f"{backend}", file=sys.stderr)
-            backend = "serial"
+            return "serial"
+    return backend
 
+
+def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progress,
+              fidelities, trust_pickle=False, manoeuvre="launch_upshift",
+              model_options=None) -> list[dict]:
+    backend = pool_backend(specs, backend, workers)
     out.mkdir(parents=True, exist_ok=True)
     csv_path = out / "benchmark.csv"
     rows = (drop_duplicates(read_csv(csv_path), str(csv_path))
@@ -541,13 +560,26 @@ def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progr
             for f in fidelities for spec in specs for t in theta_cm for s in seeds
             if (controller_name(spec), f, manoeuvre, float(t), paired_theta_cs(t), int(s))
             not in done]
-    bar = tqdm(total=len(jobs), desc="benchmark", unit="run", disable=not progress)
+    execute(run_one, jobs, rows, lambda done_rows: write_csv(csv_path, done_rows), backend,
+            workers, progress)
+    if not jobs:
+        write_csv(csv_path, rows)
+    return read_csv(csv_path)
+
+
+def execute(func, jobs: list[tuple], rows: list[dict], write, backend: str = "process",
+            workers: int = 2, progress: bool = True, desc: str = "benchmark") -> list[dict]:
+    """Run ``func(*job)`` for every job (serially, on a spawn process pool or on Ray),
+    appending each row to ``rows`` and calling ``write(rows)`` after each finished one."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(jobs), desc=desc, unit="run", disable=not progress)
     if backend == "serial" or workers <= 1:
         with warnings.catch_warnings():  # shown once, at validation
             warnings.simplefilter("ignore", UserWarning)
             for job in jobs:
-                rows.append(run_one(*job))
-                write_csv(csv_path, rows)
+                rows.append(func(*job))
+                write(rows)
                 bar.update()
     elif backend == "process":
         # spawn, not fork: a forked child of a process that already started torch's or
@@ -555,10 +587,10 @@ def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progr
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
                                  initializer=_worker_init, initargs=(os.getpid(),)) as pool:
-            futures = [pool.submit(run_one, *job) for job in jobs]
+            futures = [pool.submit(func, *job) for job in jobs]
             for fut in as_completed(futures):
                 rows.append(fut.result())
-                write_csv(csv_path, rows)
+                write(rows)
                 bar.update()
     elif backend == "ray":
         try:
@@ -568,19 +600,17 @@ def _run_grid(out: Path, specs, seeds, theta_cm, workers, backend, resume, progr
                 from None
         if not ray.is_initialized():
             ray.init(ignore_reinit_error=True, include_dashboard=False)
-        remote = ray.remote(run_one)
+        remote = ray.remote(func)
         pending = [remote.remote(*job) for job in jobs]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             rows.append(ray.get(ready[0]))
-            write_csv(csv_path, rows)
+            write(rows)
             bar.update()
     else:
         raise ValueError(f"backend must be serial, process or ray, got {backend!r}")
     bar.close()
-    if not jobs:
-        write_csv(csv_path, rows)
-    return read_csv(csv_path)
+    return rows
 
 
 SUMMARY_METRICS = ("launch_time_s", "upshift_time_s", "jerk_rms_m_s3", "jerk_peak_m_s3",
