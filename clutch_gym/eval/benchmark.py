@@ -767,7 +767,12 @@ def benchmark(out, specs, seeds, theta_cm=THETA_CM_GRID, workers=2, backend="pro
     with output_lock(out):  # the CSV, the summary and the figures of one run
         rows = _run_grid(out, specs, seeds, theta_cm, workers, backend, resume, progress,
                          tuple(fidelities), trust_pickle, manoeuvre, model_options)
-        atomic_write_text(out / "benchmark.md", summary_markdown(rows))
+        text = summary_markdown(rows)
+        if (out / "robustness.csv").exists():  # a robustness matrix ran in this folder
+            from clutch_gym.eval.robustness import ROBUSTNESS_CSV, matrix_markdown, read_matrix
+
+            text += "\n" + matrix_markdown(read_matrix(out / ROBUSTNESS_CSV))
+        atomic_write_text(out / "benchmark.md", text)
         if plots:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)
@@ -785,9 +790,10 @@ def main(argv=None) -> int:
                         help="output folder for benchmark.csv, benchmark.md and the figures "
                              "(created if missing, locked while running; default "
                              "out/benchmark)")
-    parser.add_argument("--controllers", default="mpc_paper,mpc_thermal,pi",
-                        help="comma-separated: mpc_paper, mpc_thermal (oracle: true "
-                             "temperatures), mpc_offset_free, mpc_adaptive, pi, "
+    parser.add_argument("--controllers", default=None,
+                        help="comma-separated (default mpc_paper,mpc_thermal,pi; with "
+                             "--matrix every registry controller): mpc_paper, mpc_thermal "
+                             "(oracle: true temperatures), mpc_offset_free, mpc_adaptive, pi, "
                              "NAME=PPO_POLICY_FOLDER, NAME=ALGO:PATH (an SB3/sb3-contrib "
                              "model: ppo, a2c, sac, td3, tqc, trpo, recurrentppo; a zip, a "
                              "clutch-gym run or an rl_zoo3 logs folder; needs --trust-pickle), "
@@ -795,9 +801,11 @@ def main(argv=None) -> int:
     parser.add_argument("--seeds", type=int, default=5,
                         help="episodes per controller and temperature, seeds 0..N-1 "
                              "(default 5)")
-    parser.add_argument("--theta-cm", default=",".join(f"{t:g}" for t in THETA_CM_GRID),
+    parser.add_argument("--theta-cm", default=None,
                         help="comma-separated facing temperatures [C]; each gets its paired "
-                             "cushion-spring temperature (default: %(default)s)")
+                             "cushion-spring temperature (default: "
+                             + ",".join(f"{t:g}" for t in THETA_CM_GRID)
+                             + "; with --matrix the preset's)")
     parser.add_argument("--workers", type=int, default=2,
                         help="parallel worker processes (default 2)")
     parser.add_argument("--backend", choices=("process", "serial", "ray"), default="process",
@@ -812,10 +820,23 @@ def main(argv=None) -> int:
                         help="allow NAME=PATH to be an SB3 model.zip (+ vecnormalize.pkl): "
                              "reading those runs any code they carry; policy folders need "
                              "no trust")
-    parser.add_argument("--fidelity", choices=("paper", "vehicle", "both"), default="paper",
+    parser.add_argument("--fidelity", choices=("paper", "vehicle", "both"), default=None,
                         help="plant the controllers drive: the paper's rigid 2-DOF model, the "
                              "vehicle-fidelity one (compliance, engine and actuator dynamics), "
-                             "or both")
+                             "or both (default paper; with --matrix both)")
+    parser.add_argument("--matrix", action="store_true",
+                        help="run the robustness matrix instead of the grid: each factor "
+                             "(mass, grade, friction scale, sensor noise, actuator dead time, "
+                             "engine torque lag) at a few levels around the nominal car, the "
+                             "others nominal, times temperatures, fidelities and seeds; writes "
+                             "DIR/robustness.csv, a 'Robustness matrix' section in "
+                             "DIR/benchmark.md and DIR/robustness_<metric>.png "
+                             "(clutch_gym.eval.robustness)")
+    parser.add_argument("--matrix-levels", choices=("quick", "full"), default="full",
+                        help="with --matrix: full (4 off-nominal levels of each of the 6 "
+                             "factors, the 8-temperature grid) or quick (mass and dead time "
+                             "at 2 levels, 80 and 350 C); --theta-cm overrides the "
+                             "temperatures (default full)")
     parser.add_argument("--manoeuvre", choices=tuple(MANOEUVRES), default="launch_upshift",
                         help="the environment every row runs (recorded in the manoeuvre "
                              "column)")
@@ -829,10 +850,19 @@ def main(argv=None) -> int:
                         help="for NAME=ALGO:PATH models: the env action mode (auto: from their "
                              "env_kwargs, else torque)")
     args = parser.parse_args(argv)
+    if args.controllers is None:
+        from clutch_gym.baselines.registry import CONTROLLERS
+
+        args.controllers = ",".join(CONTROLLERS) if args.matrix else "mpc_paper,mpc_thermal,pi"
+    if args.fidelity is None:
+        args.fidelity = "both" if args.matrix else "paper"
     specs = [s.strip() for s in args.controllers.split(",") if s.strip()]
-    theta = [float(t) for t in args.theta_cm.split(",")]
+    theta = (None if args.theta_cm is None and args.matrix else
+             [float(t) for t in (args.theta_cm or ",".join(map(str, THETA_CM_GRID))).split(",")])
     fidelities = FIDELITIES if args.fidelity == "both" else (args.fidelity,)
     observe = None if args.observe_temperature == "auto" else args.observe_temperature == "true"
+    if args.matrix:
+        return _main_matrix(args, specs, theta, fidelities, observe)
     try:  # every spec is built before the first row runs
         benchmark(args.out, specs, list(range(args.seeds)), theta, args.workers,
                   args.backend, args.resume, plots=not args.no_plots, fidelities=fidelities,
@@ -848,6 +878,27 @@ def main(argv=None) -> int:
     print((args.out / "benchmark.md").read_text())
     figures = "no figures (--no-plots)" if args.no_plots else "metric_*.png, trajectories.png"
     print(f"wrote {args.out}/benchmark.csv, benchmark.md; {figures}")
+    return 0
+
+
+def _main_matrix(args, specs, theta, fidelities, observe) -> int:
+    from clutch_gym.eval.robustness import MatrixError, robustness
+
+    try:
+        robustness(args.out, specs, list(range(args.seeds)), args.matrix_levels, theta,
+                   fidelities, args.workers, args.backend, args.resume,
+                   plots=not args.no_plots, manoeuvre=args.manoeuvre,
+                   trust_pickle=args.trust_pickle, observe_temperature=observe,
+                   action_mode=None if args.action_mode == "auto" else args.action_mode)
+    except SpecError as exc:
+        print(f"clutch-gym benchmark: --controllers: {exc}", file=sys.stderr)
+        return 2
+    except (MatrixError, OutputFolderBusy) as exc:
+        print(f"clutch-gym benchmark: --matrix: {exc}", file=sys.stderr)
+        return 2
+    print((args.out / "benchmark.md").read_text())
+    figures = "no figures (--no-plots)" if args.no_plots else "robustness_*.png"
+    print(f"wrote {args.out}/robustness.csv, benchmark.md; {figures}")
     return 0
 
 
