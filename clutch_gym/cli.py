@@ -195,6 +195,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "pickle-free policy folder (needs --trust-pickle)", add_help=False)
     sub.add_parser("dataset", help="record controllers' episodes as Minari datasets "
                    "(see clutch_gym/eval/dataset.py)", add_help=False)
+    sub.add_parser("sim2real", help="the sim-to-real loop: drive a concealed real car, "
+                   "diagnose, re-design, drive again (see clutch_gym/eval/sim2real.py)",
+                   add_help=False)
     p_params = sub.add_parser("params", help="write the default parameter file")
     p_params.add_argument("--out", type=Path, required=True, metavar="FILE",
                           help="the TOML file to write (its folder must exist; an existing "
@@ -227,6 +230,7 @@ DELEGATED = {
     "benchmark": ("clutch_gym.eval.benchmark", "main"),
     "convert-policy": ("clutch_gym.training.policy_io", "main"),
     "dataset": ("clutch_gym.eval.dataset", "main"),
+    "sim2real": ("clutch_gym.eval.sim2real", "main"),
 }
 
 

@@ -1,0 +1,494 @@
+"""A "real car" for the sim-to-real loop: the proving ground's truth plant driven in closed
+loop by an external controller (``clutch_gym.baselines.protocol``) every 10 ms.
+
+The controllers were designed on the simulator; the car is the diagnosis tool's independent
+generator (:mod:`clutch_gym.diagnose.proving_ground`: RK4 at 1 ms, Karnopp stick/slip, its
+own synchroniser, tooth-wheel sensors), with a concealed campaign of effects
+(:data:`DEFAULT_EFFECTS`) the controllers do not know of.
+
+=================  ============================================================================
+part               what the controller meets
+=================  ============================================================================
+truth              ``proving_ground.truth.step`` at 1 ms, inputs held over each step, the
+                   10 ms thermal step (``thermal_tick``); effects through its effect vector
+                   (``proving_ground.effects``) and its parameter row (a shifted fade table)
+actuator           the bearing command reaches the actuator ``dead_time_s`` late (a 1 ms
+                   command history here: the truth has no dead-time effect of its own)
+engine             the proving ground's ECU (``driver._ecu``) with the pedal floored: the
+                   controller's torque request is its torque intervention, floored by the
+                   idle governor, inside the nominal envelope and rate limit; the crank gets
+                   ECU gain x delivered torque (the ECU bias)
+speeds             60-2 flywheel wheel and 30-tooth primary-shaft wheel
+                   (``proving_ground.sensors``: edge averages over 10 ms, noise, 0.125 rad/s
+                   quantum); vehicle speed from a 48-tooth wheel-speed (ABS) wheel, same chain
+bearing position   the actuator's position sensor (noise, 0.01 mm), upstream of the linkage
+engine torque      the ECU's estimate of the last task (one CAN sample late)
+temperatures       the TCU's estimate (first-order lag, ~1 s sample and hold, noise), as in
+                   the proving ground's logger
+observation        built by the environment's own compiled functions
+                   (``clutch_gym.envs.core._observe`` / ``_phase`` / ``_check_request`` /
+                   ``env_reset_one``) from a state row holding the *measured* values: the
+                   layout, set-points (``scenarios.setpoints``), phases and previous actions
+                   are the env's; the action maps back through :func:`commands`, the env's
+                   mapping with the env's temperature-blind TCU inverse (``tcu``)
+metrics            from the truth (not the sensors), with the env's definitions: the env's
+                   phase rule on the true speeds, jerk of the true vehicle speed per control
+                   period, stall below the stall speed, tracking error against the env's
+                   set-points
+recording          ``proving_ground.campaign._recording_columns`` / ``_sidecar``: the logger's
+                   stamps with jitter, delayed torque channel, resolutions; the documented
+                   format (``clutch_gym.recordings``)
+=================  ============================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from clutch_gym import layout as L
+from clutch_gym import plant as P
+from clutch_gym.diagnose.proving_ground import campaign as CP
+from clutch_gym.diagnose.proving_ground import driver as DR
+from clutch_gym.diagnose.proving_ground import effects as FX
+from clutch_gym.diagnose.proving_ground import loop as LP
+from clutch_gym.diagnose.proving_ground import sensors as S
+from clutch_gym.diagnose.proving_ground import truth as T
+from clutch_gym.diagnose.proving_ground.truth import njit
+from clutch_gym.envs import core as C
+from clutch_gym.params import ClutchParams, load_params, pack
+from clutch_gym.physics.cushion import kiss_point_mm
+from clutch_gym.physics.engine import delivered_torque
+from clutch_gym.physics.thermal import implied_ambient_C
+from clutch_gym.scenarios import ramp_origin, upshift_request_time
+from clutch_gym.tcu import nominal_torque, position_for_torque
+
+TICK_STEPS = 10                 # 1 ms truth steps per 10 ms control period
+WHEEL_TEETH = 48                # wheel-speed (ABS) sensor
+HIST = 256                      # 1 ms command history (dead times up to 0.25 s)
+MANOEUVRE = "launch_upshift"
+
+#: The concealed campaign of the sim-to-real loop: realistic sizes (issue 13).
+DEFAULT_EFFECTS: tuple[dict, ...] = (
+    {"name": "fade_onset_earlier", "family": "friction_fade",
+     "form": "the nominal fade table 30 C earlier (friction.fade_temperature_C - 30 C)",
+     "params": {"shift_C": 30.0}},
+    {"name": "actuator_dead_time", "family": "actuator_dynamics",
+     "form": "the bearing command reaches the actuator 25 ms late",
+     "params": {"dead_time_s": 0.025}},
+    {"name": "ecu_torque_bias", "family": "engine_torque_error",
+     "form": "the crank delivers 1.02 x the ECU's torque",
+     "params": {"gain": 1.02}},
+    {"name": "halfshaft_joint_friction", "family": "driveline_compliance",
+     "form": "softer half-shafts (proving ground effect at size 0.8) with CV-joint friction",
+     "params": {"size": 0.8}},
+)
+
+
+# --------------------------------------------------------------------------------------
+# The compiled 10 ms advance
+# --------------------------------------------------------------------------------------
+
+
+@njit
+def advance_period(y, d, pvw, ev, dy, k1, k2, k3, k4, ytmp, xhist, hist_n, dead_steps,
+                   x_cmd, t0, e_times, e_pos, e_meta, c_times, c_pos, c_meta, w_times, w_pos,
+                   w_meta, w_angle):
+    """Advance the truth one control period (TICK_STEPS 1 ms steps) from time t0 with the
+    bearing command ``x_cmd`` (delayed ``dead_steps`` ms through the history ``xhist``) and
+    the crank torque target / target gear already in ``d``; tooth edges registered; the
+    period's thermal step at its end. Returns False if a state went non-finite."""
+    h = T.STEP_S
+    for j in range(TICK_STEPS):
+        n = int(hist_n[0])
+        xhist[n % HIST] = x_cmd
+        hist_n[0] = n + 1
+        d[T.D_XREF] = xhist[(n - dead_steps) % HIST]
+        t = t0 + j * h
+        th_c0 = y[T.Y_THC]
+        ww0 = y[T.Y_WW]
+        T.step(y, d, pvw, ev, dy, k1, k2, k3, k4, ytmp)
+        S.wheel_advance(e_times, e_pos, e_meta, y[T.Y_THE], t, h)
+        S.wheel_advance(c_times, c_pos, c_meta, c_meta[S.M_S] + abs(y[T.Y_THC] - th_c0), t, h)
+        w_angle[0] += 0.5 * abs(ww0 + y[T.Y_WW]) * h
+        S.wheel_advance(w_times, w_pos, w_meta, w_angle[0], t, h)
+        if not (math.isfinite(y[T.Y_WE]) and math.isfinite(y[T.Y_WC])):
+            return False
+    T.thermal_tick(y, d, pvw, ev, TICK_STEPS * h)
+    return True
+
+
+# --------------------------------------------------------------------------------------
+# The env's action semantics
+# --------------------------------------------------------------------------------------
+
+
+def commands(action, pv_env: np.ndarray, pv_tcu: np.ndarray, position_mode: bool):
+    """(engine torque request [N m], bearing command [mm], clutch torque request [N m] or NaN)
+    for an action in [-1, 1]^2, as ``clutch_gym.envs.core.env_step_one`` maps it: the engine
+    element over [T_e^min, T_e^max]; the clutch element over the stroke (position mode) or
+    over [0, T_max] through the TCU's temperature-blind inverse of ``pv_tcu`` (torque mode).
+
+    (The env has this mapping inline in its compiled step; it is restated here because
+    core.py is not this module's to change -- keep the two in step.)"""
+    a_e, a_c = float(action[0]), float(action[1])
+    t_lo, t_hi = pv_env[L.ENGINE_TORQUE_MIN_NM], pv_env[L.ENGINE_TORQUE_MAX_NM]
+    t_e = t_lo + 0.5 * (a_e + 1.0) * (t_hi - t_lo)
+    if position_mode:
+        x_lo, x_hi = pv_env[L.ACTUATOR_STROKE_MIN_MM], pv_env[L.ACTUATOR_STROKE_MAX_MM]
+        return t_e, x_lo + 0.5 * (a_c + 1.0) * (x_hi - x_lo), math.nan
+    t_fc = 0.5 * (a_c + 1.0) * pv_tcu[L.GEOMETRY_MAX_TORQUE_NM]
+    return t_e, float(position_for_torque(t_fc, pv_tcu)), t_fc
+
+
+# --------------------------------------------------------------------------------------
+# Effects
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CarEffects:
+    """What the real car hides: the truth's effect vector pieces and the adapter's own."""
+
+    fade_shift_C: float = 0.0
+    dead_time_s: float = 0.0
+    ecu_gain: float = 1.0
+    proving_ground: tuple = ()          # (name, size) pairs of proving_ground.effects
+
+    @classmethod
+    def from_list(cls, effects) -> CarEffects:
+        kw: dict = {"proving_ground": []}
+        for e in effects:
+            name, prm = e["name"], e.get("params", {})
+            if name == "fade_onset_earlier":
+                kw["fade_shift_C"] = float(prm["shift_C"])
+            elif name == "actuator_dead_time":
+                kw["dead_time_s"] = float(prm["dead_time_s"])
+            elif name == "ecu_torque_bias":
+                kw["ecu_gain"] = float(prm["gain"])
+            elif name in FX.EFFECTS:
+                kw["proving_ground"].append((name, float(prm.get("size", 0.6))))
+            else:
+                raise ValueError(f"unknown real-car effect {name!r}; known: "
+                                 f"fade_onset_earlier, actuator_dead_time, ecu_torque_bias, "
+                                 f"{', '.join(FX.EFFECTS)}")
+        if not 0.0 <= kw.get("dead_time_s", 0.0) <= (HIST - TICK_STEPS - 1) * T.STEP_S:
+            raise ValueError(f"actuator dead time {kw['dead_time_s']} s outside [0, "
+                             f"{(HIST - TICK_STEPS - 1) * T.STEP_S:g}] s")
+        kw["proving_ground"] = tuple(kw["proving_ground"])
+        return cls(**kw)
+
+    def vector(self, ripple_phase: float = 0.0) -> np.ndarray:
+        return FX.effect_vector(FX.resolve(self.proving_ground), self.ecu_gain, ripple_phase)
+
+    def truth_row(self, pv: np.ndarray, ev: np.ndarray) -> np.ndarray:
+        """The truth's parameter row: the run's nominal row, payload effects, fade shift."""
+        pvw = T.working_params(pv, ev)
+        if self.fade_shift_C:
+            k0 = L.FRICTION_FADE_TEMPERATURE_C
+            n = int(pvw[L.FRICTION_FADE_KNOTS])
+            pvw[k0:k0 + n] -= self.fade_shift_C
+        return pvw
+
+    def details(self) -> list[dict]:
+        """Every effect with its physical parameters (for sim2real.json)."""
+        out = []
+        if self.fade_shift_C:
+            out.append({"name": "fade_onset_earlier", "family": "friction_fade",
+                        "in_library": True,
+                        "params": {"shift_C": self.fade_shift_C}})
+        if self.dead_time_s:
+            out.append({"name": "actuator_dead_time", "family": "actuator_dynamics",
+                        "in_library": True, "params": {"dead_time_s": self.dead_time_s}})
+        if self.ecu_gain != 1.0:
+            out.append({"name": "ecu_torque_bias", "family": "engine_torque_error",
+                        "in_library": True, "params": {"gain": self.ecu_gain}})
+        for name, size in self.proving_ground:
+            spec = FX.EFFECTS[name]
+            out.append({"name": name, "family": spec.family, "in_library": spec.in_library,
+                        "size": size, "params": spec.parameters(size), "form": spec.form})
+        return out
+
+
+# --------------------------------------------------------------------------------------
+# One drive
+# --------------------------------------------------------------------------------------
+
+
+@dataclass
+class Drive:
+    """A closed-loop drive of the real car: metrics, truth trajectory, recording."""
+
+    name: str
+    metrics: dict
+    trajectory: np.ndarray      # (ticks + 1, len(TRAJECTORY)) truth + set-points
+    observations: np.ndarray    # (ticks, n_obs) what the controller saw
+    actions: np.ndarray         # (ticks, 2)
+    columns: dict               # recording columns (documented format)
+    sidecar: dict
+    run: dict = field(default_factory=dict)    # temperatures, mass, grade, seed
+
+
+#: Columns of Drive.trajectory
+TRAJECTORY = ("time", "omega_e", "omega_c", "omega_e_sp", "omega_c_sp", "omega_w", "gear",
+              "x_to", "x_to_ref", "T_e", "theta_cm")
+
+
+def tracking_rmse(we, wc, we_sp, wc_sp) -> float:
+    """RMS over the samples and both speeds of the set-point error, rad/s."""
+    e = np.concatenate([np.asarray(we) - we_sp, np.asarray(wc) - wc_sp])
+    return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
+
+
+class RealCar:
+    """The proving-ground truth with concealed ``effects`` (list of dicts as in
+    :data:`DEFAULT_EFFECTS`), its campaign noise drawn from ``seed``."""
+
+    def __init__(self, effects=DEFAULT_EFFECTS, seed: int = 0,
+                 params: ClutchParams | None = None):
+        self.effects = CarEffects.from_list(effects)
+        self.params = load_params(params)       # the car's nominal data sheet (vehicle.toml)
+        self.pv0 = pack(self.params)
+        self.seed = int(seed)
+        self.camp = CP._campaign(self.seed, True)
+        self.camp["ecu_bias"] = self.effects.ecu_gain - 1.0
+        self.dead_steps = int(round(self.effects.dead_time_s / T.STEP_S))
+
+    def drive(self, controller, theta_cm: float, theta_cs: float, mass_kg: float | None = None,
+              road_grade_rad: float = 0.0, tcu_params: ClutchParams | None = None,
+              seed: int = 0, name: str = "drive", max_steps: int | None = None) -> Drive:
+        """Drive the launch + upshift with ``controller`` (``reset`` / ``act``) from the
+        temperature pair (theta_cm, theta_cs) [C]; the car's true mass and grade.
+        ``tcu_params``: the parameters whose temperature-blind TCU map inverts the torque
+        requests (the controller's design model; default the car's data sheet)."""
+        import clutch_gym
+
+        p = self.params
+        pv_env = self.pv0
+        pv_tcu = self.pv0 if tcu_params is None else pack(load_params(tcu_params))
+        position_mode = getattr(controller, "action_mode", "torque") == "position"
+        n_obs = C.N_OBS_BASE + (2 if getattr(controller, "observe_temperature", False) else 0)
+        if max_steps is None:
+            max_steps = clutch_gym.ENV_IDS["ClutchGym/LaunchUpshift-v0"][1]
+        rng = np.random.default_rng([self.seed, 77, int(seed)])
+        sigma = self.camp["speed_noise_rad_s"]
+        theta_a = float(implied_ambient_C(theta_cm, theta_cs, pv_env))
+        pv = pv_env.copy()
+        pv[L.VEHICLE_MASS_KG] = p.vehicle.mass_kg if mass_kg is None else float(mass_kg)
+        pv[L.VEHICLE_ROAD_GRADE_RAD] = float(road_grade_rad)
+        ev = self.effects.vector(float(rng.uniform(0.0, 2.0 * math.pi)))
+        pvw = self.effects.truth_row(pv, ev)
+        dt = p.scenario.control_period_s
+
+        # ---- the env's bookkeeping row and first observation (measured state row)
+        sm = np.zeros(P.N_STATE)
+        m = np.zeros(C.N_ENV)
+        obs = np.zeros(len(C.OBS_NAMES))
+        idle = p.engine.idle_speed_rad_s
+        request_time = upshift_request_time(MANOEUVRE, p.scenario)
+        C.env_reset_one(sm, pv_env, m, obs, False, idle, theta_cm, theta_cs, theta_a,
+                        request_time, ramp_origin(MANOEUVRE, pv_env), 2, position_mode,
+                        P.VEHICLE)
+        # ---- the truth at the env's launch start: idle, at rest in 1st, bearing at the
+        # TCU's (cold) kiss point, engine torque balancing its damping
+        x0 = float(kiss_point_mm(pv_tcu[L.TCU_CALIBRATION_TEMPERATURE_C], pv_tcu))
+        t_ecu = float(pv_env[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * idle)
+        y = np.zeros(T.N_Y)
+        d = np.zeros(T.N_D)
+        work = [np.zeros(T.N_Y) for _ in range(6)]
+        y[T.Y_WE] = idle
+        y[T.Y_THE] = rng.uniform(0.0, 2.0 * math.pi)
+        y[T.Y_THC] = rng.uniform(0.0, 2.0 * math.pi)
+        d[T.D_GEAR] = 1.0
+        d[T.D_TARGET] = 1.0
+        d[T.D_DIR] = 1.0
+        d[T.D_XA] = x0
+        d[T.D_XREF] = x0
+        d[T.D_THCM] = theta_cm
+        d[T.D_THCS] = theta_cs
+        d[T.D_THA] = theta_a
+        d[T.D_THK] = theta_cm
+        d[T.D_A0] = pvw[L.CUSHION_PROGRESSIVITY]
+        for k in (T.D_FIRST_STICK_T, T.D_GEAR_OUT_T, T.D_GEAR_IN_T, T.D_FORCE_OUT_T,
+                  T.D_FORCE_IN_T):
+            d[k] = np.nan
+        d[T.D_PREV_SLIP] = y[T.Y_WE]
+        T.update_held(d, pvw, ev, 0.0)
+        d[T.D_TCRANK] = d[T.D_TTARGET] = ev[T.E_ECU_GAIN] * ev[T.E_ENG_GAIN] * float(
+            delivered_torque(t_ecu, pvw))
+        d[T.D_TFC] = d[T.D_TCRANK]
+        d[T.D_PEDAL] = 1.0
+        xhist = np.full(HIST, x0)
+        hist_n = np.zeros(1)
+        # ---- sensors
+        wheels = []
+        for teeth, missing, s0, w0 in ((S.ENGINE_TEETH, S.ENGINE_MISSING, y[T.Y_THE], idle),
+                                       (S.CLUTCH_TEETH, 0, y[T.Y_THC], 0.0),
+                                       (WHEEL_TEETH, 0, rng.uniform(0, 2 * math.pi), 0.0)):
+            buf = (np.zeros(S.NB), np.zeros(S.NB), np.zeros(5))
+            S.wheel_init(*buf, teeth, missing, s0, w0, 0.0)
+            wheels.append(buf)
+        w_angle = np.array([wheels[2][2][S.M_S]])
+        gain_e = 1.0 + ev[T.E_SENS_E]
+        # ---- the ECU (driver._ecu with the pedal floored) and the TCU's thermal estimate
+        ts = np.zeros(DR.N_T)
+        ts[DR.T_TECU] = t_ecu
+        ts[DR.T_GOV_I] = t_ecu
+        tau_th = self.camp["temperature_lag_s"]
+        period_th = self.camp["temperature_update_s"]
+        a_filt = 1.0 - math.exp(-dt / tau_th)
+        f_cm = theta_cm + float(np.clip(rng.normal(0.0, 3.0), -6.0, 6.0))
+        f_cs = theta_cs + float(np.clip(rng.normal(0.0, 3.0), -6.0, 6.0))
+        est0 = round(f_cm, 1)
+        held = [round(f_cm, 1), round(f_cs, 1)]
+        next_update = float(rng.uniform(0.0, period_th))
+
+        controller.reset(seed)
+        rows, traj, observations, actions = [], [], [], []
+        t_ecu_seen = t_ecu           # the ECU torque the TCU got over CAN (last task's)
+        r_w = p.vehicle.wheel_radius_m
+        hold = p.scenario.engaged_hold_s
+        stall = p.engine.stall_speed_rad_s
+        launch_t = upshift_t = math.nan
+        engaged_since = math.nan
+        prev_ww = 0.0
+        prev_acc = math.nan
+        jerk_sq = 0.0
+        jerk_n = 0
+        stalled = success = False
+        t_fc_ref = 0.0
+        we_m = wc_m = ww_m = 0.0
+        for k in range(max_steps + 1):
+            t = k * dt
+            # ---- sensors at the task instant
+            we_m = S.reading(gain_e * S.wheel_read(*wheels[0], t), sigma * rng.standard_normal())
+            wc_m = S.reading(S.wheel_read(*wheels[1], t), sigma * rng.standard_normal())
+            ww_m = S.reading(S.wheel_read(*wheels[2], t), sigma * rng.standard_normal())
+            x_meas = float(S.position_reading(np.array([d[T.D_XA]]), rng)[0])
+            if k > 0:
+                f_cm += (d[T.D_THCM] - f_cm) * a_filt
+                f_cs += (d[T.D_THCS] - f_cs) * a_filt
+            if t >= next_update - 1e-9:
+                held = [round(f_cm + S.TEMPERATURE_NOISE_C * rng.standard_normal(), 1),
+                        round(f_cs + S.TEMPERATURE_NOISE_C * rng.standard_normal(), 1)]
+                next_update += period_th
+            # ---- the env's observation from the measured state row
+            sm[P.OMEGA_E], sm[P.OMEGA_C], sm[P.OMEGA_W] = we_m, wc_m, ww_m
+            sm[P.X_TO] = x_meas
+            sm[P.T_E] = t_ecu_seen
+            sm[P.GEAR] = d[T.D_GEAR]
+            sm[P.TIME] = t
+            sm[P.THETA_CM], sm[P.THETA_CS] = held
+            C._check_request(sm, m)
+            phase = C._phase(sm, pv_env)
+            if phase != int(m[C.M_PHASE]):
+                m[C.M_PHASE] = phase
+                m[C.M_PHASE_START] = t
+            C._observe(sm, pv_env, m, obs)
+            # ---- the truth's metrics (the env's definitions on the true speeds)
+            we, wc, ww = y[T.Y_WE], y[T.Y_WC], y[T.Y_WW]
+            gear = int(d[T.D_GEAR])
+            traj.append((t, we, wc, m[C.M_OMEGA_E_SP], m[C.M_OMEGA_C_SP], ww, gear, d[T.D_XA],
+                         d[T.D_XREF], t_ecu, d[T.D_THCM]))
+            if k > 0:
+                acc = r_w * (ww - prev_ww) / dt
+                if not math.isnan(prev_acc):
+                    jerk = (acc - prev_acc) / dt
+                    jerk_sq += jerk * jerk
+                    jerk_n += 1
+                prev_acc = acc
+                engaged = abs(we - wc) < p.scenario.engagement_slip_rad_s and gear > 0 and \
+                    int(d[T.D_TARGET]) == gear
+                if engaged and gear == 1 and math.isnan(launch_t) and t < request_time:
+                    launch_t = t
+                if engaged and gear == 2 and math.isnan(upshift_t):
+                    upshift_t = t - d[T.D_GEAR_OUT_T]
+                if engaged and gear == 2:
+                    engaged_since = t if math.isnan(engaged_since) else engaged_since
+                else:
+                    engaged_since = math.nan
+                stalled = we < stall
+                success = (not math.isnan(engaged_since) and not math.isnan(launch_t)
+                           and t - engaged_since >= hold - 1e-9)
+            prev_ww = ww
+            if stalled or success or k == max_steps:
+                break
+            # ---- the controller's task
+            o = obs[:n_obs].astype(np.float32)
+            info = {"time_s": t, "phase": int(m[C.M_PHASE])}
+            a = np.asarray(controller.act(o, info), dtype=np.float64).reshape(2)
+            if not np.all(np.abs(a) <= 1.0):
+                raise ValueError(f"{getattr(controller, 'name', 'controller')}: action {a} "
+                                 f"outside [-1, 1]^2 at t = {t:.2f} s")
+            observations.append(o)
+            actions.append(a)
+            m[C.M_PREV_ACTION_ENGINE], m[C.M_PREV_ACTION_CLUTCH] = a
+            t_req, x_cmd, t_fc_ref = commands(a, pv_env, pv_tcu, position_mode)
+            if math.isnan(t_fc_ref):
+                t_fc_ref = float(nominal_torque(x_cmd, pv_tcu))
+            t_ecu = float(DR._ecu(ts, 1.0, we_m, t_req, pv_env))
+            d[T.D_TTARGET] = ev[T.E_ECU_GAIN] * ev[T.E_ENG_GAIN] * float(
+                delivered_torque(t_ecu, pvw))
+            d[T.D_TARGET] = sm[P.TARGET_GEAR]
+            # ---- a logger row at the task instant (commands now in force)
+            r = np.zeros(LP.N_R)
+            r[LP.R_T] = t
+            r[LP.R_WE_M], r[LP.R_WC_M] = we_m, wc_m
+            r[LP.R_WE], r[LP.R_WC], r[LP.R_WW] = we, wc, ww
+            r[LP.R_XA] = d[T.D_XA]
+            r[LP.R_XREF] = x_cmd
+            r[LP.R_GEAR] = gear
+            r[LP.R_TECU] = t_ecu
+            r[LP.R_TFCREF] = t_fc_ref
+            r[LP.R_THCM_EST], r[LP.R_THCS_EST] = held
+            r[LP.R_THCM], r[LP.R_THCS] = d[T.D_THCM], d[T.D_THCS]
+            r[LP.R_STUCK] = d[T.D_STUCK]
+            rows.append(r)
+            t_ecu_seen = t_ecu
+            ok = advance_period(y, d, pvw, ev, *work, xhist, hist_n, self.dead_steps, x_cmd,
+                                t, *wheels[0], *wheels[1], *wheels[2], w_angle)
+            if not ok:
+                raise FloatingPointError(f"{name}: the truth went non-finite at t = {t:.3f} s")
+        traj = np.array(traj)
+        metrics = {
+            "launch_engaged": not math.isnan(launch_t),
+            "launch_time_s": None if math.isnan(launch_t) else launch_t,
+            "upshift_time_s": None if math.isnan(upshift_t) else float(upshift_t),
+            "jerk_rms_m_s3": math.sqrt(jerk_sq / jerk_n) if jerk_n else 0.0,
+            "stalled": bool(stalled),
+            "success": bool(success),
+            "tracking_rmse_rad_s": tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
+                                                 traj[1:, 4]),
+            "episode_time_s": float(traj[-1, 0]),
+            "max_theta_cm_C": float(np.max(traj[:, 10])),
+        }
+        rows = np.array(rows)
+        camp = dict(self.camp, ambient_C=round(theta_a, 1))
+        man = {"log_seed": [self.seed, 78, int(seed)], "t_ecu0": float(rows[0, LP.R_TECU]),
+               "manoeuvre": MANOEUVRE, "theta_cm_estimate0_C": est0}
+        columns = CP._recording_columns(man, rows, camp, dt, True, True)
+        sidecar = CP._sidecar(man, camp, True)
+        sidecar["known"] = {"mass_kg": p.vehicle.mass_kg, "road_grade_rad": 0.0}
+        return Drive(name=name, metrics=metrics, trajectory=traj,
+                     observations=np.array(observations), actions=np.array(actions),
+                     columns=columns, sidecar=sidecar,
+                     run={"theta_cm": theta_cm, "theta_cs": theta_cs, "theta_a": theta_a,
+                          "mass_kg": float(pv[L.VEHICLE_MASS_KG]),
+                          "road_grade_rad": float(road_grade_rad), "seed": int(seed)})
+
+
+def write_drive(drive: Drive, folder, vehicle_toml, fmt: str = "csv"):
+    """Write ``drive`` as ``folder/<name>.<fmt>`` + sidecar (``vehicle_toml`` its params)."""
+    from pathlib import Path
+
+    from clutch_gym.recordings import Recording, write_recording
+
+    folder = Path(folder)
+    side = {k: v for k, v in drive.sidecar.items() if k != "params"}
+    rec = Recording(name=drive.name, path=None, sidecar=side, params_path=Path(vehicle_toml),
+                    **drive.columns)
+    path = folder / f"{drive.name}.{fmt}"
+    write_recording(rec, path, fmt=fmt)
+    return path

@@ -1,0 +1,630 @@
+"""The sim-to-real loop (issue 13): controllers designed on the nominal simulator drive a
+"real car" they do not know, the diagnosis corrects the simulator from those drives, the
+controllers are re-designed on the corrected simulator and drive the car again.
+
+    clutch-gym sim2real --out DIR            # the full loop (~15-20 min on 2 cores)
+    clutch-gym sim2real --out DIR --quick    # a small loop for the tests (~1 min)
+
+=============  ===============================================================================
+step           what it does
+=============  ===============================================================================
+real car       :class:`clutch_gym.eval.real_car.RealCar`: the proving ground's truth plant
+               (the diagnosis tool's independent generator) with a concealed campaign
+               (``real_car.DEFAULT_EFFECTS``: fade 30 C earlier, 25 ms actuator dead time,
+               +2 % ECU torque, softer half-shafts with joint friction), its sensor chain and
+               a per-run mass (+-2 %) and grade (+-0.003 rad) a real campaign has
+nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC and the PI
+               controller, built for the nominal parameters (``ClutchParams()``), drive the
+               launch + upshift (the env's ``launch_upshift`` set-points) at each facing /
+               cushion temperature pair; each drive is also run in the nominal simulator
+               (vehicle fidelity) for comparison; the drives are written as recordings
+               (``recordings/nominal``, the documented format, the proving ground's logger)
+diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on those recordings
+               (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
+re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their models and the
+               TCU's torque map, i.e. the TCU recalibrated); PPO fine-tuned from the shipped
+               weights on the corrected simulator (vehicle fidelity, the shipped config's
+               temperature and vehicle randomisation; ``ppo_finetune/``)
+corrected      the re-designed controllers drive the same runs (same mass, grade, noise
+               seed); recordings in ``recordings/corrected``
+report         ``sim2real.json``, ``sim2real.md`` (tables, diagnosis vs truth, discussion),
+               ``speeds_<controller>.png`` (real car, nominal vs corrected design),
+               ``summary.png``; the diagnosis' own fit figures in ``diagnosis/``
+=============  ===============================================================================
+
+Metrics are measured on the real car's truth with the env's definitions
+(``real_car.RealCar.drive``): ``launch_engaged`` (|slip| < 1 rad/s in 1st before the
+upshift request), ``launch_time_s``, ``upshift_time_s`` (gear-out to engaged in 2nd),
+``jerk_rms_m_s3`` (vehicle jerk per control period), ``stalled`` and ``tracking_rmse_rad_s``
+(RMS over the drive and both speeds of the error to the env's set-points).
+
+``--quick`` drives two temperature pairs, fine-tunes PPO for one short rollout (2048 steps:
+the plumbing, not a useful fine-tune; ``sim2real.json`` says so under ``finetune``) and skips
+nothing else. Results are written to a temporary folder beside DIR that replaces it as a
+whole when everything is done; DIR must be new, empty or an earlier sim2real folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clutch_gym.eval import real_car as RC
+
+#: the issue's three (the quick run's) and, in the full run, the paper MPC with the
+#: temperature-aware TCU inverse: the one design that reads the fade and cushion model
+CONTROLLER_NAMES = ("ppo", "mpc_offset_free", "pi", "mpc_thermal")
+QUICK_CONTROLLERS = CONTROLLER_NAMES[:3]
+SHIPPED_PPO = "shipped:ppo_launch_upshift_vehicle"
+FIDELITY = "vehicle"
+FULL_TEMPERATURES = ((80.0, 80.0), (144.0, 110.0), (200.0, 154.3), (275.0, 213.0),
+                     (350.0, 250.0))
+QUICK_TEMPERATURES = ((80.0, 80.0), (275.0, 213.0))
+FULL_FINETUNE_STEPS = 1_500_000
+QUICK_FINETUNE_STEPS = 2048
+MASS_TOL = 0.02
+GRADE_TOL = 0.003
+RUN_KEYS = ("controller", "stage", "theta_cm", "launch_engaged", "launch_time_s",
+            "upshift_time_s", "jerk_rms_m_s3", "stalled", "tracking_rmse_rad_s")
+
+
+class Sim2RealError(ValueError):
+    """A user error (bad --out, bad arguments): one line, exit status 2."""
+
+
+# --------------------------------------------------------------------------------------
+# Controllers
+# --------------------------------------------------------------------------------------
+
+
+def build_controller(name: str, params, ppo_policy: str = SHIPPED_PPO):
+    """The controller ``name`` for the parameter set ``params`` (PPO: the policy folder)."""
+    if name == "ppo":
+        from clutch_gym.training.agent import PPOAgent
+
+        agent = PPOAgent.load(ppo_policy, name="ppo")
+        return agent
+    from clutch_gym.baselines.registry import make
+
+    return make(name, params)
+
+
+def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: bool) -> Path:
+    """Fine-tune the shipped vehicle PPO on the corrected simulator; returns the run folder
+    (its ``policy/`` is the fine-tuned policy)."""
+    import yaml
+
+    from clutch_gym.training import policy_io
+    from clutch_gym.training.train import train
+
+    shipped = policy_io.policy_folder(SHIPPED_PPO)
+    meta = json.loads((shipped / "metadata.json").read_text())
+    cfg = dict(meta["config"])
+    cfg.pop("init_from", None)
+    env_kwargs = dict(cfg["env_kwargs"])
+    env_kwargs["params"] = str(Path(fitted_toml).resolve())
+    env_kwargs["fidelity"] = FIDELITY
+    n_envs = 16
+    hyper = dict(cfg["hyperparams"])
+    hyper["learning_rate"] = "lin_1e-4"     # a fine-tune: a smaller step than from scratch
+    hyper["batch_size"] = min(int(hyper["batch_size"]), n_envs * int(hyper["n_steps"]))
+    config = {
+        "env_id": cfg["env_id"], "seed": seed, "n_envs": n_envs,
+        "n_timesteps": int(steps), "init_from": str(shipped), "policy": cfg["policy"],
+        "normalize": cfg["normalize"], "env_kwargs": env_kwargs, "hyperparams": hyper,
+        "eval": {"freq": 0}, "checkpoint_freq": 10 ** 12, "torch_threads": 1,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "finetune.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    train(path, out, n_timesteps=int(steps), progress=progress, seed=seed)
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# The nominal simulator's drive (for the sim-vs-real comparison)
+# --------------------------------------------------------------------------------------
+
+
+def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 0) -> dict:
+    """The same launch + upshift in the simulator with ``params`` (vehicle fidelity, its
+    nominal mass and grade, no sensor noise): metrics with the real car's definitions."""
+    import gymnasium as gym
+
+    import clutch_gym  # noqa: F401
+    from clutch_gym.eval.rollout import run_episode
+
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
+                   params=params, fidelity=FIDELITY, action_mode=controller.action_mode,
+                   observe_temperature=controller.observe_temperature)
+    traj, info, _ = run_episode(env, controller, seed=seed)
+    m = info["metrics"]
+    env.close()
+
+    def none(v):
+        return None if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
+
+    return {
+        "launch_engaged": not math.isnan(m["engagement_time_s"]),
+        "launch_time_s": none(m["engagement_time_s"]),
+        "upshift_time_s": none(m["upshift_time_s"]),
+        "jerk_rms_m_s3": float(m["jerk_rms_m_s3"]),
+        "stalled": bool(m["stalled"]),
+        "success": bool(m["success"]),
+        "tracking_rmse_rad_s": RC.tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
+                                                traj[1:, 4]),
+        "episode_time_s": float(m["episode_time_s"]),
+        "trajectory": traj,
+    }
+
+
+# --------------------------------------------------------------------------------------
+# Output folder
+# --------------------------------------------------------------------------------------
+
+
+def check_out(out: Path) -> None:
+    """DIR must be new, an empty folder or an earlier sim2real folder (replaced whole)."""
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise Sim2RealError(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not (out / "sim2real.json").is_file():
+        raise Sim2RealError(f"--out {out}: a non-empty folder that is not an earlier sim2real "
+                            f"output (no sim2real.json); refusing to replace it")
+    parent = out.resolve().parent
+    if parent.exists() and not parent.is_dir():
+        raise Sim2RealError(f"--out {out}: its parent {parent} is not a folder")
+
+
+# --------------------------------------------------------------------------------------
+# The loop
+# --------------------------------------------------------------------------------------
+
+
+def _runs_plan(temperatures, seed: int):
+    """Per temperature pair: a run seed, the car's true mass and grade (tolerances)."""
+    from clutch_gym.params import ClutchParams
+
+    m0 = ClutchParams().vehicle.mass_kg
+    plan = []
+    for i, (cm, cs) in enumerate(temperatures):
+        rng = np.random.default_rng([seed, 5, i])
+        plan.append({"theta_cm": float(cm), "theta_cs": float(cs), "seed": 1000 * seed + i,
+                     "mass_kg": float(m0 * (1.0 + rng.uniform(-MASS_TOL, MASS_TOL))),
+                     "road_grade_rad": float(rng.uniform(-GRADE_TOL, GRADE_TOL))})
+    return plan
+
+
+def _run_row(controller: str, stage: str, run: dict, metrics: dict) -> dict:
+    row = {"controller": controller, "stage": stage, "theta_cm": run["theta_cm"]}
+    for k in RUN_KEYS[3:]:
+        row[k] = metrics[k]
+    row.update(theta_cs=run["theta_cs"], mass_kg=run["mass_kg"],
+               road_grade_rad=run["road_grade_rad"], success=metrics["success"],
+               episode_time_s=metrics["episode_time_s"])
+    return row
+
+
+def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_toml, sim_params,
+                 progress):
+    from tqdm import tqdm
+
+    rows, drives = [], {}
+    items = [(c, r) for c in controllers for r in plan]
+    for name, run in tqdm(items, desc=f"sim2real: {stage} drives", unit="drive",
+                          disable=not progress, leave=False):
+        ctl = controllers[name]
+        rec_name = f"{stage}_{name}_{int(round(run['theta_cm'])):03d}C"
+        drive = car.drive(ctl, run["theta_cm"], run["theta_cs"], run["mass_kg"],
+                          run["road_grade_rad"], tcu_params=tcu_params, seed=run["seed"],
+                          name=rec_name)
+        RC.write_drive(drive, rec_dir, vehicle_toml)
+        row = _run_row(name, stage, run, drive.metrics)
+        sim = sim_drive(ctl, sim_params, run["theta_cm"], run["theta_cs"], seed=run["seed"])
+        row["simulator"] = {k: v for k, v in sim.items() if k != "trajectory"}
+        row["recording"] = f"recordings/{stage}/{rec_name}.csv"
+        rows.append(row)
+        drives[(name, run["theta_cm"])] = (drive, sim["trajectory"])
+    return rows, drives
+
+
+def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
+             finetune_steps: int | None = None, progress: bool = True, plots: bool = True,
+             temperatures=None) -> dict:
+    """The whole loop into ``out`` (see the module docstring); returns sim2real.json's data."""
+    from clutch_gym.diagnose.pipeline import diagnose
+    from clutch_gym.files import atomic_write_json, atomic_write_text, replace_dir, temporary_dir
+    from clutch_gym.params import ClutchParams
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    check_out(out)
+    if controllers is None:
+        controllers = QUICK_CONTROLLERS if quick else CONTROLLER_NAMES
+    unknown = [c for c in controllers if c not in CONTROLLER_NAMES]
+    if unknown or not controllers:
+        raise Sim2RealError(f"--controllers: unknown {', '.join(unknown) or '(none given)'}; "
+                            f"known: {', '.join(CONTROLLER_NAMES)}")
+    temperatures = tuple(temperatures or (QUICK_TEMPERATURES if quick else FULL_TEMPERATURES))
+    steps = int(finetune_steps if finetune_steps is not None else (
+        QUICK_FINETUNE_STEPS if quick else FULL_FINETUNE_STEPS))
+    if steps < 0:
+        raise Sim2RealError(f"--finetune-steps must be >= 0, got {steps}")
+    tmp = temporary_dir(out)
+    try:
+        timings = {}
+        nominal = ClutchParams()
+        car = RC.RealCar(seed=seed)
+        plan = _runs_plan(temperatures, seed)
+        vehicle_toml = tmp / "recordings" / "vehicle.toml"
+        rec_nom = tmp / "recordings" / "nominal"
+        rec_cor = tmp / "recordings" / "corrected"
+        for folder in (rec_nom, rec_cor):
+            folder.mkdir(parents=True)
+        nominal.to_toml(vehicle_toml)
+        # the recordings' sidecars name ../vehicle.toml: keep a copy beside each set
+        for folder in (rec_nom, rec_cor):
+            shutil.copy(vehicle_toml, folder / "vehicle.toml")
+
+        # ---- 1. nominal designs on the real car
+        t0 = time.perf_counter()
+        ctl_nom = {c: build_controller(c, nominal) for c in controllers}
+        rows_nom, drives_nom = _drive_stage(car, "nominal", ctl_nom, nominal, plan, rec_nom,
+                                            rec_nom / "vehicle.toml", nominal, progress)
+        timings["nominal_drives_s"] = time.perf_counter() - t0
+
+        # ---- 2. diagnosis of the nominal drives
+        t0 = time.perf_counter()
+        diag_dir = tmp / "diagnosis"
+        result = diagnose(rec_nom, diag_dir, progress=progress, plots=plots)
+        timings["diagnosis_s"] = time.perf_counter() - t0
+        fitted_toml = diag_dir / "fitted_params.toml"
+        corrected = ClutchParams.from_toml(fitted_toml)
+
+        # ---- 3. re-design
+        t0 = time.perf_counter()
+        finetune = {"steps": steps, "from": SHIPPED_PPO, "env": f"ClutchGym/LaunchUpshift-v0, "
+                    f"fidelity={FIDELITY}, params=diagnosis/fitted_params.toml, the shipped "
+                    f"config's temperature and vehicle randomisation"}
+        ppo_policy = SHIPPED_PPO
+        if "ppo" in controllers and steps > 0:
+            run_dir = finetune_ppo(fitted_toml, tmp / "ppo_finetune", steps, seed, progress)
+            ppo_policy = str(run_dir / "policy")
+            finetune["policy"] = "ppo_finetune/policy"
+            shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+        finetune["note"] = ("quick mode: one short rollout, the plumbing only, not a useful "
+                            "fine-tune" if quick else "full fine-tune")
+        if steps == 0:
+            finetune["note"] = "skipped (--finetune-steps 0): the corrected PPO is the shipped one"
+        ctl_cor = {c: build_controller(c, corrected, ppo_policy) for c in controllers}
+        timings["redesign_s"] = time.perf_counter() - t0
+
+        # ---- 4. re-designed controllers on the real car
+        t0 = time.perf_counter()
+        rows_cor, drives_cor = _drive_stage(car, "corrected", ctl_cor, corrected, plan, rec_cor,
+                                            rec_cor / "vehicle.toml", corrected, progress)
+        timings["corrected_drives_s"] = time.perf_counter() - t0
+
+        data = {
+            "truth_effects": car.effects.details(),
+            "diagnosis": {
+                "verdict": result["verdict"],
+                "accepted": [{"module": a["module"], "family": a["family"],
+                              "statement": a.get("statement"),
+                              "params": a.get("params")} for a in result["accepted"]],
+                "groups": result.get("groups", []),
+                "nrmse": result.get("nrmse"),
+                "folder": "diagnosis",
+                "fitted_params": "diagnosis/fitted_params.toml",
+            },
+            "runs": rows_nom + rows_cor,
+            "finetune": finetune,
+            "quick": bool(quick),
+            "seed": int(seed),
+            "fidelity_of_the_simulator": FIDELITY,
+            "campaign": {k: v for k, v in car.camp.items()},
+            "timings_s": timings,
+        }
+        data["comparison"] = compare(data["runs"])
+        data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"])
+        timings["total_s"] = time.perf_counter() - t_start
+        if plots:
+            write_plots(tmp, controllers, plan, drives_nom, drives_cor, data)
+        atomic_write_json(tmp / "sim2real.json", _jsonable(data), indent=2)
+        atomic_write_text(tmp / "sim2real.md", report_md(data, result, plots))
+        replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return data
+
+
+# --------------------------------------------------------------------------------------
+# Summaries
+# --------------------------------------------------------------------------------------
+
+
+def compare(runs: list[dict]) -> dict:
+    """Per controller: engagements and mean tracking RMSE, nominal vs corrected design."""
+    out = {}
+    for c in dict.fromkeys(r["controller"] for r in runs):
+        per = {}
+        for stage in ("nominal", "corrected"):
+            rs = [r for r in runs if r["controller"] == c and r["stage"] == stage]
+            per[stage] = {
+                "launches_engaged": sum(bool(r["launch_engaged"]) for r in rs),
+                "upshifts_engaged": sum(r["upshift_time_s"] is not None for r in rs),
+                "stalls": sum(bool(r["stalled"]) for r in rs),
+                "drives": len(rs),
+                "mean_tracking_rmse_rad_s": float(np.mean([r["tracking_rmse_rad_s"]
+                                                           for r in rs])),
+                "mean_jerk_rms_m_s3": float(np.mean([r["jerk_rms_m_s3"] for r in rs])),
+                "mean_sim_tracking_rmse_rad_s": float(np.mean(
+                    [r["simulator"]["tracking_rmse_rad_s"] for r in rs])),
+            }
+        n, k = per["nominal"], per["corrected"]
+        per["engages_at_least_as_often"] = (k["launches_engaged"] + k["upshifts_engaged"]
+                                            >= n["launches_engaged"] + n["upshifts_engaged"])
+        per["lower_tracking_error"] = (k["mean_tracking_rmse_rad_s"]
+                                       < n["mean_tracking_rmse_rad_s"])
+        out[c] = per
+    return out
+
+
+def family_match(truth: list[dict], accepted: list[dict]) -> list[dict]:
+    """Each concealed effect: named by the diagnosis (an accepted module of its family)?"""
+    fams = {}
+    for a in accepted:
+        fams.setdefault(a["family"], []).append(a["module"])
+    return [{"effect": e["name"], "family": e["family"], "named": e["family"] in fams,
+             "modules": fams.get(e["family"], [])} for e in truth]
+
+
+def _fmt(v, digits=2):
+    if v is None:
+        return "-"
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        return f"{v:.{digits}f}"
+    return str(v)
+
+
+def report_md(data: dict, result: dict, plots: bool) -> str:
+    """sim2real.md: tables, diagnosis vs truth, an honest discussion."""
+    lines = ["# Sim-to-real loop", ""]
+    quick = "QUICK run (two temperatures, a token PPO fine-tune)." if data["quick"] else ""
+    lines += [f"Real car: the proving ground's truth plant with {len(data['truth_effects'])} "
+              f"concealed effects; controllers designed on the nominal simulator "
+              f"(fidelity={data['fidelity_of_the_simulator']}), re-designed on the simulator "
+              f"the diagnosis corrected. {quick}", ""]
+    lines += ["## Truth effects (concealed) and what the diagnosis named", "",
+              "| effect | family | parameters | named by the diagnosis |", "|---|---|---|---|"]
+    for e, f in zip(data["truth_effects"], data["families"], strict=True):
+        prm = ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in e["params"].items())
+        lines.append(f"| {e['name']} | {e['family']} | {prm} | "
+                     f"{', '.join(f['modules']) if f['named'] else 'no'} |")
+    d = data["diagnosis"]
+    lines += ["", f"Diagnosis verdict: **{d['verdict']}**; accepted modules:", ""]
+    for a in d["accepted"]:
+        lines.append(f"- `{a['module']}` ({a['family']}): {a['statement']}")
+    if not d["accepted"]:
+        lines.append("- none")
+    for g in d.get("groups") or []:
+        lines.append(f"- cannot tell apart {', '.join(g['modules'])}: {g.get('experiment', '')}")
+    n = d.get("nrmse") or {}
+    if n.get("heldout_before") is not None:
+        lines += ["", f"Held-out NRMSE {n['heldout_before']:.4g} -> {n['heldout_after']:.4g} "
+                  f"(training {n['train_before']:.4g} -> {n['train_after']:.4g}). Full "
+                  f"report: [diagnosis/report.md](diagnosis/report.md)."]
+    lines += ["", "## Real car: nominal vs corrected design", "",
+              "| controller | theta_cm C | stage | launch engaged | launch s | upshift s | "
+              "jerk rms m/s^3 | stalled | tracking rmse rad/s | (simulator: rmse) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    runs = sorted(data["runs"], key=lambda r: (r["controller"], r["theta_cm"],
+                                               r["stage"] != "nominal"))
+    for r in runs:
+        lines.append(f"| {r['controller']} | {r['theta_cm']:.0f} | {r['stage']} | "
+                     f"{_fmt(r['launch_engaged'])} | {_fmt(r['launch_time_s'])} | "
+                     f"{_fmt(r['upshift_time_s'])} | {_fmt(r['jerk_rms_m_s3'], 1)} | "
+                     f"{_fmt(r['stalled'])} | {_fmt(r['tracking_rmse_rad_s'])} | "
+                     f"{_fmt(r['simulator']['tracking_rmse_rad_s'])} |")
+    lines += ["", "Per controller (sums and means over the temperatures):", "",
+              "| controller | stage | launches engaged | upshifts engaged | stalls | "
+              "mean tracking rmse rad/s | mean jerk rms | simulator's mean rmse |",
+              "|---|---|---|---|---|---|---|---|"]
+    for c, per in data["comparison"].items():
+        for stage in ("nominal", "corrected"):
+            s = per[stage]
+            lines.append(f"| {c} | {stage} | {s['launches_engaged']}/{s['drives']} | "
+                         f"{s['upshifts_engaged']}/{s['drives']} | {s['stalls']} | "
+                         f"{s['mean_tracking_rmse_rad_s']:.2f} | {s['mean_jerk_rms_m_s3']:.1f} "
+                         f"| {s['mean_sim_tracking_rmse_rad_s']:.2f} |")
+    lines += ["", "## Discussion", ""]
+    lines += discussion(data)
+    ft = data["finetune"]
+    lines += ["", f"PPO fine-tune: {ft['steps']} steps from {ft['from']} on {ft['env']} "
+              f"({ft['note']})."]
+    if plots:
+        lines += ["", "## Figures", ""]
+        for c in data["comparison"]:
+            lines.append(f"- real car speeds, nominal vs corrected design: "
+                         f"[speeds_{c}.png](speeds_{c}.png)")
+        lines.append("- per-controller summary: [summary.png](summary.png)")
+        figs = sorted(p for p in result.get("figures", []) if isinstance(p, str))
+        lines.append("- the diagnosis' fit (residuals, before/after, mismatch map): "
+                     "[diagnosis/report.md](diagnosis/report.md)"
+                     + (f" ({', '.join(f'diagnosis/{Path(f).name}' for f in figs)})"
+                        if figs else ""))
+    t = data["timings_s"]
+    lines += ["", "Runtime: " + ", ".join(f"{k} {v:.0f} s" for k, v in t.items()), ""]
+    return "\n".join(lines)
+
+
+def discussion(data: dict) -> list[str]:
+    """Say, per controller, whether the corrected design helped and, where not, why."""
+    out = []
+    fams = {f["family"]: f for f in data["families"]}
+    missed = [f["effect"] for f in data["families"] if not f["named"]]
+    if missed:
+        out.append(f"- The diagnosis did not name {', '.join(missed)}; the corrected "
+                   f"simulator lacks {'it' if len(missed) == 1 else 'them'}, so no "
+                   f"re-design could compensate {'it' if len(missed) == 1 else 'them'}.")
+    for c, per in data["comparison"].items():
+        n, k = per["nominal"], per["corrected"]
+        verdict = ("helped" if per["engages_at_least_as_often"] and per["lower_tracking_error"]
+                   else "did not help")
+        out.append(f"- **{c}**: the corrected design {verdict}: engagements "
+                   f"{n['launches_engaged'] + n['upshifts_engaged']} -> "
+                   f"{k['launches_engaged'] + k['upshifts_engaged']} of "
+                   f"{2 * n['drives']}, mean tracking RMSE {n['mean_tracking_rmse_rad_s']:.2f}"
+                   f" -> {k['mean_tracking_rmse_rad_s']:.2f} rad/s.")
+        if c in ("mpc_offset_free", "pi"):
+            out.append(f"  {c} uses the corrected parameters through its rigid 2-state "
+                       f"model and the TCU's temperature-blind torque map; fade, dead time and "
+                       f"shaft compliance are not in that model (its disturbance estimate or "
+                       f"integral action must absorb them), so only the inertias, the engine "
+                       f"gain and a moved kiss point change its design.")
+        elif c == "mpc_thermal":
+            out.append("  mpc_thermal inverts the temperature-aware torque map at the TCU's "
+                       "temperature estimate: a fitted fade or cushion change reaches its "
+                       "clutch command directly.")
+        elif data["quick"]:
+            out.append("  (quick run: the PPO fine-tune is a token one; its change says "
+                       "nothing about fine-tuning.)")
+    if "actuator_dynamics" in fams and not fams["actuator_dynamics"]["named"]:
+        out.append("- The 25 ms dead time sits between the logged command and the bearing; "
+                   "it shows only in the x_to_mm channel and in the timing of torque onsets.")
+    return out
+
+
+def write_plots(folder: Path, controllers, plan, drives_nom, drives_cor, data) -> None:
+    from matplotlib.figure import Figure
+
+    from clutch_gym.files import atomic_savefig
+
+    for c in controllers:
+        fig = Figure(figsize=(3.2 * len(plan) + 1, 5.5), dpi=100)
+        axes = fig.subplots(2, len(plan), sharex=True, squeeze=False)
+        for j, run in enumerate(plan):
+            key = (c, run["theta_cm"])
+            (dn, simn), (dc, _) = drives_nom[key], drives_cor[key]
+            for row, idx, label in ((0, 1, "omega_e"), (1, 2, "omega_c")):
+                ax = axes[row, j]
+                ax.plot(dn.trajectory[:, 0], dn.trajectory[:, idx], color="tab:red", lw=1.0,
+                        label="real car, nominal design")
+                ax.plot(dc.trajectory[:, 0], dc.trajectory[:, idx], color="tab:blue", lw=1.0,
+                        label="real car, corrected design")
+                ax.plot(simn[:, 0], simn[:, idx], color="0.5", lw=0.8, ls="--",
+                        label="nominal simulator, nominal design")
+                ax.plot(dn.trajectory[:, 0], dn.trajectory[:, idx + 2], color="k", lw=0.6,
+                        ls=":", label="set-point")
+                ax.set_ylabel(f"{label} [rad/s]", fontsize=8)
+                ax.tick_params(labelsize=7)
+                if row == 0:
+                    ax.set_title(f"theta_cm = {run['theta_cm']:.0f} C", fontsize=9)
+                else:
+                    ax.set_xlabel("t [s]", fontsize=8)
+        axes[0, 0].legend(fontsize=6, loc="lower right")
+        fig.suptitle(f"{c}: speeds on the real car, before / after the re-design", fontsize=10)
+        fig.tight_layout()
+        atomic_savefig(fig, folder / f"speeds_{c}.png")
+    fig = Figure(figsize=(9, 3.5), dpi=100)
+    ax_r, ax_e = fig.subplots(1, 2)
+    names = list(data["comparison"])
+    x = np.arange(len(names))
+    for off, stage, color in ((-0.2, "nominal", "tab:red"), (0.2, "corrected", "tab:blue")):
+        ax_r.bar(x + off, [data["comparison"][c][stage]["mean_tracking_rmse_rad_s"]
+                           for c in names], 0.4, color=color, label=stage)
+        ax_e.bar(x + off, [data["comparison"][c][stage]["launches_engaged"]
+                           + data["comparison"][c][stage]["upshifts_engaged"] for c in names],
+                 0.4, color=color, label=stage)
+    for ax, title in ((ax_r, "mean tracking RMSE [rad/s]"),
+                      (ax_e, "engagements (launch + upshift)")):
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_title(title, fontsize=9)
+    ax_r.legend(fontsize=7)
+    fig.tight_layout()
+    atomic_savefig(fig, folder / "summary.png")
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        v = float(x)
+        return None if math.isnan(v) or math.isinf(v) else v
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    return x
+
+
+# --------------------------------------------------------------------------------------
+# Command line
+# --------------------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from clutch_gym.cli import Parser
+
+    p = Parser(prog="clutch-gym sim2real", description="the sim-to-real loop: drive a "
+               "concealed real car with controllers designed on the nominal simulator, "
+               "diagnose, re-design, drive again; sim2real.json / .md and plots in --out")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="output folder (new, empty or an earlier sim2real folder; replaced "
+                        "as a whole)")
+    p.add_argument("--quick", action="store_true",
+                   help="two temperatures and a token PPO fine-tune (for the tests, ~1 min)")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    p.add_argument("--controllers", nargs="+", default=None, metavar="NAME",
+                   help=f"subset of {', '.join(CONTROLLER_NAMES)} (default all; --quick: "
+                        f"{', '.join(QUICK_CONTROLLERS)})")
+    p.add_argument("--finetune-steps", type=int, default=None, metavar="N",
+                   help=f"PPO fine-tune timesteps (default {FULL_FINETUNE_STEPS}, quick "
+                        f"{QUICK_FINETUNE_STEPS}; 0 skips it)")
+    p.add_argument("--no-plots", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv=None) -> int:
+    from clutch_gym.cli import user_error_classes, user_error_message
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser().parse_args(argv)
+    try:
+        data = run_loop(args.out, quick=args.quick, seed=args.seed,
+                        controllers=tuple(args.controllers) if args.controllers else None,
+                        finetune_steps=args.finetune_steps, progress=not args.quiet,
+                        plots=not args.no_plots)
+    except (Sim2RealError, *user_error_classes()) as exc:
+        print(f"clutch-gym sim2real: {user_error_message(exc, argv)}", file=sys.stderr)
+        return 2
+    d = data["diagnosis"]
+    print(f"diagnosis: {d['verdict']}; accepted "
+          f"{', '.join(a['module'] for a in d['accepted']) or 'none'}")
+    for c, per in data["comparison"].items():
+        n, k = per["nominal"], per["corrected"]
+        print(f"{c:>16}: engaged {n['launches_engaged'] + n['upshifts_engaged']} -> "
+              f"{k['launches_engaged'] + k['upshifts_engaged']} of {2 * n['drives']}, "
+              f"tracking rmse {n['mean_tracking_rmse_rad_s']:.2f} -> "
+              f"{k['mean_tracking_rmse_rad_s']:.2f} rad/s")
+    print(f"wrote {args.out}/sim2real.json, sim2real.md and figures "
+          f"({data['timings_s']['total_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,256 @@
+"""The sim-to-real loop (issue 13): the real-car stepping adapter and ``clutch-gym sim2real``."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from clutch_gym import layout as L
+from clutch_gym.envs.core import OBS_NAMES
+from clutch_gym.eval import real_car as RC
+from clutch_gym.params import ClutchParams, pack
+from clutch_gym.physics.driveline import engine_inertia
+
+_I = {n: k for k, n in enumerate(OBS_NAMES)}
+
+
+class Constant:
+    """A controller holding one action (torque mode, no temperatures)."""
+
+    name = "constant"
+    action_mode = "torque"
+    observe_temperature = False
+
+    def __init__(self, action):
+        self.action = np.asarray(action, dtype=np.float32)
+        self.compute_times = []
+
+    def reset(self, seed=None):
+        self.compute_times = []
+
+    def act(self, observation, info):
+        return self.action.copy()
+
+
+# --------------------------------------------------------------------------------------
+# the stepping adapter
+# --------------------------------------------------------------------------------------
+
+
+def test_open_clutch_engine_follows_its_torque_balance():
+    """No effects, clutch open (request 0 N m -> the cold kiss point): the true engine speed
+    is J_e dw/dt = T_crank - b_e w with the ECU torque in force each period, and the vehicle
+    stays at rest."""
+    p = ClutchParams()
+    pv = pack(p)
+    car = RC.RealCar(effects=())
+    t_req = 30.0
+    a_e = 2.0 * (t_req - p.engine.torque_min_Nm) / (
+        p.engine.torque_max_Nm - p.engine.torque_min_Nm) - 1.0
+    drive = car.drive(Constant([a_e, -1.0]), 80.0, 80.0, max_steps=60)
+    tr = drive.trajectory
+    col = {n: k for k, n in enumerate(RC.TRAJECTORY)}
+    j_e = float(engine_inertia(pv))
+    b_e = p.driveline.engine_damping_Nms_rad
+    dt = p.scenario.control_period_s
+    w = tr[0, col["omega_e"]]
+    previous = float(pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * tr[0, col["T_e"]]
+                     + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM])
+    allowed = 1e-6
+    for k in range(len(tr) - 1):
+        torque = float(pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * tr[k + 1, col["T_e"]]
+                       + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM])
+        w = torque / b_e + (w - torque / b_e) * math.exp(-b_e * dt / j_e)
+        # the truth takes a new torque over the first half millisecond of its period (its
+        # RK4 interpolates the stage inputs): at most that much speed of the step
+        allowed += 0.5e-3 * abs(torque - previous) / j_e
+        previous = torque
+        assert abs(tr[k + 1, col["omega_e"]] - w) <= allowed
+    assert tr[-1, col["omega_e"]] > tr[0, col["omega_e"]] + 20.0   # it did rev up
+    assert np.all(tr[:, col["omega_c"]] == 0.0) and np.all(tr[:, col["omega_w"]] == 0.0)
+    # the sensors read the truth to within their noise and resolution
+    seen = drive.observations[:, _I["omega_e_rad_s"]]
+    assert np.abs(seen[5:] - tr[5:len(seen), col["omega_e"]]).max() < 4.0
+
+
+def test_observation_layout_matches_the_env():
+    """The first observation on the real car is the env's first observation (set-points,
+    command, previous actions, gear, phase exactly; speeds and bearing within the sensors'
+    noise), and the layout (length, slip = difference) is the env's."""
+    import gymnasium as gym
+
+    import clutch_gym  # noqa: F401
+
+    env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(144.0, 110.0),
+                   fidelity="vehicle")
+    obs_env, _ = env.reset(seed=0)
+    car = RC.RealCar()
+    drive = car.drive(Constant([-0.5, -1.0]), 144.0, 110.0, max_steps=30)
+    o = drive.observations
+    assert o.shape[1] == len(obs_env) == 14
+    exact = ("omega_e_sp_rad_s", "omega_c_sp_rad_s", "x_to_ref_mm", "prev_action_engine",
+             "prev_action_clutch", "gear", "phase", "time_in_phase_s")
+    for name in exact:
+        assert o[0, _I[name]] == pytest.approx(obs_env[_I[name]], abs=1e-5), name
+    assert o[0, _I["omega_e_rad_s"]] == pytest.approx(obs_env[_I["omega_e_rad_s"]], abs=1.5)
+    assert o[0, _I["x_to_mm"]] == pytest.approx(obs_env[_I["x_to_mm"]], abs=0.06)
+    np.testing.assert_allclose(o[:, 2], o[:, 0] - o[:, 1], atol=1e-4)
+    # the previous action of step k is the action of step k - 1
+    np.testing.assert_allclose(o[1:, _I["prev_action_engine"]], -0.5, atol=1e-6)
+    # set-points follow the env's launch ramp over time
+    assert np.all(np.diff(o[:, _I["omega_e_sp_rad_s"]]) > 0)
+
+
+def test_commands_are_the_envs_action_mapping():
+    """commands() gives the engine request and bearing command the env's step applies."""
+    import gymnasium as gym
+
+    import clutch_gym  # noqa: F401
+    from clutch_gym import plant as P
+
+    pv = pack(ClutchParams())
+    for mode in ("torque", "position"):
+        env = gym.make("ClutchGym/Launch-v0", temperatures="80_80", action_mode=mode)
+        env.reset(seed=0)
+        a = np.array([0.3, -0.2], dtype=np.float32)
+        env.step(a)
+        s = env.unwrapped.core.states[0]
+        t_e, x_ref, _ = RC.commands(a, pv, pv, mode == "position")
+        assert s[P.T_E_CMD] == pytest.approx(t_e, rel=1e-6)
+        assert s[P.X_TO_REF] == pytest.approx(x_ref, rel=1e-6)
+
+
+def test_concealed_effects_change_the_car():
+    """The same controller drives the car with and without the concealed campaign
+    differently; bad effect names are refused by name."""
+    from clutch_gym.baselines.pi import PISlipController
+
+    ctl = PISlipController()
+    plain = RC.RealCar(effects=()).drive(ctl, 275.0, 213.0, max_steps=300)
+    real = RC.RealCar().drive(ctl, 275.0, 213.0, max_steps=300)
+    diff = np.abs(plain.trajectory[:, 1] - real.trajectory[:, 1]).max()
+    assert diff > 2.0
+    with pytest.raises(ValueError, match="unknown real-car effect 'nope'"):
+        RC.RealCar(effects=({"name": "nope"},))
+
+
+# --------------------------------------------------------------------------------------
+# clutch-gym sim2real --quick
+# --------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    from clutch_gym.cli import main
+
+    out = tmp_path_factory.mktemp("s2r") / "out"
+    rc = main(["sim2real", "--out", str(out), "--quick", "--quiet"])
+    assert rc == 0
+    return out, json.loads((out / "sim2real.json").read_text())
+
+
+def test_quick_json_shape(quick):
+    out, data = quick
+    assert {"truth_effects", "diagnosis", "runs"} <= set(data)
+    assert {"verdict", "accepted"} <= set(data["diagnosis"])
+    assert data["diagnosis"]["verdict"] in ("no_significant_mismatch", "explained",
+                                            "unexplained", "insufficient_excitation")
+    assert [e["name"] for e in data["truth_effects"]] == [
+        "fade_onset_earlier", "actuator_dead_time", "ecu_torque_bias",
+        "halfshaft_joint_friction"]
+    keys = ("controller", "stage", "theta_cm", "launch_engaged", "launch_time_s",
+            "upshift_time_s", "jerk_rms_m_s3", "stalled", "tracking_rmse_rad_s")
+    for r in data["runs"]:
+        assert set(keys) <= set(r)
+        assert r["stage"] in ("nominal", "corrected")
+        assert isinstance(r["launch_engaged"], bool) and isinstance(r["stalled"], bool)
+        assert r["tracking_rmse_rad_s"] > 0.0
+    stages = {(r["controller"], r["stage"]) for r in data["runs"]}
+    assert stages == {(c, s) for c in ("ppo", "mpc_offset_free", "pi")
+                      for s in ("nominal", "corrected")}
+    temps = {r["theta_cm"] for r in data["runs"]}
+    assert len(temps) == 2
+    for name in ("sim2real.md", "speeds_ppo.png", "speeds_mpc_offset_free.png",
+                 "speeds_pi.png", "diagnosis/diagnosis.json", "diagnosis/fitted_params.toml"):
+        assert (out / name).is_file(), name
+    md = (out / "sim2real.md").read_text()
+    assert data["diagnosis"]["verdict"] in md and "corrected" in md
+
+
+def test_quick_real_car_is_not_the_nominal_simulator(quick):
+    """The nominal MPC's drive on the real car differs measurably from the same drive in
+    the nominal simulator."""
+    _, data = quick
+    for r in data["runs"]:
+        if r["controller"] == "mpc_offset_free" and r["stage"] == "nominal":
+            sim = r["simulator"]
+            assert abs(r["tracking_rmse_rad_s"] - sim["tracking_rmse_rad_s"]) > 1.0 or abs(
+                r["jerk_rms_m_s3"] - sim["jerk_rms_m_s3"]) > 1.0
+
+
+def test_quick_recordings_are_readable_and_diagnosed(quick):
+    from clutch_gym.params import ClutchParams
+    from clutch_gym.recordings import read_folder
+
+    out, data = quick
+    recs, _ = read_folder(out / "recordings" / "nominal")
+    assert len(recs) == 6
+    for rec in recs:
+        assert rec.x_to_mm is not None and rec.x_to_ref_mm is not None
+        assert rec.sidecar["manoeuvre"] == "launch_upshift"
+        assert np.all(np.diff(rec.t_s) > 0)
+    assert len(read_folder(out / "recordings" / "corrected")[0]) == 6
+    diag = json.loads((out / "diagnosis" / "diagnosis.json").read_text())
+    assert diag["verdict"] == data["diagnosis"]["verdict"]
+    assert [a["module"] for a in diag["accepted"]] == [
+        a["module"] for a in data["diagnosis"]["accepted"]]
+    ClutchParams.from_toml(out / "diagnosis" / "fitted_params.toml")
+    assert (out / "ppo_finetune" / "policy" / "manifest.json").is_file()
+
+
+def test_quick_rerun_replaces_an_earlier_output(quick, capsys):
+    """An earlier sim2real folder may be given again; a foreign folder or a file may not."""
+    from clutch_gym.cli import main
+
+    out, _ = quick
+    foreign = out.parent / "foreign"
+    foreign.mkdir()
+    (foreign / "keep.txt").write_text("mine")
+    assert main(["sim2real", "--out", str(foreign), "--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("clutch-gym sim2real: --out")
+    assert (foreign / "keep.txt").read_text() == "mine"
+    afile = out.parent / "afile"
+    afile.write_text("x")
+    assert main(["sim2real", "--out", str(afile), "--quick"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a folder" in err[0]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--quick"], "--out"),
+    (["--out", "x", "--bogus"], "unrecognized"),
+    (["--out", "x", "--controllers", "nope"], "--controllers: unknown nope"),
+    (["--out", "x", "--finetune-steps", "-3"], "--finetune-steps must be >= 0"),
+])
+def test_bad_arguments_one_line(tmp_path, capsys, argv, needle):
+    from clutch_gym.cli import main
+
+    argv = [a if a != "x" else str(tmp_path / "o") for a in argv]
+    with pytest.raises(SystemExit) if needle in ("--out", "unrecognized") else _nullctx():
+        rc = main(["sim2real", *argv])
+        assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+class _nullctx:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
