@@ -4,7 +4,11 @@ loop by an external controller (``clutch_gym.baselines.protocol``) every 10 ms.
 The controllers were designed on the simulator; the car is the diagnosis tool's independent
 generator (:mod:`clutch_gym.diagnose.proving_ground`: RK4 at 1 ms, Karnopp stick/slip, its
 own synchroniser, tooth-wheel sensors), with a concealed campaign of effects
-(:data:`DEFAULT_EFFECTS`) the controllers do not know of.
+(:data:`DEFAULT_EFFECTS`) the controllers do not know of: the friction fade 30 C earlier
+than the nominal table, a 25 ms actuator dead time, the crank delivering 2 % more than the
+ECU reports, and softer half-shafts (8190 instead of the simulator's 14000 N m/rad) with
+CV-joint friction (``halfshaft_joint_friction``; ``softer_halfshaft`` is the same shaft
+without the joint friction, linear).
 
 =================  ============================================================================
 part               what the controller meets
@@ -82,7 +86,9 @@ DEFAULT_EFFECTS: tuple[dict, ...] = (
      "form": "the crank delivers 1.02 x the ECU's torque",
      "params": {"gain": 1.02}},
     {"name": "halfshaft_joint_friction", "family": "driveline_compliance",
-     "form": "softer half-shafts (proving ground effect at size 0.8) with CV-joint friction",
+     "form": "softer half-shafts: the proving ground's effect at size 0.8 (8190 N m/rad, "
+             "the simulator's 14000 less 41 %; locked-1st mode 2.8 Hz) with CV-joint "
+             "friction 0.06 x |shaft torque|",
      "params": {"size": 0.8}},
 )
 
@@ -155,6 +161,7 @@ class CarEffects:
     fade_shift_C: float = 0.0
     dead_time_s: float = 0.0
     ecu_gain: float = 1.0
+    shaft: tuple = ()                   # (k [N m/rad], c [N m s/rad]) of a softer shaft
     proving_ground: tuple = ()          # (name, size) pairs of proving_ground.effects
 
     @classmethod
@@ -168,12 +175,14 @@ class CarEffects:
                 kw["dead_time_s"] = float(prm["dead_time_s"])
             elif name == "ecu_torque_bias":
                 kw["ecu_gain"] = float(prm["gain"])
+            elif name == "softer_halfshaft":
+                kw["shaft"] = (float(prm["k_Nm_rad"]), float(prm["damping_Nms_rad"]))
             elif name in FX.EFFECTS:
                 kw["proving_ground"].append((name, float(prm.get("size", 0.6))))
             else:
                 raise ValueError(f"unknown real-car effect {name!r}; known: "
                                  f"fade_onset_earlier, actuator_dead_time, ecu_torque_bias, "
-                                 f"{', '.join(FX.EFFECTS)}")
+                                 f"softer_halfshaft, {', '.join(FX.EFFECTS)}")
         if not 0.0 <= kw.get("dead_time_s", 0.0) <= (HIST - TICK_STEPS - 1) * T.STEP_S:
             raise ValueError(f"actuator dead time {kw['dead_time_s']} s outside [0, "
                              f"{(HIST - TICK_STEPS - 1) * T.STEP_S:g}] s")
@@ -181,7 +190,12 @@ class CarEffects:
         return cls(**kw)
 
     def vector(self, ripple_phase: float = 0.0) -> np.ndarray:
-        return FX.effect_vector(FX.resolve(self.proving_ground), self.ecu_gain, ripple_phase)
+        ev = FX.effect_vector(FX.resolve(self.proving_ground), self.ecu_gain, ripple_phase)
+        if self.shaft:
+            # the truth's drive-shaft body (halfshaft_joint_friction's, without its joint
+            # friction): a linear spring and damper at the wheels
+            ev[T.E_SHAFT_K], ev[T.E_SHAFT_C] = self.shaft
+        return ev
 
     def truth_row(self, pv: np.ndarray, ev: np.ndarray) -> np.ndarray:
         """The truth's parameter row: the run's nominal row, payload effects, fade shift."""
@@ -205,6 +219,10 @@ class CarEffects:
         if self.ecu_gain != 1.0:
             out.append({"name": "ecu_torque_bias", "family": "engine_torque_error",
                         "in_library": True, "params": {"gain": self.ecu_gain}})
+        if self.shaft:
+            out.append({"name": "softer_halfshaft", "family": "driveline_compliance",
+                        "in_library": True, "params": {"k_Nm_rad": self.shaft[0],
+                                                       "damping_Nms_rad": self.shaft[1]}})
         for name, size in self.proving_ground:
             spec = FX.EFFECTS[name]
             out.append({"name": name, "family": spec.family, "in_library": spec.in_library,

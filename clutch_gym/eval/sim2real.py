@@ -18,8 +18,11 @@ nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC
                launch + upshift (the env's ``launch_upshift`` set-points) at each facing /
                cushion temperature pair; each drive is also run in the nominal simulator
                (vehicle fidelity) for comparison; the drives are written as recordings
-               (``recordings/nominal``, the documented format, the proving ground's logger)
-diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on those recordings
+               (the documented format, the proving ground's logger): ``recordings/nominal``,
+               or ``recordings/nominal_outside_range`` for a drive whose logged facing
+               temperature left the range the vehicle file's fade table describes (a hot
+               launch that never locked: the file says nothing about friction there)
+diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on ``recordings/nominal``
                (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
 re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their models and the
                TCU's torque map, i.e. the TCU recalibrated); PPO fine-tuned from the shipped
@@ -67,7 +70,7 @@ FIDELITY = "vehicle"
 FULL_TEMPERATURES = ((80.0, 80.0), (144.0, 110.0), (200.0, 154.3), (275.0, 213.0),
                      (350.0, 250.0))
 QUICK_TEMPERATURES = ((80.0, 80.0), (275.0, 213.0))
-FULL_FINETUNE_STEPS = 1_500_000
+FULL_FINETUNE_STEPS = 3_000_000
 QUICK_FINETUNE_STEPS = 2048
 MASS_TOL = 0.02
 GRADE_TOL = 0.003
@@ -211,8 +214,17 @@ def _run_row(controller: str, stage: str, run: dict, metrics: dict) -> dict:
     return row
 
 
+def in_described_range(drive, params) -> bool:
+    """True when the drive's logged facing temperature stays inside the range the vehicle's
+    parameter file describes (``friction.fade_temperature_C``): beyond it the file's fade
+    table is extrapolated flat, which no measurement supports, so a drive that heated its
+    facings past it cannot be compared with the simulator there."""
+    top = params.friction.fade_temperature_C[-1]
+    return bool(np.nanmax(drive.columns["theta_cm_C"]) <= top)
+
+
 def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_toml, sim_params,
-                 progress):
+                 progress, excluded_dir=None):
     from tqdm import tqdm
 
     rows, drives = [], {}
@@ -224,11 +236,15 @@ def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_tom
         drive = car.drive(ctl, run["theta_cm"], run["theta_cs"], run["mass_kg"],
                           run["road_grade_rad"], tcu_params=tcu_params, seed=run["seed"],
                           name=rec_name)
-        RC.write_drive(drive, rec_dir, vehicle_toml)
+        folder = rec_dir
+        if excluded_dir is not None and not in_described_range(drive, sim_params):
+            folder = excluded_dir
+        RC.write_drive(drive, folder, folder / "vehicle.toml")
         row = _run_row(name, stage, run, drive.metrics)
         sim = sim_drive(ctl, sim_params, run["theta_cm"], run["theta_cs"], seed=run["seed"])
         row["simulator"] = {k: v for k, v in sim.items() if k != "trajectory"}
-        row["recording"] = f"recordings/{stage}/{rec_name}.csv"
+        row["recording"] = f"recordings/{folder.name}/{rec_name}.csv"
+        row["diagnosed"] = folder == rec_dir and stage == "nominal"
         rows.append(row)
         drives[(name, run["theta_cm"])] = (drive, sim["trajectory"])
     return rows, drives
@@ -262,21 +278,23 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         nominal = ClutchParams()
         car = RC.RealCar(seed=seed)
         plan = _runs_plan(temperatures, seed)
-        vehicle_toml = tmp / "recordings" / "vehicle.toml"
         rec_nom = tmp / "recordings" / "nominal"
+        rec_out = tmp / "recordings" / "nominal_outside_range"
         rec_cor = tmp / "recordings" / "corrected"
-        for folder in (rec_nom, rec_cor):
+        for folder in (rec_nom, rec_out, rec_cor):
             folder.mkdir(parents=True)
-        nominal.to_toml(vehicle_toml)
-        # the recordings' sidecars name ../vehicle.toml: keep a copy beside each set
-        for folder in (rec_nom, rec_cor):
-            shutil.copy(vehicle_toml, folder / "vehicle.toml")
+            nominal.to_toml(folder / "vehicle.toml")    # the car's data sheet, per set
 
         # ---- 1. nominal designs on the real car
         t0 = time.perf_counter()
         ctl_nom = {c: build_controller(c, nominal) for c in controllers}
         rows_nom, drives_nom = _drive_stage(car, "nominal", ctl_nom, nominal, plan, rec_nom,
-                                            rec_nom / "vehicle.toml", nominal, progress)
+                                            rec_nom / "vehicle.toml", nominal, progress,
+                                            excluded_dir=rec_out)
+        excluded = [r["recording"] for r in rows_nom if not r["diagnosed"]]
+        if not any(r["diagnosed"] for r in rows_nom):
+            raise Sim2RealError("every nominal drive heated its facings past the parameter "
+                                "file's fade table: nothing left to diagnose")
         timings["nominal_drives_s"] = time.perf_counter() - t0
 
         # ---- 2. diagnosis of the nominal drives
@@ -322,6 +340,10 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                 "nrmse": result.get("nrmse"),
                 "folder": "diagnosis",
                 "fitted_params": "diagnosis/fitted_params.toml",
+                "recordings": "recordings/nominal",
+                "excluded": excluded,
+                "excluded_why": "the logged facing temperature left the range the vehicle "
+                                "file's fade table describes (friction.fade_temperature_C)",
             },
             "runs": rows_nom + rows_cor,
             "finetune": finetune,
@@ -418,6 +440,9 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         lines.append("- none")
     for g in d.get("groups") or []:
         lines.append(f"- cannot tell apart {', '.join(g['modules'])}: {g.get('experiment', '')}")
+    if d.get("excluded"):
+        lines += ["", f"Not diagnosed ({d['excluded_why']}): "
+                  f"{', '.join(Path(e).stem for e in d['excluded'])}."]
     n = d.get("nrmse") or {}
     if n.get("heldout_before") is not None:
         lines += ["", f"Held-out NRMSE {n['heldout_before']:.4g} -> {n['heldout_after']:.4g} "
