@@ -29,8 +29,10 @@ TRUTH = {
     "mu_slip_curve": [1.1, 0.7, 1.0], "kiss_point_offset": [0.4],
     "kiss_point_thermal": [0.2, 0.004], "cushion_softening": [1.5e-3, 120.0],
     "drive_shaft": [1.5e4, 400.0], "actuator_lag": [0.16],
-    "actuator_lag_dead_time": [0.1, 0.04, 0.2], "engine_torque_gain_offset": [0.9, 3.0],
-    "engine_torque_delay": [0.95, 0.0, 0.05], "vehicle_mass": [0.2], "road_grade": [0.03],
+    "actuator_lag_dead_time": [0.1, 0.04, 0.2], "actuator_linkage": [0.06, 0.3],
+    "engine_torque_gain_offset": [0.9, 3.0],
+    "engine_torque_delay": [0.95, 0.0, 0.05], "engine_torque_lag": [0.95, 0.0, 0.1],
+    "vehicle_mass": [0.2], "road_grade": [0.03],
     "clutch_speed_sensor_gain": [0.02], "engine_speed_sensor_gain": [-0.02],
     "friction_level": [0.9], "engine_inertia": [1.3], "gearbox_damping": [0.2],
 }
@@ -360,3 +362,37 @@ def test_out_of_library_candidates_name_the_right_physics(proving_ground_cases, 
     strong = [c["kind"] for c in candidates if c["strong"]]
     assert strong and strong[0] == kind, candidates[:3]
     assert candidates[0]["physics"] and candidates[0]["evidence"]
+
+
+def _shift_case(rng, shift_sigma, runs=10, spread_sigma=1.0):
+    """Prepared-like recordings with a grade prior and evaluations whose per-run grade
+    estimates are a common shift plus run-to-run spread (in prior sigmas)."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.signature import campaign_shift
+
+    sig = 0.005 / 1.96
+    recs = [SimpleNamespace(nu_sigma=np.array([0.01, sig, 8.0, 0.1])) for _ in range(runs)]
+    z = shift_sigma + spread_sigma * rng.standard_normal(runs)
+    before = SimpleNamespace(nuisance=[np.array([0.0, v * sig, 0.0, 0.0]) for v in z])
+    # a module that takes the campaign's shift leaves the spread
+    after = SimpleNamespace(nuisance=[np.array([0.0, (v - z.mean()) * sig, 0.0, 0.0])
+                                      for v in z])
+    return campaign_shift("grade_rad", recs, before, after)
+
+
+def test_campaign_shift_of_per_run_nuisances():
+    """A campaign-wide grade error shows as a common shift of the per-run estimates (t test
+    on their own spread); per-run spread alone, a shift below half a prior sigma, or too
+    few runs are not one."""
+    rng = np.random.default_rng(5)
+    found = _shift_case(rng, 2.0)
+    assert found["passed"] and found["t"] > found["critical"] and found["removed_fraction"] > 0.9
+    # null: 200 campaigns with spread only; the test's level is SIGNATURE_ALPHA (1e-3)
+    alarms = sum(_shift_case(rng, 0.0)["passed"] for _ in range(200))
+    assert alarms <= 2
+    # a significant but tiny shift (spread 0.05 sigma, shift 0.3 sigma) is not practical
+    tiny = _shift_case(rng, 0.3, spread_sigma=0.05)
+    assert abs(tiny["t"]) > tiny["critical"] and not tiny["passed"]
+    few = _shift_case(rng, 3.0, runs=3)
+    assert not few["passed"] and "recordings" in few["why"]

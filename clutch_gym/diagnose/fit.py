@@ -396,18 +396,26 @@ def fit_module(recs: list[Prepared], module: Module, base: list,
 
 
 # ---- acceptance tests ---------------------------------------------------------------
-def bootstrap_fraction(before: Evaluation, after: Evaluation, k: int, seed: int = 0) -> float:
-    """Fraction of event-level (recording) resamples in which the module still passes."""
+def bootstrap_fraction(before: Evaluation, after: Evaluation, k: int, seed: int = 0,
+                       reduction_before: np.ndarray | None = None,
+                       reduction_after: np.ndarray | None = None,
+                       min_reduction: float = T.MIN_SSE_REDUCTION) -> float:
+    """Fraction of event-level (recording) resamples in which the module still passes: its
+    BIC gain on the whole objective, and its SSE reduction on ``reduction_before`` /
+    ``reduction_after`` ((R,) per-recording sums; default the whole objective) above
+    ``min_reduction``."""
     rng = np.random.default_rng(seed)
     r = before.sse.size
     idx = rng.integers(0, r, size=(T.BOOTSTRAP_RESAMPLES, r))
     b0 = before.cost[idx].sum(axis=1)
     b1 = after.cost[idx].sum(axis=1)
+    s0 = (before.cost if reduction_before is None else np.asarray(reduction_before))[idx]
+    s1 = (after.cost if reduction_after is None else np.asarray(reduction_after))[idx]
     ne = after.n_eff[idx].sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         gain = ne * np.log(b0 / b1) - k * np.log(np.maximum(ne, 2.0))
-        reduction = 1.0 - b1 / b0
-    ok = (gain > T.MIN_DELTA_BIC) & (reduction > T.MIN_SSE_REDUCTION)
+        reduction = 1.0 - s1.sum(axis=1) / s0.sum(axis=1)
+    ok = (gain > T.MIN_DELTA_BIC) & (reduction > min_reduction)
     return float(ok.mean())
 
 

@@ -24,9 +24,12 @@ cushion_softening          cushion_stiffness       F x (1 - k max(theta_cs - the
 drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N m/rad, c 0-3000
 actuator_lag               actuator_dynamics       tau in [0.02, 0.5] s
 actuator_lag_dead_time     actuator_dynamics       tau, dead time 0-0.2 s, play 0-1.5 mm
+actuator_linkage           actuator_dynamics       behind a logged position: play 0-1 mm, then
+                                                   a lag 0-0.3 s, to the clamp
 engine_torque_gain_offset  engine_torque_error     T = g T_ecu + T0, g 0.6-1.4, T0 +-30 N m
 engine_torque_delay        engine_torque_error     T = g T_ecu(t - d) + T0, d -0.05-0.2 s
                                                    (d < 0: the ECU value lags the torque)
+engine_torque_lag          engine_torque_error     T = g lag(T_ecu, tau) + T0, tau 0-0.4 s
 vehicle_mass               road_load_error         m x (1 + dm), dm in [-0.3, 1]
 road_grade                 road_load_error         grade + a, a in [-0.15, 0.15] rad
 clutch_speed_sensor_gain   sensor_error            omega_c read x (1 + e), e +-0.1
@@ -89,7 +92,8 @@ class Module:
     apply: Callable[[np.ndarray, np.ndarray, np.ndarray], None]
     to_params: Callable[[dict, ClutchParams, np.ndarray], list[str]]
     statement: Callable[[np.ndarray], str]
-    needs: str = ""                     # "x_to_ref" when it needs the bearing command
+    needs: str = ""                     # "x_to_ref" / "x_to": needs the bearing command /
+    #                                     the logged bearing position
     distractor: bool = False
     group: str = ""                     # nested variants share a group: one is accepted
     #: (domain, variable) pairs of the signature check (``signature.py``)
@@ -291,6 +295,19 @@ def _engine_to_params(changes, base, v):
     return []
 
 
+def _engine_lag_apply(pv, cv, v):
+    _engine_apply(pv, cv, v[:2])
+    cv[R.CV_ENGINE_LAG] = v[2]
+
+
+def _engine_lag_to_params(changes, base, v):
+    notes = _engine_to_params(changes, base, v[:2])
+    return notes + [f"engine torque lag {v[2] * 1e3:.0f} ms (first order) between the ECU's "
+                    f"report and the crank: not in the parameter file (the vehicle-fidelity "
+                    f"engine lags the torque command, engine.torque_lag_rise_s / _fall_s, and "
+                    f"reports what it delivers)"]
+
+
 def _actuator_apply(pv, cv, v):
     pv[L.ACTUATOR_TIME_CONSTANT_S] = v[0]
     if len(v) > 1:
@@ -307,6 +324,22 @@ def _actuator_to_params(changes, base, v):
                 f"used by the environments at fidelity='vehicle' (the paper fidelity's "
                 f"actuator is a pure first-order lag)"]
     return []
+
+
+def _linkage_apply(pv, cv, v):
+    cv[R.CV_LINK_TAU] = v[0]
+    cv[R.CV_LINK_PLAY] = v[1]
+
+
+def _linkage_to_params(changes, base, v):
+    # the environments' actuator has one lag and one play from command to clamp; a linkage in
+    # series adds its lag (sum of the time constants: the series' first moment) and its play
+    a = base.actuator
+    _set(changes, "actuator", "time_constant_s", float(a.time_constant_s + v[0]))
+    _set(changes, "actuator", "play_mm", float(a.play_mm + v[1]))
+    return [f"release linkage lag {v[0] * 1e3:.0f} ms and play {v[1]:.2f} mm behind the "
+            f"position sensor: folded into the actuator's time constant and play (series "
+            f"sum; the play is used at fidelity='vehicle')"]
 
 
 def _not_in_plant(what):
@@ -433,6 +466,17 @@ MODULES: tuple[Module, ...] = (
            lambda v: f"the actuator follows its command {v[1] * 1e3:.0f} ms late with "
                      f"{v[2]:.2f} mm play and a {v[0] * 1e3:.0f} ms lag", needs="x_to_ref",
            group="actuator"),
+    Module("actuator_linkage", "actuator_dynamics",
+           "the clamp follows the measured bearing position through a linkage with lag and play",
+           "while the position moves; the torque lags the logged position, direction-dependent",
+           ALL_MODES,
+           (Parameter("time_constant_s", "s", 0.0, 0.3, (0.02, 0.08), neutral=0.0,
+                      negligible=0.005),
+            Parameter("play_mm", "mm", 0.0, 1.0, (0.05,), neutral=0.0, negligible=0.02)),
+           _linkage_apply, _linkage_to_params,
+           lambda v: f"the clamp follows the logged bearing position {v[0] * 1e3:.0f} ms late "
+                     f"with {v[1]:.2f} mm play (a linkage behind the position sensor)",
+           needs="x_to"),
     Module("engine_torque_gain_offset", "engine_torque_error",
            "the engine delivers a different torque than its ECU reports",
            "all modes, also with the clutch open; omega_e bias correlating with T_e",
@@ -453,6 +497,17 @@ MODULES: tuple[Module, ...] = (
            _engine_apply, _engine_to_params,
            lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
                      f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",
+           group="engine_torque"),
+    Module("engine_torque_lag", "engine_torque_error",
+           "the engine's torque follows the ECU's report through a first-order lag",
+           "all modes; omega_e residual follows dT_e/dt, smoothed rather than shifted",
+           ALL_MODES,
+           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
+            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
+            Parameter("lag_s", "s", 0.0, 0.4, (0.03, 0.12), neutral=0.0, negligible=0.012)),
+           _engine_lag_apply, _engine_lag_to_params,
+           lambda v: f"the engine torque follows the ECU's report with a {v[2] * 1e3:.0f} ms "
+                     f"lag, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",
            group="engine_torque"),
     Module("vehicle_mass", "road_load_error",
            "the vehicle is heavier or lighter than its parameter file",
@@ -520,12 +575,18 @@ SIGNATURE_TESTS = {
     "kiss_point_thermal": (("engine_torque", "x_to"), ("engine_torque", "theta_cm")),
     "cushion_softening": (("engine_torque", "theta_cm"), ("engine_torque", "x_to")),
     "drive_shaft": (("band", ""),),
-    "actuator_lag": (("position", "x_ref_rate"),),
-    "actuator_lag_dead_time": (("position", "x_ref_rate"),),
+    # a lag or dead time shows in the bearing position where it is logged, and always in the
+    # clutch torque, whose error follows the command's rate (a lag at input steps)
+    "actuator_lag": (("position", "x_ref_rate"), ("engine_torque", "x_ref_rate")),
+    "actuator_lag_dead_time": (("position", "x_ref_rate"), ("engine_torque", "x_ref_rate")),
+    "actuator_linkage": (("engine_torque", "x_to_rate"),),
     "engine_torque_gain_offset": (("engine_torque", "abs_te"),),
     "engine_torque_delay": (("engine_torque", "abs_te"), ("engine_torque", "te_rate")),
-    "vehicle_mass": (("drive_torque", "accel_c"),),
-    "road_grade": (("drive_torque", "omega_c"),),
+    "engine_torque_lag": (("engine_torque", "abs_te"), ("engine_torque", "te_rate")),
+    # every run also carries its own mass and grade (nuisance.py): a campaign-wide error of
+    # either shows as a common shift of the per-run estimates
+    "vehicle_mass": (("drive_torque", "accel_c"), ("nuisance_mean", "mass_change")),
+    "road_grade": (("drive_torque", "omega_c"), ("nuisance_mean", "grade_rad")),
     "clutch_speed_sensor_gain": (("drive_torque", "accel_c"),),
     "engine_speed_sensor_gain": (("engine_torque", "accel_e"),),
     "friction_level": (("engine_torque", "clutch_torque"),),

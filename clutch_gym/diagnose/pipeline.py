@@ -20,8 +20,10 @@
 * ``fitted_params.toml``: the vehicle's parameter file with the accepted modules folded in,
   loadable by the environments (``gymnasium.make(..., params="fitted_params.toml")``).
 
-Recordings are split by manoeuvre into training and held-out sets (every third recording of
-each kind is held out); modules are fitted on the training set only. Recordings shorter than
+Recordings are split by manoeuvre into training and held-out sets (of each kind, in order of
+the hottest facing temperature, the middle one of every three is held out, so that the
+held-out runs span the campaign's temperatures); modules are fitted on the training set
+only. Recordings shorter than
 one replay window are skipped (named in ``warnings``); recordings longer than
 ``segments.LONG_RECORDING_SAMPLES`` are cut to their excited events, within a sample budget
 (``segments.py``; listed under ``recordings.long``).
@@ -112,8 +114,20 @@ def _usable(recordings) -> tuple[list, list[str]]:
     return keep, skipped
 
 
+def _hottest_facing_C(d: Prepared) -> float:
+    """The highest facing temperature a recording logs (its stated start without a log)."""
+    logged = d.theta_cm_in[np.isfinite(d.theta_cm_in)] if d.theta_cm_in.size else d.theta_cm_in
+    return float(logged.max()) if logged.size else float(d.theta_cm0)
+
+
 def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
-    """Training and held-out recordings: every third of each manoeuvre kind is held out."""
+    """Training and held-out recordings: of each manoeuvre kind, in order of the hottest
+    facing temperature each reaches, the middle one of every three is held out.
+
+    Most of the clutch's physics depends on the facing temperature (fade, kiss point,
+    cushion), so the held-out set must span the campaign's temperatures: a held-out set of
+    only cold runs cannot confirm (or refute) a module that acts when hot, and one split by
+    file name can be just that when runs are named in the order they were driven."""
     if len(recs) < 3:
         return recs, recs, "in-sample: fewer than 3 recordings, nothing could be held out"
     by_kind: dict[str, list[Prepared]] = {}
@@ -121,11 +135,13 @@ def split(recs: list[Prepared]) -> tuple[list[Prepared], list[Prepared], str]:
         by_kind.setdefault(d.manoeuvre, []).append(d)
     train, held = [], []
     for group in by_kind.values():
-        for i, d in enumerate(sorted(group, key=lambda d: d.name)):
-            (held if i % 3 == 2 else train).append(d)
+        ordered = sorted(group, key=lambda d: (_hottest_facing_C(d), d.name))
+        for i, d in enumerate(ordered):
+            (held if i % 3 == 1 and len(ordered) >= 3 else train).append(d)
     if not held:
         held = [train.pop()]
-    return train, held, "every third recording of each manoeuvre kind"
+    return train, held, ("of each manoeuvre kind, in order of the hottest facing "
+                         "temperature, the middle recording of every three")
 
 
 #: Input re-alignments tried, in samples: CAN channels arrive with a sample or two of
@@ -209,6 +225,8 @@ def align_inputs(recs: list[Prepared]) -> dict:
 def _applicable(module: Module, recs: list[Prepared]) -> str:
     if module.needs == "x_to_ref" and not any(not np.isnan(d.x_ref[0]) for d in recs):
         return "needs the bearing command x_to_ref_mm, which no recording has"
+    if module.needs == "x_to" and not any(not np.isnan(d.x_meas[0]) for d in recs):
+        return "needs the logged bearing position x_to_mm, which no recording has"
     return ""
 
 
@@ -221,6 +239,16 @@ def _signature_match(module: Module, recs, before: F.Evaluation, after: F.Evalua
         inside += float(gain[mask].sum())
         total += float(gain.sum())
     return inside / total if total > 0 else 0.0
+
+
+def _own_mode_sse(module: Module, recs, evaluation: F.Evaluation) -> np.ndarray:
+    """(R,) per recording: the SSE of the samples in the modes the module acts in (every
+    mode: the whole objective, nuisance terms included)."""
+    if len(module.acts_in) == len(MODES):
+        return evaluation.cost.copy()
+    modes = [MODES.index(m) for m in module.acts_in]
+    return np.array([float((r ** 2).sum(axis=0)[np.isin(d.mode, modes)].sum())
+                     for d, r in zip(recs, evaluation.residuals, strict=True)])
 
 
 def _sse_by_mode(recs, before: F.Evaluation, after: F.Evaluation) -> dict:
@@ -334,16 +362,27 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     n_eff = float(after.n_eff.sum())
     dbic = F.delta_bic(e_train.total, after.total, n_eff, module.k)
     reduction = 1.0 - after.total / e_train.total if e_train.total > 0 else 0.0
+    # measured where the module acts: an effect of the slipping phase cannot change the SSE
+    # of the locked driving, which would otherwise dilute it (thresholds.py, third change)
+    own_before, own_after = _own_mode_sse(module, train, e_train), _own_mode_sse(module, train,
+                                                                                after)
+    reduction_own = (1.0 - own_after.sum() / own_before.sum() if own_before.sum() > 0
+                     else 0.0)
     row = {"family": module.family, "module": module.name, "score": dbic,
-           "sse_reduction": reduction, "n_eff": n_eff,
+           "sse_reduction": reduction, "sse_reduction_own_modes": reduction_own,
+           "n_eff": n_eff,
            "signature_match": _signature_match(module, train, e_train, after),
            "params": _params_dict(fr), "fit": fr, "reasons": []}
+    row["signature"] = SG.check(module, train, e_train, after)
+    # a campaign-wide mass or grade error lives in the per-run nuisance estimates (their
+    # common shift), not in the residual the nuisances absorb: the SSE test does not apply
+    campaign_shift = row["signature"]["campaign_shift"]
     if dbic <= T.MIN_DELTA_BIC:
         row["reasons"].append(f"dBIC {dbic:.1f} <= {T.MIN_DELTA_BIC}")
     min_reduction = T.MIN_SSE_REDUCTION_LATER if later_round else T.MIN_SSE_REDUCTION
-    if reduction <= min_reduction:
-        row["reasons"].append(f"SSE reduction {100 * reduction:.1f} % <= "
-                              f"{100 * min_reduction:.0f} %")
+    if reduction_own <= min_reduction and not campaign_shift:
+        row["reasons"].append(f"SSE reduction {100 * reduction_own:.1f} % <= "
+                              f"{100 * min_reduction:.0f} % in the modes it acts in")
     worse = _worse_modes(module, train, e_train, after)
     if worse:
         row["reasons"].append("makes the fit worse while " + ", ".join(worse))
@@ -351,7 +390,6 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     # a change too small to matter is not rejected: if it passes every test it is a real but
     # minor finding (listed under "minor", never written to the parameter file)
     row["minor"] = module.negligible(fr.values)
-    row["signature"] = SG.check(module, train, e_train, after)
     if not row["signature"]["passed"]:
         best_test = max(row["signature"]["tests"], key=lambda t: t.get("removed_fraction", 0))
         row["reasons"].append(
@@ -363,7 +401,9 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
     if not row["reasons"]:
-        row["bootstrap_fraction"] = F.bootstrap_fraction(e_train, after, module.k)
+        row["bootstrap_fraction"] = F.bootstrap_fraction(
+            e_train, after, module.k, reduction_before=own_before, reduction_after=own_after,
+            min_reduction=0.0 if campaign_shift else T.MIN_SSE_REDUCTION)
         if row["bootstrap_fraction"] < T.MIN_BOOTSTRAP_FRACTION:
             row["reasons"].append(f"selected in {100 * row['bootstrap_fraction']:.0f} % of "
                                   f"event bootstrap resamples < "
@@ -422,7 +462,8 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
 
 
 def _public(row: dict) -> dict:
-    keep = ("family", "module", "score", "sse_reduction", "signature_match", "n_eff", "sse_by_mode",
+    keep = ("family", "module", "score", "sse_reduction", "sse_reduction_own_modes",
+            "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
             "reasons", "signature", "minor",
             "params", "correlation_with_best", "round")

@@ -34,7 +34,7 @@ import numpy as np
 
 from clutch_gym import plant as P
 from clutch_gym._jit import njit
-from clutch_gym.physics.actuator import actuator_step, play_operator
+from clutch_gym.physics.actuator import actuator_step, lag_step, play_operator
 from clutch_gym.physics.driveline import (
     engine_inertia,
     primary_side_inertia,
@@ -64,11 +64,16 @@ CV_NAMES = (
     "theta_cm_fusion_s",        # time constant pulling the facing temperature to its log, s
     "speed_reading_average",    # sensor chain: 0 = speeds read at the sample instant, 1 = the
     #                             mean over the sample period before it (tooth-period timing)
+    "linkage_time_constant_s",  # the clamp follows the measured bearing position through a
+    "linkage_play_mm",          # linkage with this lag (s) and play (mm): hydraulics/cable
+    #                             between the position sensor and the release bearing
+    "engine_lag_s",             # delivered torque follows the recorded torque through a
+    #                             first-order lag with this time constant, s
 )
 N_CV = len(CV_NAMES)
 (CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
  CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN, CV_THETA_CM0_OFFSET, CV_HEAT_SHARE,
- CV_THETA_FUSION, CV_SPEED_AVERAGE) = range(N_CV)
+ CV_THETA_FUSION, CV_SPEED_AVERAGE, CV_LINK_TAU, CV_LINK_PLAY, CV_ENGINE_LAG) = range(N_CV)
 
 OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
 N_OUT = len(OUT_NAMES)
@@ -84,7 +89,7 @@ TEMPERATURE_FUSION_S = 5.0
 LOCK_TOLERANCE_RAD_S = 1.5
 
 NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    TEMPERATURE_FUSION_S, 0.0])
+                    TEMPERATURE_FUSION_S, 0.0, 0.0, 0.0, 0.0])
 #: ``cv[CV_THETA_FUSION]`` that switches the pull to the log off: the facing temperature is
 #: then a state of the heat balance (per-run nuisance estimation, ``nuisance.py``)
 NO_FUSION = np.inf
@@ -148,6 +153,12 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     fusion = min(max(cv[CV_THETA_FUSION], 1e-9), 1e300)
     x_model = x_meas[0] if has_x else (x_ref[0] if has_ref else 0.0)
     y_play = x_model
+    # the linkage behind a logged position (module actuator_linkage): play, then a lag
+    linkage = has_x and (cv[CV_LINK_TAU] > 0.0 or cv[CV_LINK_PLAY] > 0.0)
+    y_link = x_meas[0] if has_x else 0.0
+    x_link = y_link
+    # the engine's torque lag (module engine_torque_lag): a state across window restarts
+    te_lag = te[0]
     k_shaft = cv[CV_SHAFT_K]     # > 0: the drive_shaft module is on (pv holds k and c)
     we_gain = 1.0 + cv[CV_WE_GAIN]
     wc_gain = 1.0 + cv[CV_WC_GAIN]
@@ -184,6 +195,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 # restart from the noisy measurement would only add a decaying error)
                 x_model = x_init[k]
                 y_play = x_model
+                y_link = x_model
+                x_link = x_model
         elif g != int(s[P.GEAR]):
             if g == 0:                          # gear out: primary shaft free
                 s[P.GEAR] = 0.0
@@ -222,6 +235,9 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
             # engine torque and bearing command are held between samples (an ECU value and a
             # command are piecewise constant); the measured position is interpolated
             te_j, hint_te = _held_at(t, te, t_mid - cv[CV_ENGINE_DELAY], h, hint_te)
+            if cv[CV_ENGINE_LAG] > 0.0:
+                te_lag = lag_step(te_lag, te_j, h, cv[CV_ENGINE_LAG])
+                te_j = te_lag
             t_crank = delivered_torque(te_j, pv)
             # the actuator model runs on the command (dead time, play, first-order lag)
             if has_ref:
@@ -231,6 +247,10 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
             if has_x:
                 w = (j + 0.5) / n_sub
                 s[P.X_TO] = x_meas[k] + w * (x_meas[k + 1] - x_meas[k])
+                if linkage:
+                    y_link = play_operator(y_link, s[P.X_TO], cv[CV_LINK_PLAY])
+                    x_link = lag_step(x_link, y_link, h, cv[CV_LINK_TAU])
+                    s[P.X_TO] = x_link
             else:
                 s[P.X_TO] = x_model
             x_used_mean += s[P.X_TO] / n_sub

@@ -18,11 +18,30 @@ drive_torque       J_v d r_c/dt in gear: the torque error behind the clutch (J_v
 position           r_x: the bearing-position residual
 band               residual power of both speeds in 2-15 Hz while locked (a ringing mode):
                    the variable is ignored, the statistic is the band power's excess
+nuisance_mean      the per-run nuisance estimates named by the variable (``mass_change``,
+                   ``grade_rad``): a campaign-wide module whose quantity every recording
+                   also carries as a per-run nuisance (vehicle mass, road grade) shows as a
+                   common shift of those estimates, not in the residual, which the
+                   nuisances absorb
 =================  ==========================================================================
+
+A domain no recording logs (``position`` without a bearing-position channel) is reported as
+not applicable and neither passes nor fails; a module's other tests decide.
+
+**Campaign shift** (``nuisance_mean``). The per-run estimates, in prior sigmas, are a sample
+of the campaign's runs: a one-sample t test (Student, R - 1 degrees of freedom, two-sided at
+:data:`thresholds.SIGNATURE_ALPHA`) on their mean, with their own spread as the error, asks
+whether the stated value is wrong for the whole campaign. The spread includes the true
+run-to-run variation, so no assumption about its size is needed. Passed when the shift is
+significant, at least :data:`thresholds.NUISANCE_SHIFT_MIN_SIGMA` prior sigmas (a common
+shift smaller than that lies well inside what the sidecar's tolerance allows every run), the
+campaign has at least :data:`thresholds.NUISANCE_SHIFT_MIN_RUNS` recordings, and the module
+removes at least :data:`thresholds.SIGNATURE_MIN_REMOVED` of the shift.
 
 Variables: ``slip_speed`` |w_e - w_c| and ``theta_cm`` facing temperature and ``x_to``
 bearing position and ``clutch_torque`` |T_fc| (from the model before the module),
 ``abs_te`` |T_e| and ``te_rate`` dT_e/dt (logged torque), ``x_ref_rate`` dx_ref/dt,
+``x_to_rate`` dx_to/dt (logged position),
 ``accel_c`` / ``accel_e`` measured accelerations, ``omega_c`` clutch speed.
 
 **Statistic.** Samples in the module's modes are cut into :data:`BINS` quantile bins of the
@@ -40,6 +59,7 @@ import scipy.stats
 
 from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, total_ratio
 
+from . import nuisance as NU
 from . import replay as R
 from . import thresholds as T
 from .data import LOCKED, MODES, Prepared, effective_samples
@@ -76,6 +96,8 @@ def _variable(d: Prepared, out: np.ndarray, name: str) -> np.ndarray:
         return np.abs(d.te)
     if name == "te_rate":
         return np.gradient(d.te, d.t)
+    if name == "x_to_rate":
+        return np.gradient(d.x_meas, d.t) if not np.isnan(d.x_meas[0]) else np.zeros(d.n)
     if name == "x_ref_rate":
         return np.gradient(d.x_ref, d.t) if not np.isnan(d.x_ref[0]) else np.zeros(d.n)
     if name == "accel_c":
@@ -146,17 +168,34 @@ def check(module, recs: list[Prepared], before, after) -> dict:
     pairs); it passes when any of them does (a nested module, e.g. gain, offset and delay,
     may show through either of its variables)."""
     tests = [_check_one(domain, variable, module, recs, before, after)
-             for domain, variable in module.signature_tests]
+             for domain, variable in module.signature_tests if _logged(domain, recs)]
+    tests += [{"domain": domain, "variable": variable, "applicable": False, "passed": False,
+               "why": "no recording logs this domain's channel"}
+              for domain, variable in module.signature_tests if not _logged(domain, recs)]
     where = mode_structure(module, recs, before, after)
     return {"tests": tests, "own_modes": where,
+            "campaign_shift": any(t["passed"] for t in tests
+                                  if t["domain"] == "nuisance_mean"),
             "passed": any(t["passed"] for t in tests) or where["passed"]}
+
+
+def _logged(domain: str, recs) -> bool:
+    """Does any recording carry the channel(s) a domain is computed from?"""
+    if domain == "nuisance_mean":
+        return True
+    names = {ch.name for d in recs for ch in d.channels}
+    return any(c in names for c in DOMAIN_CHANNELS[domain])
 
 
 #: The channels in which each domain's physics shows
 DOMAIN_CHANNELS = {"engine_torque": ("omega_e_rad_s", "omega_c_rad_s"),
                    "drive_torque": ("omega_e_rad_s", "omega_c_rad_s"),
                    "band": ("omega_e_rad_s", "omega_c_rad_s"),
-                   "position": ("x_to_mm",)}
+                   "position": ("x_to_mm",),
+                   "nuisance_mean": ()}
+
+#: nuisance_mean variables: the per-run nuisance each one reads
+NUISANCE_VARIABLES = {"mass_change": NU.NU_MASS, "grade_rad": NU.NU_GRADE}
 
 
 def _segment_excess(recs, residuals, modes, channels) -> tuple[float, int]:
@@ -204,7 +243,33 @@ def mode_structure(module, recs, before, after) -> dict:
             "passed": bool(z > T.SIGNATURE_MODE_Z and removed >= T.SIGNATURE_MODE_REMOVED)}
 
 
+def campaign_shift(variable: str, recs, before, after) -> dict:
+    """The ``nuisance_mean`` test (module docstring): is the mean of the per-run estimates of
+    a nuisance shifted for the whole campaign, and does the module take the shift?"""
+    idx = NUISANCE_VARIABLES[variable]
+    sig = np.array([d.nu_sigma[idx] for d in recs])
+    use = sig > 0
+    r = int(use.sum())
+    out = {"domain": "nuisance_mean", "variable": variable, "runs": r}
+    if r < T.NUISANCE_SHIFT_MIN_RUNS:
+        return {**out, "passed": False,
+                "why": f"{r} recordings with this nuisance < {T.NUISANCE_SHIFT_MIN_RUNS}"}
+    z0 = np.array([nu[idx] for nu in before.nuisance])[use] / sig[use]
+    z1 = np.array([nu[idx] for nu in after.nuisance])[use] / sig[use]
+    mean0, mean1 = float(z0.mean()), float(z1.mean())
+    sd = float(z0.std(ddof=1))
+    t = mean0 / (sd / np.sqrt(r)) if sd > 0 else 0.0
+    critical = float(scipy.stats.t.isf(T.SIGNATURE_ALPHA / 2.0, r - 1))
+    removed = 1.0 - abs(mean1) / abs(mean0) if mean0 != 0 else 0.0
+    passed = (abs(t) > critical and abs(mean0) >= T.NUISANCE_SHIFT_MIN_SIGMA
+              and removed >= T.SIGNATURE_MIN_REMOVED)
+    return {**out, "mean_sigma_before": mean0, "mean_sigma_after": mean1, "t": float(t),
+            "critical": critical, "removed_fraction": float(removed), "passed": bool(passed)}
+
+
 def _check_one(domain, variable, module, recs, before, after) -> dict:
+    if domain == "nuisance_mean":
+        return campaign_shift(variable, recs, before, after)
     if domain == "band":
         p0 = _band_power(recs, before.residuals)
         p1 = _band_power(recs, after.residuals)

@@ -15,6 +15,17 @@ MIN_SSE_REDUCTION_LATER 0.25 -> 0.05 (a campaign's ECU bias takes the first roun
 case; the signature checks now stop what the high bar used to), EXPLAINED_FRACTION removed
 (the verdict now rests on practical significance); new: PRACTICAL_*, SIGNATURE_*,
 STAND_IN_SHARE. Changing a value means re-scoring both suites and saying so.
+
+Third change, 2026-12-15 (session 17), of how three tests are computed, not of any value
+above. Neither suite is blind any more (both were scored under the second freeze); the
+changes come from reading why cases failed, and each is a statement about physics, not about
+a generator: (1) the SSE-reduction test of a module that acts only in some modes is measured
+on the samples of those modes (an effect that acts while slipping was diluted by the locked
+driving, whose SSE it cannot change); (2) a campaign-wide mass or grade error is judged by
+the common shift of the per-run nuisance estimates (``signature.campaign_shift``; new:
+NUISANCE_SHIFT_MIN_SIGMA, NUISANCE_SHIFT_MIN_RUNS), since the nuisances absorb it from the
+residual; (3) a signature domain no recording logs is not applicable instead of failed, and
+an actuator lag is also checked in the clutch-torque domain.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
@@ -77,6 +88,12 @@ SIGNATURE_ALPHA = 1e-3
 #: power over white noise) and the module removes at least this share of it
 SIGNATURE_MODE_Z = 5.0
 SIGNATURE_MODE_REMOVED = 0.5
+#: Campaign shift (``signature.campaign_shift``): the smallest common shift of the per-run
+#: nuisance estimates, in prior sigmas, that a campaign-wide module may explain (half a
+#: sigma is a quarter of the sidecar's 95 % tolerance: a smaller common shift is inside what
+#: the tolerance allows every run), and the fewest recordings the t test runs on
+NUISANCE_SHIFT_MIN_SIGMA = 0.5
+NUISANCE_SHIFT_MIN_RUNS = 4
 #: An accepted module whose training gain lies at least this share in the modes of a strong
 #: out-of-library finding is a stand-in for it (``pipeline._stand_ins``)
 STAND_IN_SHARE = 0.6
