@@ -160,7 +160,7 @@ def test_quick_json_shape(quick):
                                             "unexplained", "insufficient_excitation")
     assert [e["name"] for e in data["truth_effects"]] == [
         "fade_onset_earlier", "actuator_dead_time", "ecu_torque_bias",
-        "halfshaft_joint_friction"]
+        "softer_halfshaft"]
     keys = ("controller", "stage", "theta_cm", "launch_engaged", "launch_time_s",
             "upshift_time_s", "jerk_rms_m_s3", "stalled", "tracking_rmse_rad_s")
     for r in data["runs"]:

@@ -6,9 +6,10 @@ generator (:mod:`clutch_gym.diagnose.proving_ground`: RK4 at 1 ms, Karnopp stick
 own synchroniser, tooth-wheel sensors), with a concealed campaign of effects
 (:data:`DEFAULT_EFFECTS`) the controllers do not know of: the friction fade 30 C earlier
 than the nominal table, a 25 ms actuator dead time, the crank delivering 2 % more than the
-ECU reports, and softer half-shafts (8190 instead of the simulator's 14000 N m/rad) with
-CV-joint friction (``halfshaft_joint_friction``; ``softer_halfshaft`` is the same shaft
-without the joint friction, linear).
+ECU reports, and softer half-shafts (8190 instead of the simulator's 14000 N m/rad: the
+truth's drive-shaft body of ``halfshaft_joint_friction`` at size 0.8 without its CV-joint
+friction; that effect itself can be concealed instead, ``{"name":
+"halfshaft_joint_friction", "params": {"size": 0.8}}``).
 
 =================  ============================================================================
 part               what the controller meets
@@ -85,11 +86,10 @@ DEFAULT_EFFECTS: tuple[dict, ...] = (
     {"name": "ecu_torque_bias", "family": "engine_torque_error",
      "form": "the crank delivers 1.02 x the ECU's torque",
      "params": {"gain": 1.02}},
-    {"name": "halfshaft_joint_friction", "family": "driveline_compliance",
-     "form": "softer half-shafts: the proving ground's effect at size 0.8 (8190 N m/rad, "
-             "the simulator's 14000 less 41 %; locked-1st mode 2.8 Hz) with CV-joint "
-             "friction 0.06 x |shaft torque|",
-     "params": {"size": 0.8}},
+    {"name": "softer_halfshaft", "family": "driveline_compliance",
+     "form": "the half-shafts as one torsional shaft at the wheels, 8190 N m/rad (the "
+             "simulator's 14000 less 41 %; locked-1st mode 2.8 Hz), 52 N m s/rad",
+     "params": {"k_Nm_rad": 8190.0, "damping_Nms_rad": 52.0}},
 )
 
 

@@ -252,7 +252,7 @@ def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_tom
 
 def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
              finetune_steps: int | None = None, progress: bool = True, plots: bool = True,
-             temperatures=None) -> dict:
+             temperatures=None, effects=None) -> dict:
     """The whole loop into ``out`` (see the module docstring); returns sim2real.json's data."""
     from clutch_gym.diagnose.pipeline import diagnose
     from clutch_gym.files import atomic_write_json, atomic_write_text, replace_dir, temporary_dir
@@ -276,7 +276,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
     try:
         timings = {}
         nominal = ClutchParams()
-        car = RC.RealCar(seed=seed)
+        car = RC.RealCar(RC.DEFAULT_EFFECTS if effects is None else effects, seed=seed)
         plan = _runs_plan(temperatures, seed)
         rec_nom = tmp / "recordings" / "nominal"
         rec_out = tmp / "recordings" / "nominal_outside_range"
@@ -353,8 +353,11 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             "campaign": {k: v for k, v in car.camp.items()},
             "timings_s": timings,
         }
+        data["diagnosis"]["figures"] = sorted(f"diagnosis/{f.name}"
+                                              for f in diag_dir.glob("*.png"))
         data["comparison"] = compare(data["runs"])
-        data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"])
+        data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"],
+                                        result.get("ranked") or ())
         timings["total_s"] = time.perf_counter() - t_start
         if plots:
             write_plots(tmp, controllers, plan, drives_nom, drives_cor, data)
@@ -399,13 +402,21 @@ def compare(runs: list[dict]) -> dict:
     return out
 
 
-def family_match(truth: list[dict], accepted: list[dict]) -> list[dict]:
-    """Each concealed effect: named by the diagnosis (an accepted module of its family)?"""
+def family_match(truth: list[dict], accepted: list[dict], ranked=()) -> list[dict]:
+    """Each concealed effect: named by the diagnosis (an accepted module of its family)?
+    If not, why not: the diagnosis' own reasons for refusing that family's modules."""
     fams = {}
     for a in accepted:
         fams.setdefault(a["family"], []).append(a["module"])
-    return [{"effect": e["name"], "family": e["family"], "named": e["family"] in fams,
-             "modules": fams.get(e["family"], [])} for e in truth]
+    out = []
+    for e in truth:
+        row = {"effect": e["name"], "family": e["family"], "named": e["family"] in fams,
+               "modules": fams.get(e["family"], [])}
+        if not row["named"]:
+            row["why_not"] = {r["module"]: list(r.get("reasons") or ["not accepted"])[:2]
+                              for r in ranked if r.get("family") == e["family"]}
+        out.append(row)
+    return out
 
 
 def _fmt(v, digits=2):
@@ -432,6 +443,13 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         prm = ", ".join(f"{k} = {_fmt(v, 4)}" for k, v in e["params"].items())
         lines.append(f"| {e['name']} | {e['family']} | {prm} | "
                      f"{', '.join(f['modules']) if f['named'] else 'no'} |")
+    why = [f for f in data["families"] if not f["named"]]
+    if why:
+        lines += ["", "Why the diagnosis did not name an effect (its own reasons for refusing "
+                  "the family's modules, from diagnosis.json):", ""]
+        for f in why:
+            reasons = "; ".join(f"`{m}`: {' / '.join(r)}" for m, r in f["why_not"].items())
+            lines.append(f"- {f['effect']} ({f['family']}): {reasons or 'no module fitted'}")
     d = data["diagnosis"]
     lines += ["", f"Diagnosis verdict: **{d['verdict']}**; accepted modules:", ""]
     for a in d["accepted"]:
@@ -482,11 +500,10 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
             lines.append(f"- real car speeds, nominal vs corrected design: "
                          f"[speeds_{c}.png](speeds_{c}.png)")
         lines.append("- per-controller summary: [summary.png](summary.png)")
-        figs = sorted(p for p in result.get("figures", []) if isinstance(p, str))
+        figs = data["diagnosis"].get("figures") or []
         lines.append("- the diagnosis' fit (residuals, before/after, mismatch map): "
                      "[diagnosis/report.md](diagnosis/report.md)"
-                     + (f" ({', '.join(f'diagnosis/{Path(f).name}' for f in figs)})"
-                        if figs else ""))
+                     + (" (" + ", ".join(f"[{f}]({f})" for f in figs) + ")" if figs else ""))
     t = data["timings_s"]
     lines += ["", "Runtime: " + ", ".join(f"{k} {v:.0f} s" for k, v in t.items()), ""]
     return "\n".join(lines)
