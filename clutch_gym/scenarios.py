@@ -65,36 +65,81 @@ class TemperatureRange:
 class VehicleRandomization:
     """Optional per-episode spread of vehicle parameters; ``None`` keeps the parameter file's.
 
-    mass_kg: vehicle mass range; road_grade_rad: grade range (positive uphill);
-    friction_scale: multiplier on mu (vehicle-to-vehicle facing spread).
+    Each field is a (low, high) range drawn uniformly once per episode (per row of the vector
+    env, from that row's generator, in the order of the fields below):
+
+    * mass_kg: vehicle mass range; road_grade_rad: grade range (positive uphill);
+      friction_scale: multiplier on mu (vehicle-to-vehicle facing spread);
+    * actuator_dead_time_s: ``actuator.dead_time_s`` (TCU-to-actuator transport delay, s);
+    * engine_torque_lag_rise_s: ``engine.torque_lag_rise_s`` (manifold lag of a torque
+      increase, s); these two act at vehicle fidelity only (the paper plant has neither);
+    * sensor_noise_rad_s: the std of the Gaussian speed-sensor noise of the episode, rad/s
+      (replaces the speed part of the env's ``sensor_noise``, which must then be 0).
+
+    The robustness matrix (``clutch_gym.eval.robustness``) varies the same quantities.
     """
 
     mass_kg: tuple[float, float] | None = None
     road_grade_rad: tuple[float, float] | None = None
     friction_scale: tuple[float, float] | None = None
+    actuator_dead_time_s: tuple[float, float] | None = None
+    engine_torque_lag_rise_s: tuple[float, float] | None = None
+    sensor_noise_rad_s: tuple[float, float] | None = None
 
     def __post_init__(self):
-        bounds = {"mass_kg": (0.0, math.inf), "road_grade_rad": (-0.3, 0.3),
-                  "friction_scale": (0.0, math.inf)}
-        for name, (lo_ok, hi_ok) in bounds.items():
-            rng = getattr(self, name)
-            if rng is None:
+        from clutch_gym.params import ActuatorParams, EngineParams, ParameterError
+
+        def bound(cls, name):
+            meta = cls.__dataclass_fields__[name].metadata
+            return meta["lo"], meta["hi"], meta["lo_open"], meta["unit"]
+
+        bounds = {"mass_kg": (0.0, math.inf, True, "kg"),
+                  "road_grade_rad": (-0.3, 0.3, False, "rad"),
+                  "friction_scale": (0.0, math.inf, True, "-"),
+                  "actuator_dead_time_s": bound(ActuatorParams, "dead_time_s"),
+                  "engine_torque_lag_rise_s": bound(EngineParams, "torque_lag_rise_s"),
+                  "sensor_noise_rad_s": (0.0, math.inf, False, "rad/s")}
+        for name, (lo_ok, hi_ok, lo_open, unit) in bounds.items():
+            span = getattr(self, name)
+            if span is None:
                 continue
-            lo, hi = rng
-            if not (lo <= hi) or lo < lo_ok or hi > hi_ok or (lo_ok == 0.0 and lo <= 0.0):
-                raise ValueError(f"VehicleRandomization.{name} = {rng} must be (low, high) with "
-                                 f"low <= high inside ({lo_ok}, {hi_ok})")
+            where = f"VehicleRandomization.{name} = {span!r}"
+            try:
+                lo, hi = (float(v) for v in span)
+            except (TypeError, ValueError):
+                raise ParameterError(f"{where} must be a (low, high) pair of numbers [{unit}]"
+                                     ) from None
+            lo_ok = -math.inf if lo_ok is None else lo_ok
+            hi_ok = math.inf if hi_ok is None else hi_ok
+            if not (math.isfinite(lo) and math.isfinite(hi)) or not (lo <= hi) or (
+                    lo < lo_ok or hi > hi_ok or (lo_open and lo <= lo_ok)):
+                inside = f"({lo_ok}, {hi_ok})" if lo_open else f"[{lo_ok}, {hi_ok}]"
+                raise ParameterError(f"{where} must be finite (low, high) with low <= high "
+                                     f"inside {inside} {unit}")
 
+    #: fields drawn into packed parameter columns, in draw order (layout names)
     _COLUMNS = {"mass_kg": "VEHICLE_MASS_KG", "road_grade_rad": "VEHICLE_ROAD_GRADE_RAD",
-                "friction_scale": "FRICTION_SCALE"}
+                "friction_scale": "FRICTION_SCALE",
+                "actuator_dead_time_s": "ACTUATOR_DEAD_TIME_S",
+                "engine_torque_lag_rise_s": "ENGINE_TORQUE_LAG_RISE_S"}
 
-    def apply(self, param_rows: np.ndarray, rng: np.random.Generator) -> None:
-        """Draw new values into the packed parameter rows, in place."""
+    def apply(self, param_rows: np.ndarray, rng: np.random.Generator,
+              noise_rows: np.ndarray | None = None) -> None:
+        """Draw new values into the packed parameter rows, in place, and (if
+        ``sensor_noise_rad_s`` is set) the speed-noise std of each row into ``noise_rows``
+        (shape (n,), in place). Fields left None draw nothing, so the generator's stream is
+        that of a randomisation without them."""
         n = param_rows.shape[0]
         for name, column in self._COLUMNS.items():
             span = getattr(self, name)
             if span is not None:
                 param_rows[:, getattr(L, column)] = rng.uniform(span[0], span[1], n)
+        span = self.sensor_noise_rad_s
+        if span is not None:
+            if noise_rows is None:
+                raise ValueError("VehicleRandomization.apply: sensor_noise_rad_s is set, so "
+                                 "noise_rows (one std per row) must be given")
+            noise_rows[:] = rng.uniform(span[0], span[1], n)
 
 
 def resolve_temperatures(temperatures) -> tuple[float, float] | TemperatureRange:

@@ -82,7 +82,9 @@ same way for its ``max_episode_steps``.
 | 15 | cushion-spring temperature theta_cs (only with observe_temperature) | C |
 
 ``sensor_noise`` adds Gaussian noise to the speeds (a number: std in rad/s) or, as a dict
-``{"omega_rad_s", "x_to_mm", "theta_C"}``, to each group.
+``{"omega_rad_s", "x_to_mm", "theta_C"}``, to each group;
+``vehicle_randomization={"sensor_noise_rad_s": (low, high)}`` draws the speeds' std per
+episode instead.
 
 ## Rewards
 
@@ -111,7 +113,21 @@ Upshift: 1st gear locked at 350 rad/s, clutch closed. Temperatures (``temperatur
 pair by name (``"80_80"``, ``"144_110"``, ``"275_213"``, ``"350_250"``), a (theta_cm, theta_cs)
 tuple, or a :class:`~clutch_gym.scenarios.TemperatureRange` (default: theta_cm 80-350 C,
 ambient 0-80 C, theta_cs the steady state of eq. 1). Optional ``vehicle_randomization``
-(mass, grade, friction scale).
+(:class:`~clutch_gym.scenarios.VehicleRandomization`, a (low, high) range per field, each
+drawn uniformly per episode from the episode's generator, in this order; None keeps the
+parameter file's value and draws nothing):
+
+| field | what it sets | unit |
+|-------|--------------|------|
+| `mass_kg` | ``vehicle.mass_kg`` | kg |
+| `road_grade_rad` | ``vehicle.road_grade_rad`` (positive uphill) | rad |
+| `friction_scale` | ``friction.scale``, multiplier on mu | - |
+| `actuator_dead_time_s` | ``actuator.dead_time_s`` (vehicle fidelity) | s |
+| `engine_torque_lag_rise_s` | ``engine.torque_lag_rise_s`` (vehicle fidelity) | s |
+| `sensor_noise_rad_s` | std of the speed-sensor noise (``sensor_noise``'s speed part: 0) | rad/s |
+
+These are the robustness matrix's factors (``clutch-gym benchmark --matrix``); a range
+outside the parameter's bounds raises ``ParameterError`` naming the field.
 
 ## Episode End
 

@@ -624,6 +624,18 @@ class EnvCore:
         if isinstance(vehicle_randomization, dict):
             vehicle_randomization = VehicleRandomization(**vehicle_randomization)
         self.vehicle_randomization = vehicle_randomization
+        #: per-row speed-sensor noise std of the episode (rad/s), drawn at reset when
+        #: vehicle_randomization.sensor_noise_rad_s is set, else None
+        self.noise_rows = None
+        if vehicle_randomization is not None and \
+                vehicle_randomization.sensor_noise_rad_s is not None:
+            if self.sensor_noise is not None and self.sensor_noise[0] > 0.0:
+                raise ValueError(
+                    f"sensor_noise.omega_rad_s = {self.sensor_noise[0]} and vehicle_"
+                    f"randomization.sensor_noise_rad_s = "
+                    f"{vehicle_randomization.sensor_noise_rad_s} both set the speed-sensor "
+                    f"noise; give one (the randomisation draws the std per episode)")
+            self.noise_rows = np.zeros(self.n)
         if reward_weights is None:
             reward_weights = RewardWeights()
         elif isinstance(reward_weights, dict):
@@ -680,16 +692,21 @@ class EnvCore:
         if isinstance(rng, np.random.Generator):
             if vr is not None:
                 rows = self.param_rows[idx]
-                vr.apply(rows, rng)
+                noise = None if self.noise_rows is None else np.empty(k)
+                vr.apply(rows, rng, noise)
                 self.param_rows[idx] = rows
+                if noise is not None:
+                    self.noise_rows[idx] = noise
             theta_cm, theta_cs, theta_a = sample_temperatures(spec, k, rng, self.base_params)
         else:
             if len(rng) != k:
                 raise ValueError(f"reset_indices: {len(rng)} generators for {k} rows")
             theta = np.empty((3, k))
             for j in range(k):
-                if vr is not None:
-                    vr.apply(self.param_rows[idx[j]:idx[j] + 1], rng[j])   # a view: in place
+                if vr is not None:   # views: drawn in place
+                    i = idx[j]
+                    vr.apply(self.param_rows[i:i + 1], rng[j],
+                             None if self.noise_rows is None else self.noise_rows[i:i + 1])
                 for t, v in enumerate(sample_temperatures(spec, 1, rng[j], self.base_params)):
                     theta[t, j] = v[0]
             theta_cm, theta_cs, theta_a = theta
@@ -770,9 +787,16 @@ class EnvCore:
 
     def observations(self, rng: np.random.Generator) -> np.ndarray:
         obs = self.obs_full[:, :self.n_obs].copy()
-        if self.sensor_noise is not None:
-            speed_std, x_std, theta_std = self.sensor_noise
-            if speed_std > 0.0:
+        rows_std = self.noise_rows
+        if self.sensor_noise is not None or rows_std is not None:
+            speed_std, x_std, theta_std = self.sensor_noise or (0.0, 0.0, 0.0)
+            if rows_std is not None:    # the episode's std of each row (randomised)
+                noise = rng.normal(0.0, 1.0, (self.n, 2)) * rows_std[:, None]
+                obs[:, 0:2] += noise
+                obs[:, 2] += noise[:, 0] - noise[:, 1]
+                obs[:, 5] += rng.normal(0.0, 1.0, self.n) * rows_std * float(
+                    self.params.vehicle.wheel_radius_m / self.params.gear_ratio(1))
+            elif speed_std > 0.0:
                 noise = rng.normal(0.0, speed_std, (self.n, 2))
                 obs[:, 0:2] += noise
                 obs[:, 2] += noise[:, 0] - noise[:, 1]
