@@ -287,11 +287,17 @@ def _worse_modes(module: Module, recs, before: F.Evaluation, after: F.Evaluation
     checked = MODES if len(module.acts_in) == len(MODES) else [
         m for m in MODES if m not in module.acts_in]
     worse = []
-    for name, v in _sse_by_mode(recs, before, after).items():
+    by_mode = _sse_by_mode(recs, before, after)
+    # a loss that is a small part of what the module gains elsewhere is an approximate form,
+    # not a gain bought with a loss (a first-order engine lag that fits the driving to 90 %
+    # may leave the few open-clutch revs a little worse)
+    gain = sum(v["before"] - v["after"] for v in by_mode.values())
+    for name, v in by_mode.items():
         if name not in checked:
             continue
         rise = v["after"] - v["before"]
-        if rise > T.MODE_WORSENING_FRACTION * v["before"] and rise > 3.0 * np.sqrt(2.0 * v["n"]):
+        if (rise > T.MODE_WORSENING_FRACTION * v["before"] and rise > 3.0 * np.sqrt(2.0 * v["n"])
+                and rise > T.MODE_WORSENING_FRACTION * gain):
             worse.append(f"{name} (SSE +{100 * rise / max(v['before'], 1e-12):.0f} %)")
     return worse
 

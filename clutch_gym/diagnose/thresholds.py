@@ -25,7 +25,8 @@ driving, whose SSE it cannot change); (2) a campaign-wide mass or grade error is
 the common shift of the per-run nuisance estimates (``signature.campaign_shift``; new:
 NUISANCE_SHIFT_MIN_SIGMA, NUISANCE_SHIFT_MIN_RUNS), since the nuisances absorb it from the
 residual; (3) a signature domain no recording logs is not applicable instead of failed, and
-an actuator lag is also checked in the clutch-torque domain.
+an actuator lag is also checked in the clutch-torque domain; (4) a mode counts as made worse
+only when its SSE rise is also more than MODE_WORSENING_FRACTION of the module's whole gain.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
@@ -46,7 +47,8 @@ MIN_SSE_REDUCTION = 0.02
 #: first module is partly absorbable by almost anything; a real second effect explains much
 #: more than this of it)
 MIN_SSE_REDUCTION_LATER = 0.05
-#: A module may not raise any mode's SSE by more than this fraction (and 3 chi-square sd)
+#: A module may not raise any mode's SSE by more than this fraction (and 3 chi-square sd, and
+#: this fraction of its whole SSE gain)
 MODE_WORSENING_FRACTION = 0.05
 #: Event-level bootstrap: resamples, and the fraction in which the module must still pass
 BOOTSTRAP_RESAMPLES = 200
