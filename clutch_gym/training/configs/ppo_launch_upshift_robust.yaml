@@ -9,7 +9,10 @@
 # of this config from the paper policy already gave 83 %. The shipped
 # policies/ppo_launch_upshift_robust is this run's final policy (12M steps, 603 s on the
 # 2 shared cores, env stepping 37 % of wall): 94 % success, no stall on 256 held-out
-# episodes of this randomisation (a 3.6M-step run: 90 %, 6 % stalled).
+# episodes of this randomisation (a 3.6M-step run: 90 %, 6 % stalled). It launches at
+# 350 C but rarely completes the upshift there (the facings fade past 360 C with the
+# clutch fully closed); 4M more steps at theta_cm 230-350 C and lin_1e-4 did not fix
+# that and gave 92 % / 2 % stalled, so they were not kept.
 # rl-baselines3-zoo style: `hyperparams` go to stable_baselines3.PPO;
 # "lin_<x>" is a linear schedule from x to 0; policy_kwargs is a dict or a "dict(...)" string.
 env_id: ClutchGym/LaunchUpshift-v0
