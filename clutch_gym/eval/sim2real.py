@@ -20,8 +20,8 @@ nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC
                (vehicle fidelity) for comparison; the drives are written as recordings
                (the documented format, the proving ground's logger): ``recordings/nominal``,
                or ``recordings/nominal_outside_range`` for a drive whose logged facing
-               temperature left the range the vehicle file's fade table describes (a hot
-               launch that never locked: the file says nothing about friction there)
+               temperature left the range the vehicle file's fade table describes (the file
+               says nothing about friction there; with the default table, to 600 C, none)
 diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on ``recordings/nominal``
                (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
 re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their models and the
@@ -357,7 +357,9 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                               for f in diag_dir.glob("*.png"))
         data["comparison"] = compare(data["runs"])
         data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"],
-                                        result.get("ranked") or ())
+                                        result.get("ranked") or (),
+                                        result.get("stand_ins") or ())
+        data["diagnosis"]["stand_ins"] = result.get("stand_ins") or []
         timings["total_s"] = time.perf_counter() - t_start
         if plots:
             write_plots(tmp, controllers, plan, drives_nom, drives_cor, data)
@@ -402,19 +404,33 @@ def compare(runs: list[dict]) -> dict:
     return out
 
 
-def family_match(truth: list[dict], accepted: list[dict], ranked=()) -> list[dict]:
+def family_match(truth: list[dict], accepted: list[dict], ranked=(), stand_ins=()) -> list[dict]:
     """Each concealed effect: named by the diagnosis (an accepted module of its family)?
-    If not, why not: the diagnosis' own reasons for refusing that family's modules."""
+    If not, why not: the diagnosis' own reasons for refusing that family's modules (a module
+    that passed every test but was withheld as a stand-in for unexplained structure says so
+    under ``stand_ins``)."""
     fams = {}
     for a in accepted:
         fams.setdefault(a["family"], []).append(a["module"])
+    stood = {s["module"]: s for s in stand_ins}
     out = []
     for e in truth:
         row = {"effect": e["name"], "family": e["family"], "named": e["family"] in fams,
                "modules": fams.get(e["family"], [])}
         if not row["named"]:
-            row["why_not"] = {r["module"]: list(r.get("reasons") or ["not accepted"])[:2]
-                              for r in ranked if r.get("family") == e["family"]}
+            why = {}
+            for r in ranked:
+                if r.get("family") != e["family"]:
+                    continue
+                m = r["module"]
+                if m in stood:
+                    why[m] = [f"withheld as a stand-in ({stood[m].get('statement', '')}): "
+                              f"{stood[m].get('why', '')}"]
+                else:
+                    why[m] = list(r.get("reasons") or [
+                        "passed its tests but was not selected (a nested or stronger module "
+                        "of the family was preferred, or it lost in the greedy selection)"])[:2]
+            row["why_not"] = why
         out.append(row)
     return out
 
@@ -515,9 +531,10 @@ def discussion(data: dict) -> list[str]:
     fams = {f["family"]: f for f in data["families"]}
     missed = [f["effect"] for f in data["families"] if not f["named"]]
     if missed:
-        out.append(f"- The diagnosis did not name {', '.join(missed)}; the corrected "
-                   f"simulator lacks {'it' if len(missed) == 1 else 'them'}, so no "
+        out.append(f"- The diagnosis did not name {', '.join(missed)} (its reasons above); the "
+                   f"corrected simulator lacks {'it' if len(missed) == 1 else 'them'}, so no "
                    f"re-design could compensate {'it' if len(missed) == 1 else 'them'}.")
+    runs = data["runs"]
     for c, per in data["comparison"].items():
         n, k = per["nominal"], per["corrected"]
         verdict = ("helped" if per["engages_at_least_as_often"] and per["lower_tracking_error"]
@@ -526,23 +543,48 @@ def discussion(data: dict) -> list[str]:
                    f"{n['launches_engaged'] + n['upshifts_engaged']} -> "
                    f"{k['launches_engaged'] + k['upshifts_engaged']} of "
                    f"{2 * n['drives']}, mean tracking RMSE {n['mean_tracking_rmse_rad_s']:.2f}"
-                   f" -> {k['mean_tracking_rmse_rad_s']:.2f} rad/s.")
+                   f" -> {k['mean_tracking_rmse_rad_s']:.2f} rad/s on the car; on its own "
+                   f"simulator {n['mean_sim_tracking_rmse_rad_s']:.2f} (nominal) -> "
+                   f"{k['mean_sim_tracking_rmse_rad_s']:.2f} (corrected).")
+        pairs = {}
+        for r in runs:
+            if r["controller"] == c:
+                pairs.setdefault(r["theta_cm"], {})[r["stage"]] = r
+        same = all(p.get("nominal", {}).get("tracking_rmse_rad_s")
+                   == p.get("corrected", {}).get("tracking_rmse_rad_s") for p in pairs.values())
         if c in ("mpc_offset_free", "pi"):
-            out.append(f"  {c} uses the corrected parameters through its rigid 2-state "
-                       f"model and the TCU's temperature-blind torque map; fade, dead time and "
-                       f"shaft compliance are not in that model (its disturbance estimate or "
-                       f"integral action must absorb them), so only the inertias, the engine "
-                       f"gain and a moved kiss point change its design.")
+            out.append(f"  {c} reads the parameters through its rigid 2-state model (inertias, "
+                       f"engine gain, road load) and the TCU's temperature-blind torque map "
+                       f"(kiss point, cushion); fade, dead time and shaft compliance are not in "
+                       f"that model (its disturbance estimate or integral action absorbs "
+                       f"them).")
         elif c == "mpc_thermal":
             out.append("  mpc_thermal inverts the temperature-aware torque map at the TCU's "
                        "temperature estimate: a fitted fade or cushion change reaches its "
-                       "clutch command directly.")
+                       "clutch command directly, a drive shaft or a dead time does not.")
         elif data["quick"]:
             out.append("  (quick run: the PPO fine-tune is a token one; its change says "
                        "nothing about fine-tuning.)")
+        else:
+            out.append("  PPO is the one design that learns the corrected simulator's "
+                       "dynamics (the drive shaft included); where its simulator score "
+                       "improves but the car's does not, the fine-tune fitted a simulator that "
+                       "still differs from the car (the effects not named), and a fine-tune's "
+                       "own spread (another seed, another budget) is of the same size.")
+        if same and c != "ppo":
+            out.append("  The drives are identical: the accepted modules change nothing this "
+                       "design reads, so the re-designed controller is the nominal one.")
+    hot = [r for r in runs if r["stage"] == "nominal" and not r["launch_engaged"]]
+    if hot:
+        temps = sorted({r["theta_cm"] for r in hot})
+        out.append(f"- No design engaged the launch at {', '.join(f'{t:.0f}' for t in temps)} "
+                   f"C: with the fade 30 C earlier the car's friction is at the table's floor "
+                   f"(0.10 x) from 339 C, so the clutch cannot carry the launch torque whatever "
+                   f"the controller asks; the facings then heat further while slipping.")
     if "actuator_dynamics" in fams and not fams["actuator_dynamics"]["named"]:
         out.append("- The 25 ms dead time sits between the logged command and the bearing; "
-                   "it shows only in the x_to_mm channel and in the timing of torque onsets.")
+                   "the diagnosis replays the clutch from the logged bearing position (x_to_mm), "
+                   "downstream of it, so it shows only in the command-to-position channel.")
     return out
 
 
