@@ -310,6 +310,12 @@ OUT_OF_LIBRARY_MODES = {
 }
 
 
+#: In-library modules whose physics an out-of-library kind extends: lash is a dead zone in the
+#: drive-shaft torque, so a drive shaft that passed its own signature is that physics with an
+#: approximate form (what remains at reversals is reported beside it), not a stand-in
+OUT_OF_LIBRARY_RELATIVES = {"torque_reversal_lash": ("drive_shaft",)}
+
+
 def _final_model(recs, minor, accepted, e0_all):
     """The model the diagnosis ends with (minor findings and accepted modules) on every
     recording: (taken, accepted-only, evaluation, structure test, mismatch map, size)."""
@@ -328,7 +334,8 @@ def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
     outside the library (a ripple, lash, judder, drag, a torque-curve droop), an accepted
     module whose training-SSE gain lies mostly (>= STAND_IN_SHARE) in the modes where that
     physics acts has fitted the neighbour of the missing effect, not its own physics: it is
-    reported as a stand-in, not accepted."""
+    reported as a stand-in, not accepted (unless the missing physics extends the module's
+    own, :data:`OUT_OF_LIBRARY_RELATIVES`)."""
     strong = [c for c in candidates if c.get("strong") and c["kind"] in OUT_OF_LIBRARY_MODES]
     out = []
     for a in accepted:
@@ -336,6 +343,8 @@ def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
         gains = {m: v["before"] - v["after"] for m, v in by_mode.items()}
         total = sum(g for g in gains.values() if g > 0)
         for c in strong:
+            if a["module"] in OUT_OF_LIBRARY_RELATIVES.get(c["kind"], ()):
+                continue
             modes = OUT_OF_LIBRARY_MODES[c["kind"]]
             share = sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0
             if share >= T.STAND_IN_SHARE:
