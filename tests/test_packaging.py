@@ -29,10 +29,12 @@ def test_wheel_installs_one_project_owned_import_name(wheel):
 
 def test_wheel_ships_policies_and_configs(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for policy in ("ppo_launch_upshift", "ppo_launch_upshift_vehicle"):
+    for policy in ("ppo_launch_upshift", "ppo_launch_upshift_vehicle",
+                   "ppo_launch_upshift_robust"):
         for f in ("manifest.json", "policy.json", "policy.safetensors", "metadata.json"):
             assert f"clutch_gym/policies/{policy}/{f}" in names, (policy, f)
-    for config in ("ppo_launch_upshift", "ppo_launch_upshift_vehicle"):
+    for config in ("ppo_launch_upshift", "ppo_launch_upshift_vehicle",
+                   "ppo_launch_upshift_robust"):
         assert f"clutch_gym/training/configs/{config}.yaml" in names
 
 

@@ -14,7 +14,8 @@ from clutch_gym.training.agent import PPOAgent
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = [ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift",
-           ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift_vehicle"]
+           ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift_vehicle",
+           ROOT / "clutch_gym" / "policies" / "ppo_launch_upshift_robust"]
 
 
 class _Payload:
