@@ -276,6 +276,11 @@ def _mass_to_params(changes, base, v):
     return []
 
 
+#: the gain and offset every engine-torque module shares (the nested variants of one group)
+_ENGINE_GAIN = Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01)
+_ENGINE_OFFSET = Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)
+
+
 def _engine_apply(pv, cv, v):
     pv[L.ENGINE_DELIVERED_TORQUE_GAIN] *= v[0]
     pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] = v[0] * pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM] + v[1]
@@ -481,8 +486,7 @@ MODULES: tuple[Module, ...] = (
            "the engine delivers a different torque than its ECU reports",
            "all modes, also with the clutch open; omega_e bias correlating with T_e",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)),
+           (_ENGINE_GAIN, _ENGINE_OFFSET),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine delivers {_pct(v[0] - 1)} of the reported torque "
                      f"{v[1]:+.1f} N m", group="engine_torque"),
@@ -490,8 +494,7 @@ MODULES: tuple[Module, ...] = (
            "the engine's torque lags the ECU's report and differs in gain and offset",
            "all modes; omega_e residual cross-correlates with T_e at a positive lag",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
+           (_ENGINE_GAIN, _ENGINE_OFFSET,
             Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
                       negligible=0.012)),
            _engine_apply, _engine_to_params,
@@ -502,8 +505,7 @@ MODULES: tuple[Module, ...] = (
            "the engine's torque follows the ECU's report through a first-order lag",
            "all modes; omega_e residual follows dT_e/dt, smoothed rather than shifted",
            ALL_MODES,
-           (Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01),
-            Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0),
+           (_ENGINE_GAIN, _ENGINE_OFFSET,
             Parameter("lag_s", "s", 0.0, 0.4, (0.03, 0.12), neutral=0.0, negligible=0.012)),
            _engine_lag_apply, _engine_lag_to_params,
            lambda v: f"the engine torque follows the ECU's report with a {v[2] * 1e3:.0f} ms "
