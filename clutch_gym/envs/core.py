@@ -219,17 +219,27 @@ def env_reset_batch(states, params, env, obs, rows, engaged, omega_e, theta_cm, 
 
 
 @njit
-def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
-                 filters, obs, cons):
-    """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
-    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+def action_commands(a_engine, a_clutch, pv, pv_tcu, position_mode):
+    """(engine torque request [N m], bearing command [mm], clutch torque request [N m] or NaN)
+    of an action in [-1, 1]^2: the engine element over [T_e^min, T_e^max] of ``pv``; the
+    clutch element over the stroke (position mode) or over [0, T_max] through the TCU's
+    temperature-blind inverse of ``pv_tcu`` (torque mode; the env's TCU is calibrated on the
+    plant's own parameters, ``pv_tcu`` = ``pv``; a car's TCU may hold another calibration)."""
     t_lo, t_hi = pv[L.ENGINE_TORQUE_MIN_NM], pv[L.ENGINE_TORQUE_MAX_NM]
     t_e_cmd = t_lo + 0.5 * (a_engine + 1.0) * (t_hi - t_lo)
     if position_mode:
         x_lo, x_hi = pv[L.ACTUATOR_STROKE_MIN_MM], pv[L.ACTUATOR_STROKE_MAX_MM]
-        x_ref = x_lo + 0.5 * (a_clutch + 1.0) * (x_hi - x_lo)
-    else:
-        x_ref = position_for_torque(0.5 * (a_clutch + 1.0) * pv[L.GEOMETRY_MAX_TORQUE_NM], pv)
+        return t_e_cmd, x_lo + 0.5 * (a_clutch + 1.0) * (x_hi - x_lo), np.nan
+    t_fc = 0.5 * (a_clutch + 1.0) * pv_tcu[L.GEOMETRY_MAX_TORQUE_NM]
+    return t_e_cmd, position_for_torque(t_fc, pv_tcu), t_fc
+
+
+@njit
+def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
+                 filters, obs, cons):
+    """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    t_e_cmd, x_ref, _ = action_commands(a_engine, a_clutch, pv, pv, position_mode)
     friction_start = s[P.WORK_FRICTION]
     slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
     stage_start = _shift_stage(s)

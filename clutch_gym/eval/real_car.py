@@ -68,7 +68,7 @@ from clutch_gym.physics.cushion import kiss_point_mm
 from clutch_gym.physics.engine import delivered_torque
 from clutch_gym.physics.thermal import implied_ambient_C
 from clutch_gym.scenarios import ramp_origin, upshift_request_time
-from clutch_gym.tcu import nominal_torque, position_for_torque
+from clutch_gym.tcu import nominal_torque
 
 TICK_STEPS = 10                 # 1 ms truth steps per 10 ms control period
 WHEEL_TEETH = 48                # wheel-speed (ABS) sensor
@@ -133,20 +133,12 @@ def advance_period(y, d, pvw, ev, dy, k1, k2, k3, k4, ytmp, xhist, hist_n, dead_
 
 def commands(action, pv_env: np.ndarray, pv_tcu: np.ndarray, position_mode: bool):
     """(engine torque request [N m], bearing command [mm], clutch torque request [N m] or NaN)
-    for an action in [-1, 1]^2, as ``clutch_gym.envs.core.env_step_one`` maps it: the engine
-    element over [T_e^min, T_e^max]; the clutch element over the stroke (position mode) or
-    over [0, T_max] through the TCU's temperature-blind inverse of ``pv_tcu`` (torque mode).
-
-    (The env has this mapping inline in its compiled step; it is restated here because
-    core.py is not this module's to change -- keep the two in step.)"""
-    a_e, a_c = float(action[0]), float(action[1])
-    t_lo, t_hi = pv_env[L.ENGINE_TORQUE_MIN_NM], pv_env[L.ENGINE_TORQUE_MAX_NM]
-    t_e = t_lo + 0.5 * (a_e + 1.0) * (t_hi - t_lo)
-    if position_mode:
-        x_lo, x_hi = pv_env[L.ACTUATOR_STROKE_MIN_MM], pv_env[L.ACTUATOR_STROKE_MAX_MM]
-        return t_e, x_lo + 0.5 * (a_c + 1.0) * (x_hi - x_lo), math.nan
-    t_fc = 0.5 * (a_c + 1.0) * pv_tcu[L.GEOMETRY_MAX_TORQUE_NM]
-    return t_e, float(position_for_torque(t_fc, pv_tcu)), t_fc
+    for an action in [-1, 1]^2: the env's own mapping
+    (:func:`clutch_gym.envs.core.action_commands`), with the car's TCU calibration
+    ``pv_tcu``."""
+    t_e, x_ref, t_fc = C.action_commands(float(action[0]), float(action[1]), pv_env, pv_tcu,
+                                         bool(position_mode))
+    return float(t_e), float(x_ref), float(t_fc)
 
 
 # --------------------------------------------------------------------------------------
