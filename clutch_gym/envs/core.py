@@ -235,21 +235,15 @@ def action_commands(a_engine, a_clutch, pv, pv_tcu, position_mode):
 
 
 @njit
-def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
-                 filters, obs, cons):
-    """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
-    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
-    t_e_cmd, x_ref, _ = action_commands(a_engine, a_clutch, pv, pv, position_mode)
-    friction_start = s[P.WORK_FRICTION]
-    slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
-    stage_start = _shift_stage(s)
-    P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal, fidelity)
-    m[M_PREV_ACTION_ENGINE] = a_engine
-    m[M_PREV_ACTION_CLUTCH] = a_clutch
-    m[M_STEPS] += 1.0
-    t = s[P.TIME]
-    we, wc = s[P.OMEGA_E], s[P.OMEGA_C]
+def track_episode(s, pv, m):
+    """The episode bookkeeping of one control period, on the state row ``s`` after it: the
+    upshift request, the phase, the engagement times, the time engaged in the final gear,
+    success and the vehicle jerk. Returns (phase, success, jerk [m/s^3]).
 
+    The env's step and the sim-to-real car's truth metrics (``eval.real_car``) both call it,
+    so "engaged", "launch time", "upshift time", "success" and "jerk" mean one thing."""
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    t = s[P.TIME]
     # the request (and its phase) shows in the observation of the step that reaches it
     _check_request(s, m)
     # phases and engagement times (paper: engaged when |slip| < 1 rad/s)
@@ -276,7 +270,7 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity,
     success = (final_engaged and launch_done
                and t - m[M_ENGAGED_SINCE] >= pv[L.SCENARIO_ENGAGED_HOLD_S] - 1e-9)
 
-    # comfort: jerk of the vehicle and slip acceleration at lock-up (lurch)
+    # comfort: the vehicle's jerk (the lurch at lock-up is the step's own)
     jerk = 0.0
     if not np.isnan(m[M_PREV_ACCEL]):
         jerk = (s[P.ACCEL] - m[M_PREV_ACCEL]) / dt
@@ -284,6 +278,26 @@ def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity,
         m[M_JERK_TIME] += dt
         m[M_JERK_PEAK] = max(m[M_JERK_PEAK], abs(jerk))
     m[M_PREV_ACCEL] = s[P.ACCEL]
+    return phase, success, jerk
+
+
+@njit
+def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
+                 filters, obs, cons):
+    """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
+    dt = pv[L.SCENARIO_CONTROL_PERIOD_S]
+    t_e_cmd, x_ref, _ = action_commands(a_engine, a_clutch, pv, pv, position_mode)
+    friction_start = s[P.WORK_FRICTION]
+    slip_start = abs(s[P.OMEGA_E] - s[P.OMEGA_C])
+    stage_start = _shift_stage(s)
+    P.advance_vehicle(s, pv, t_e_cmd, x_ref, thermal, fidelity)
+    m[M_PREV_ACTION_ENGINE] = a_engine
+    m[M_PREV_ACTION_CLUTCH] = a_clutch
+    m[M_STEPS] += 1.0
+    t = s[P.TIME]
+    we, wc = s[P.OMEGA_E], s[P.OMEGA_C]
+
+    phase, success, jerk = track_episode(s, pv, m)
     # ride comfort (clutch_gym.comfort): W_d-weighted dose and the first mode's ringing
     a_w = biquad_step(filters[WD_HIGHPASS], m, M_WD_Z, s[P.ACCEL])
     a_w = biquad_step(filters[WD_TRANSITION], m, M_WD_Z2, a_w)

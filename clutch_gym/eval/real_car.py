@@ -301,6 +301,9 @@ class RealCar:
         C.env_reset_one(sm, pv_env, m, obs, False, idle, theta_cm, theta_cs, theta_a,
                         request_time, ramp_origin(MANOEUVRE, pv_env), 2, position_mode,
                         P.VEHICLE)
+        # the truth's own bookkeeping row: the env's episode metrics on the true state
+        st = sm.copy()
+        mt = m.copy()
         # ---- the truth at the env's launch start: idle, at rest in 1st, bearing at the
         # TCU's (cold) kiss point, engine torque balancing its damping
         x0 = float(kiss_point_mm(pv_tcu[L.TCU_CALIBRATION_TEMPERATURE_C], pv_tcu))
@@ -359,14 +362,8 @@ class RealCar:
         rows, traj, observations, actions = [], [], [], []
         t_ecu_seen = t_ecu           # the ECU torque the TCU got over CAN (last task's)
         r_w = p.vehicle.wheel_radius_m
-        hold = p.scenario.engaged_hold_s
         stall = p.engine.stall_speed_rad_s
-        launch_t = upshift_t = math.nan
-        engaged_since = math.nan
         prev_ww = 0.0
-        prev_acc = math.nan
-        jerk_sq = 0.0
-        jerk_n = 0
         stalled = success = False
         t_fc_ref = 0.0
         we_m = wc_m = ww_m = 0.0
@@ -403,25 +400,13 @@ class RealCar:
             traj.append((t, we, wc, m[C.M_OMEGA_E_SP], m[C.M_OMEGA_C_SP], ww, gear, d[T.D_XA],
                          d[T.D_XREF], t_ecu, d[T.D_THCM]))
             if k > 0:
-                acc = r_w * (ww - prev_ww) / dt
-                if not math.isnan(prev_acc):
-                    jerk = (acc - prev_acc) / dt
-                    jerk_sq += jerk * jerk
-                    jerk_n += 1
-                prev_acc = acc
-                engaged = abs(we - wc) < p.scenario.engagement_slip_rad_s and gear > 0 and \
-                    int(d[T.D_TARGET]) == gear
-                if engaged and gear == 1 and math.isnan(launch_t) and t < request_time:
-                    launch_t = t
-                if engaged and gear == 2 and math.isnan(upshift_t):
-                    upshift_t = t - d[T.D_GEAR_OUT_T]
-                if engaged and gear == 2:
-                    engaged_since = t if math.isnan(engaged_since) else engaged_since
-                else:
-                    engaged_since = math.nan
+                st[P.OMEGA_E], st[P.OMEGA_C], st[P.OMEGA_W] = we, wc, ww
+                st[P.GEAR], st[P.TARGET_GEAR] = gear, d[T.D_TARGET]
+                st[P.TIME] = t
+                st[P.ACCEL] = r_w * (ww - prev_ww) / dt      # the plant's definition
+                st[P.GEAR_OUT_TIME] = d[T.D_GEAR_OUT_T]
+                success = bool(C.track_episode(st, pv_env, mt)[1])
                 stalled = we < stall
-                success = (not math.isnan(engaged_since) and not math.isnan(launch_t)
-                           and t - engaged_since >= hold - 1e-9)
             prev_ww = ww
             if stalled or success or k == max_steps:
                 break
@@ -462,11 +447,14 @@ class RealCar:
             if not ok:
                 raise FloatingPointError(f"{name}: the truth went non-finite at t = {t:.3f} s")
         traj = np.array(traj)
+        launch_t, upshift_t = mt[C.M_LAUNCH_ENGAGED_TIME], mt[C.M_UPSHIFT_TIME]
+        jerk_time = mt[C.M_JERK_TIME]
         metrics = {
             "launch_engaged": not math.isnan(launch_t),
-            "launch_time_s": None if math.isnan(launch_t) else launch_t,
+            "launch_time_s": None if math.isnan(launch_t) else float(launch_t),
             "upshift_time_s": None if math.isnan(upshift_t) else float(upshift_t),
-            "jerk_rms_m_s3": math.sqrt(jerk_sq / jerk_n) if jerk_n else 0.0,
+            "jerk_rms_m_s3": (math.sqrt(mt[C.M_JERK_SQ_INTEGRAL] / jerk_time) if jerk_time > 0
+                              else 0.0),
             "stalled": bool(stalled),
             "success": bool(success),
             "tracking_rmse_rad_s": tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
