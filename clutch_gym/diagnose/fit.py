@@ -281,7 +281,10 @@ def fit_joint_fixed(recs, module, base, nuisance) -> np.ndarray:
     """Module parameters (scaled) fitted with every recording's nuisance held at ``nuisance``."""
     prob = _Problem(recs, module, base, fixed_nuisance=nuisance)
     lb, ub, u0 = _bounds(prob, None)
-    best, _ = _solve(prob, lb, ub, _screened_starts(prob, u0)[:1], 25 * prob.k, 1e-6)
+    # every screened start is refined: one replay at a start says little about the basin it
+    # lies in (a fade of 20 %/100 K from 120 C is far worse than from 280 C, yet the minimum
+    # may lie at 200 C); refining only the best-screened one left such fits in a local minimum
+    best, _ = _solve(prob, lb, ub, _screened_starts(prob, u0), 25 * prob.k, 1e-6)
     return best.x
 
 
@@ -484,10 +487,15 @@ def _channel_order(name: str) -> int:
 
 def nrmse(recs: list[Prepared], evaluation: Evaluation) -> float:
     """Mean over channels of RMS(measured - model) / std(measured), windowed replay."""
+    return nrmse_of(recs, evaluation.residuals)
+
+
+def nrmse_of(recs: list[Prepared], residuals: list) -> float:
+    """:func:`nrmse` of standardised residuals (per recording (n_channels, n), any replay)."""
     num: dict[str, float] = {}
     cnt: dict[str, int] = {}
     values: dict[str, list] = {}
-    for d, r in zip(recs, evaluation.residuals, strict=True):
+    for d, r in zip(recs, residuals, strict=True):
         for i, ch in enumerate(d.channels):
             used = ch.use
             num[ch.name] = num.get(ch.name, 0.0) + float(np.sum((r[i][used] * ch.sigma) ** 2))
