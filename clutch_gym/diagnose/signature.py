@@ -44,11 +44,14 @@ bearing position and ``clutch_torque`` |T_fc| (from the model before the module)
 ``x_to_rate`` dx_to/dt (logged position),
 ``accel_c`` / ``accel_e`` measured accelerations, ``omega_c`` clutch speed.
 
-**Statistic.** Samples in the module's modes are cut into :data:`BINS` quantile bins of the
+**Statistic.** Samples in the module's modes are cut into :data:`BINS` bins of the
 variable; each bin's mean and its standard error (on the effective sample size) give
 chi2 = sum (mean / se)^2, before and after the module. The module must remove at least
 :data:`thresholds.SIGNATURE_MIN_REMOVED` of the before-structure and the reduction must
-exceed the chi-square(BINS) quantile at :data:`thresholds.SIGNATURE_ALPHA`.
+exceed the chi-square(BINS) quantile. Two binnings are tried, each at half of
+:data:`thresholds.SIGNATURE_ALPHA` (Bonferroni): quantile bins (the bulk of the operating
+range) and equal-width bins over the variable's central 99 % (its extremes, where a fade or a
+slip dependence is strongest and which a quantile bin dilutes with the bulk).
 """
 
 from __future__ import annotations
@@ -299,12 +302,30 @@ def _check_one(domain, variable, module, recs, before, after) -> dict:
         s = np.zeros(qb.size, bool)
         s[a:b] = True
         sel_rec.append(s)
-    edges = np.unique(np.quantile(vv, np.linspace(0.0, 1.0, BINS + 1)))
-    c0 = _binned_chi2(qb, vv, edges, sel_rec)
-    c1 = _binned_chi2(qa, vv, edges, sel_rec)
-    removed = 1.0 - c1 / c0 if c0 > 0 else 0.0
-    critical = float(scipy.stats.chi2.isf(T.SIGNATURE_ALPHA, max(edges.size - 1, 1)))
-    passed = removed >= T.SIGNATURE_MIN_REMOVED and (c0 - c1) > critical
-    return {"domain": domain, "variable": variable, "bins": int(edges.size - 1),
-            "chi2_before": c0, "chi2_after": c1, "critical": critical,
-            "removed_fraction": removed, "passed": bool(passed)}
+    results = []
+    for binning, edges in _edges(vv).items():
+        c0 = _binned_chi2(qb, vv, edges, sel_rec)
+        c1 = _binned_chi2(qa, vv, edges, sel_rec)
+        removed = 1.0 - c1 / c0 if c0 > 0 else 0.0
+        # two binnings, each at half the level (Bonferroni): the pair keeps SIGNATURE_ALPHA
+        critical = float(scipy.stats.chi2.isf(T.SIGNATURE_ALPHA / 2.0, max(edges.size - 1, 1)))
+        passed = removed >= T.SIGNATURE_MIN_REMOVED and (c0 - c1) > critical
+        results.append({"domain": domain, "variable": variable, "binning": binning,
+                        "bins": int(edges.size - 1), "chi2_before": c0, "chi2_after": c1,
+                        "critical": critical, "removed_fraction": removed,
+                        "passed": bool(passed)})
+    # the passing one, else the one that removed the larger share (what a reason quotes)
+    return max(results, key=lambda r: (r["passed"], r["removed_fraction"]))
+
+
+def _edges(v: np.ndarray) -> dict:
+    """Bin edges of a signature variable: quantile bins (equal samples: the bulk of the
+    operating range) and equal-width bins over its central 99 % (the extremes: physics that
+    grows towards one end of its variable, a fade at the hottest facings, a slip dependence at
+    the fastest sliding, acts in a few per cent of the samples, which a quantile bin would
+    dilute with the bulk's)."""
+    lo, hi = np.quantile(v, [0.005, 0.995])
+    width = np.linspace(lo, hi, BINS + 1)
+    width[0], width[-1] = min(lo, float(v.min())), max(hi, float(v.max()))
+    return {"quantile": np.unique(np.quantile(v, np.linspace(0.0, 1.0, BINS + 1))),
+            "equal_width": np.unique(width)}

@@ -27,6 +27,13 @@ NUISANCE_SHIFT_MIN_SIGMA, NUISANCE_SHIFT_MIN_RUNS), since the nuisances absorb i
 residual; (3) a signature domain no recording logs is not applicable instead of failed, and
 an actuator lag is also checked in the clutch-torque domain; (4) a mode counts as made worse
 only when its SSE rise is also more than MODE_WORSENING_FRACTION of the module's whole gain.
+
+Fourth change, 2026-12-22 (session 18), again of computation, no value: (1) a signature
+variable is binned two ways, quantile and equal-width bins, each tested at SIGNATURE_ALPHA / 2
+(Bonferroni), because physics that grows towards one end of its variable (a fade at the
+hottest facings) acts in a few per cent of the samples, which a quantile bin dilutes;
+(2) with per-run nuisances, every screened start of a module is refined (only the best one
+was, against ``fit_joint``'s own docstring, leaving fades in a local minimum).
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
