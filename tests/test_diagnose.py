@@ -91,7 +91,11 @@ def test_null_case_is_no_significant_mismatch(tmp_path):
     for key in ("verdict", "located", "ranked", "accepted", "unexplained", "nrmse"):
         assert key in saved
     assert set(saved["nrmse"]) == {"train_before", "train_after", "heldout_before",
-                                   "heldout_after"}
+                                   "heldout_after", "heldout_free_before",
+                                   "heldout_free_after"}
+    # nothing taken into the model: the free run after is the free run before
+    if not saved["minor"]:
+        assert saved["nrmse"]["heldout_free_after"] == saved["nrmse"]["heldout_free_before"]
     assert {r["family"] for r in saved["ranked"]} >= set(Lib.FAMILIES)
     # nothing accepted: the parameter file is the vehicle's own
     fitted = ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml")
@@ -142,6 +146,7 @@ def test_concealed_effect_is_named_end_to_end(cli_cases, effect, family):
     assert family in [r["family"] for r in result["ranked"][:3]]
     n = result["nrmse"]
     assert n["heldout_after"] < 0.8 * n["heldout_before"]
+    assert n["heldout_free_after"] < n["heldout_free_before"]
     for p in result["accepted"][0]["params"].values():
         assert p["ci95"][0] <= p["value"] <= p["ci95"][1]
 
@@ -396,3 +401,26 @@ def test_campaign_shift_of_per_run_nuisances():
     assert abs(tiny["t"]) > tiny["critical"] and not tiny["passed"]
     few = _shift_case(rng, 3.0, runs=3)
     assert not few["passed"] and "recordings" in few["why"]
+
+
+def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time():
+    """The input alignment's command delay is physics the controller meets when the position
+    follows the command late, a logging artefact when the command is logged late."""
+    from clutch_gym.diagnose.pipeline import _command_delay_to_params
+
+    base = ClutchParams()
+    late = {"x_to_ref_mm": {"delay_s": 0.02, "samples": 2}}
+    params, notes = _command_delay_to_params(base, [], late, [])
+    assert params.actuator.dead_time_s == pytest.approx(0.02)
+    assert "20 ms" in notes[0]
+    # on top of what an accepted actuator module found beyond the alignment
+    module = {"family": "actuator_dynamics", "module": "actuator_lag_dead_time",
+              "params": {"dead_time_s": {"value": 0.005}}}
+    params, notes = _command_delay_to_params(base, [], late, [module])
+    assert params.actuator.dead_time_s == pytest.approx(0.025)
+    assert module["params"]["dead_time_s"]["relative_to_logged_s"] == pytest.approx(0.025)
+    # the command logged late against the position: the file keeps its own dead time
+    early = {"x_to_ref_mm": {"delay_s": -0.01, "samples": -1}}
+    params, notes = _command_delay_to_params(base, [], early, [])
+    assert params == base and notes == []
+    assert _command_delay_to_params(base, [], {}, [])[0] == base

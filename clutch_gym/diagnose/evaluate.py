@@ -32,6 +32,9 @@ parameter_error_median                 relative error of the parameters that mea
                                        offset and delay, mass, grade)
 heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, single in-library
                                        effects with effect_to_noise >= 5 (>= 30 %)
+heldout_free_nrmse_reduction_median    the same with the held-out recordings run free from
+                                       the first sample to the last (the simulator as its
+                                       user runs it; effect_to_noise is measured so)
 heldout_degradations                   cases where an accepted module made the held-out
                                        NRMSE worse by > 2 % (0)
 two_effect_both_found_rate             both families accepted, two-effect cases
@@ -162,7 +165,8 @@ CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
                 "effect_to_noise", "verdict", "accepted", "accepted_beyond_bias",
                 "ecu_gain_error", "first_family", "top3_families",
                 "group_families", "heldout_before", "heldout_after", "train_before",
-                "train_after", "parameter_errors", "runtime_s")
+                "train_after", "parameter_errors", "runtime_s", "heldout_free_before",
+                "heldout_free_after")
 
 
 def _first_families(result: dict) -> list[str]:
@@ -255,6 +259,8 @@ def score_case(case: Case, key: dict, result: dict) -> dict:
                                            "train_after")},
         "parameter_errors": json.dumps(_parameter_errors(key, result)),
         "runtime_s": float(result["runtime_s"]),
+        # the held-out recordings run free, start to end (absent in older results)
+        **{k: result["nrmse"].get(k) for k in ("heldout_free_before", "heldout_free_after")},
     }
 
 
@@ -310,6 +316,8 @@ def summarise(rows: list[dict]) -> dict:
     param_errors = [v for r in rows for v in json.loads(r["parameter_errors"]).values()]
     reductions = [1.0 - r["heldout_after"] / r["heldout_before"] for r in strong
                   if r["heldout_before"]]
+    free_reductions = [1.0 - r["heldout_free_after"] / r["heldout_free_before"] for r in strong
+                       if r.get("heldout_free_before")]
     degraded = [r["case_id"] for r in rows if r["accepted"] and r["heldout_before"]
                 and r["heldout_after"] > 1.02 * r["heldout_before"]]
 
@@ -358,6 +366,8 @@ def summarise(rows: list[dict]) -> dict:
         "parameter_comparisons": len(param_errors),
         "heldout_nrmse_reduction_median": float(np.median(reductions)) if reductions else None,
         "heldout_nrmse_reduction_min": float(np.min(reductions)) if reductions else None,
+        "heldout_free_nrmse_reduction_median": (float(np.median(free_reductions))
+                                                if free_reductions else None),
         "heldout_degradations": degraded,
         "two_effect_both_found_rate": _rate(both_found(r) for r in kind("two")),
         "collinear_reported_rate": _rate(collinear_ok(r) for r in kind("collinear")),

@@ -327,6 +327,34 @@ def _final_model(recs, minor, accepted, e0_all):
     return taken, final, evaluation, structure, mmap, PR.size(recs, evaluation, structure)
 
 
+def _command_delay_to_params(params, notes: list, alignment: dict, accepted: list):
+    """Fold a late response of the bearing to its logged command into the actuator's dead
+    time.
+
+    The input alignment (:func:`align_inputs`) takes whole samples of delay between the
+    logged bearing command and the logged position out before any module is fitted. A
+    command logged *late* against the position is a logging artefact; a position that
+    follows the logged command *late* is a delay the TCU's commands meet on their way to the
+    clamp (bus transport, actuator dead time), which a controller designed on the simulator
+    must see: it goes into ``actuator.dead_time_s`` (used at fidelity='vehicle'), added to
+    the dead time an accepted actuator module found on top of the alignment.
+    """
+    delay = alignment.get("x_to_ref_mm", {}).get("delay_s", 0.0)
+    if delay <= 0.0:
+        return params, notes
+    module = [a for a in accepted if "dead_time_s" in a["params"]
+              and a["family"] == "actuator_dynamics"]
+    found = module[0]["params"]["dead_time_s"]["value"] if module else 0.0
+    total = float(delay + found)
+    if module:
+        module[0]["params"]["dead_time_s"]["relative_to_logged_s"] = total
+    notes = notes + [f"actuator dead time {total * 1e3:.0f} ms in the file: the logged bearing "
+                     f"position follows the logged command {delay * 1e3:.0f} ms late (input "
+                     f"alignment)" + (f" plus {found * 1e3:.0f} ms the accepted "
+                                      f"{module[0]['module']} found" if module else "")]
+    return params.replace(actuator={"dead_time_s": total}), notes
+
+
 def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
     """Accepted modules that stand in for strong out-of-library physics.
 
@@ -485,9 +513,22 @@ def _public(row: dict) -> dict:
     return {k: row[k] for k in keep if k in row}
 
 
-def _nrmse_block(train, held, e0_train, e0_held, e1_train, e1_held) -> dict:
-    return {"train_before": F.nrmse(train, e0_train), "train_after": F.nrmse(train, e1_train),
-            "heldout_before": F.nrmse(held, e0_held), "heldout_after": F.nrmse(held, e1_held)}
+def _nrmse_block(train, held, e0_train, e0_held, e1_train, e1_held, taken) -> dict:
+    """NRMSE before/after on the training and held-out recordings (windowed replay, the
+    fit's own objective), and on the held-out ones run **free**: the simulator driven from the
+    first sample to the last by the logged inputs, as a user runs it against a recording
+    (each run's nuisances as the windowed fit estimated them). A small mismatch of an
+    integrating quantity (a torque error) is a few noise sigmas over one 0.5 s window but
+    grows over a whole manoeuvre; the free NRMSE is what the simulator's user sees."""
+    block = {"train_before": F.nrmse(train, e0_train), "train_after": F.nrmse(train, e1_train),
+             "heldout_before": F.nrmse(held, e0_held), "heldout_after": F.nrmse(held, e1_held)}
+    block["heldout_free_before"] = block["heldout_free_after"] = None
+    if held:
+        for key, fitted, ev in (("heldout_free_before", [], e0_held),
+                                ("heldout_free_after", taken, e1_held)):
+            _, res = F.run_model(held, fitted, windowed=False, nuisance=ev.nuisance)
+            block[key] = F.nrmse_of(held, res)
+    return block
 
 
 def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
@@ -653,12 +694,13 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
 
     base_params = recordings[0].params()
     params_out, notes = fitted_params(base_params, final)
+    params_out, notes = _command_delay_to_params(params_out, notes, alignment, accepted)
     header = ["# clutch-gym parameter file written by `clutch-gym diagnose`",
               f"# run_id: {out.run_id}",
               f"# from {len(recordings)} recordings in {Path(recordings_dir).resolve()}",
               f"# verdict: {verdict}; accepted modules: "
               + (", ".join(a["module"] for a in accepted) or "none")]
-    header += [f"# not in this file: {n}" for n in notes]
+    header += [f"# note: {n}" for n in notes]
     import tomli_w
 
     fitted_text = "\n".join(header) + "\n" + tomli_w.dumps(params_out.to_dict())
@@ -704,7 +746,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
         "nuisance": {d.name: NU.describe(d, nu, half) for d, nu, half in
                      zip(recs, e1_all.nuisance, e1_all.nuisance_half, strict=True)
                      if d.nu_sigma.any()},
-        "nrmse": _nrmse_block(train, held, e0_train, e0_held, e_train, e_held),
+        "nrmse": _nrmse_block(train, held, e0_train, e0_held, e_train, e_held, taken),
         "input_alignment": alignment,
         "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
                        "split": split_rule, "ignored_files": [str(p.name) for p in others],
