@@ -356,9 +356,12 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         data["diagnosis"]["figures"] = sorted(f"diagnosis/{f.name}"
                                               for f in diag_dir.glob("*.png"))
         data["comparison"] = compare(data["runs"])
+        data["diagnosis"]["input_alignment"] = result.get("input_alignment") or {}
+        data["diagnosis"]["fitted_params_notes"] = result.get("fitted_params_notes") or []
         data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"],
                                         result.get("ranked") or (),
-                                        result.get("stand_ins") or ())
+                                        result.get("stand_ins") or (),
+                                        data["diagnosis"]["input_alignment"])
         data["diagnosis"]["stand_ins"] = result.get("stand_ins") or []
         timings["total_s"] = time.perf_counter() - t_start
         if plots:
@@ -404,14 +407,21 @@ def compare(runs: list[dict]) -> dict:
     return out
 
 
-def family_match(truth: list[dict], accepted: list[dict], ranked=(), stand_ins=()) -> list[dict]:
-    """Each concealed effect: named by the diagnosis (an accepted module of its family)?
+def family_match(truth: list[dict], accepted: list[dict], ranked=(), stand_ins=(),
+                 alignment=None) -> list[dict]:
+    """Each concealed effect: named by the diagnosis (an accepted module of its family, or,
+    for the actuator, the input alignment's finding that the bearing follows its logged
+    command late, which the diagnosis writes into ``actuator.dead_time_s``)?
     If not, why not: the diagnosis' own reasons for refusing that family's modules (a module
     that passed every test but was withheld as a stand-in for unexplained structure says so
     under ``stand_ins``)."""
     fams = {}
     for a in accepted:
         fams.setdefault(a["family"], []).append(a["module"])
+    delay = ((alignment or {}).get("x_to_ref_mm") or {}).get("delay_s", 0.0)
+    if delay > 0.0:
+        fams.setdefault("actuator_dynamics", []).append(
+            f"input_alignment (bearing {delay * 1e3:.0f} ms behind its command)")
     stood = {s["module"]: s for s in stand_ins}
     out = []
     for e in truth:
