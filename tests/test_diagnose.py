@@ -412,6 +412,7 @@ def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time()
     late = {"x_to_ref_mm": {"delay_s": 0.02, "samples": 2}}
     params, notes = _command_delay_to_params(base, [], late, [])
     assert params.actuator.dead_time_s == pytest.approx(0.02)
+    assert late["x_to_ref_mm"]["actuator_dead_time_s"] == pytest.approx(0.02)
     assert "20 ms" in notes[0]
     # on top of what an accepted actuator module found beyond the alignment
     module = {"family": "actuator_dynamics", "module": "actuator_lag_dead_time",
@@ -423,4 +424,5 @@ def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time()
     early = {"x_to_ref_mm": {"delay_s": -0.01, "samples": -1}}
     params, notes = _command_delay_to_params(base, [], early, [])
     assert params == base and notes == []
+    assert "actuator_dead_time_s" not in early["x_to_ref_mm"]
     assert _command_delay_to_params(base, [], {}, [])[0] == base

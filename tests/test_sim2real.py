@@ -261,10 +261,10 @@ def test_a_command_delay_found_by_the_alignment_names_the_actuator():
 
     truth = [{"name": "actuator_dead_time", "family": "actuator_dynamics"},
              {"name": "ecu_torque_bias", "family": "engine_torque_error"}]
-    late = {"x_to_ref_mm": {"delay_s": 0.02}}
+    late = {"x_to_ref_mm": {"delay_s": 0.02, "actuator_dead_time_s": 0.02}}
     rows = family_match(truth, [], alignment=late)
     assert rows[0]["named"] and "20 ms" in rows[0]["modules"][0]
     assert not rows[1]["named"]
-    # a command logged late against the position is a logging artefact, not a dead time
+    # a command logged late against the position: the diagnosis put no dead time in the file
     rows = family_match(truth, [], alignment={"x_to_ref_mm": {"delay_s": -0.01}})
     assert not rows[0]["named"] and "why_not" in rows[0]

@@ -348,6 +348,8 @@ def _command_delay_to_params(params, notes: list, alignment: dict, accepted: lis
     total = float(delay + found)
     if module:
         module[0]["params"]["dead_time_s"]["relative_to_logged_s"] = total
+    # the decision, in diagnosis.json's input_alignment (readers need not restate the rule)
+    alignment["x_to_ref_mm"]["actuator_dead_time_s"] = total
     notes = notes + [f"actuator dead time {total * 1e3:.0f} ms in the file: the logged bearing "
                      f"position follows the logged command {delay * 1e3:.0f} ms late (input "
                      f"alignment)" + (f" plus {found * 1e3:.0f} ms the accepted "

@@ -418,10 +418,11 @@ def family_match(truth: list[dict], accepted: list[dict], ranked=(), stand_ins=(
     fams = {}
     for a in accepted:
         fams.setdefault(a["family"], []).append(a["module"])
-    delay = ((alignment or {}).get("x_to_ref_mm") or {}).get("delay_s", 0.0)
-    if delay > 0.0:
+    # the diagnosis' own decision (pipeline._command_delay_to_params), not restated here
+    dead = ((alignment or {}).get("x_to_ref_mm") or {}).get("actuator_dead_time_s")
+    if dead:
         fams.setdefault("actuator_dynamics", []).append(
-            f"input_alignment (bearing {delay * 1e3:.0f} ms behind its command)")
+            f"input_alignment (actuator dead time {dead * 1e3:.0f} ms in the file)")
     stood = {s["module"]: s for s in stand_ins}
     out = []
     for e in truth:
