@@ -403,6 +403,32 @@ def test_campaign_shift_of_per_run_nuisances():
     assert not few["passed"] and "recordings" in few["why"]
 
 
+def test_a_signature_the_noise_hides_is_judged_in_the_modules_own_modes():
+    """A binned structure of noise size cannot judge a module (removing 13 % of it says
+    nothing); the module then passes on its own modes' structure, unless its binned test is
+    resolved, it creates a resolved structure, or it has a band or campaign-shift test."""
+    from clutch_gym.diagnose.signature import _unresolved
+
+    def binned(c0, c1, resolved=None):
+        return {"domain": "engine_torque", "variable": "theta_cm", "chi2_before": c0,
+                "chi2_after": c1, "critical": 24.1, "passed": False,
+                "resolved": c0 > 24.1 if resolved is None else resolved,
+                "adds_structure": c1 > max(c0, 24.1)}
+
+    where = {"z_before": 16.9, "removed_fraction": 0.32}
+    assert _unresolved([binned(3.8, 3.3)], where)
+    # the own-mode structure must be significant and a real share of it removed
+    assert not _unresolved([binned(3.8, 3.3)], {"z_before": 4.0, "removed_fraction": 0.9})
+    assert not _unresolved([binned(3.8, 3.3)], {"z_before": 16.9, "removed_fraction": 0.2})
+    # a resolved binned structure is judged by the binned test, as before
+    assert not _unresolved([binned(3.8, 3.3), binned(60.0, 50.0)], where)
+    # a module that creates structure along its variable is not the physics
+    assert not _unresolved([binned(3.8, 40.0)], where)
+    assert not _unresolved([], where)
+    band = {"domain": "band", "removed_fraction": 0.1, "passed": False}
+    assert not _unresolved([binned(3.8, 3.3), band], where)
+
+
 def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time():
     """The input alignment's command delay is physics the controller meets when the position
     follows the command late, a logging artefact when the command is logged late."""

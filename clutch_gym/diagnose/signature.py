@@ -176,10 +176,37 @@ def check(module, recs: list[Prepared], before, after) -> dict:
                "why": "no recording logs this domain's channel"}
               for domain, variable in module.signature_tests if not _logged(domain, recs)]
     where = mode_structure(module, recs, before, after)
+    passed = any(t["passed"] for t in tests) or where["passed"]
+    unresolved = not passed and _unresolved(tests, where)
     return {"tests": tests, "own_modes": where,
             "campaign_shift": any(t["passed"] for t in tests
                                   if t["domain"] == "nuisance_mean"),
-            "passed": any(t["passed"] for t in tests) or where["passed"]}
+            "unresolved": unresolved,
+            "passed": passed or unresolved}
+
+
+def _unresolved(tests: list[dict], where: dict) -> bool:
+    """A small effect whose binned structure the noise hides: passed on its own modes.
+
+    The binned test can only judge a module where the residual's structure along the
+    variable is itself resolved (its chi2 above the critical value in some binning). An
+    effect of a few noise sigmas that acts in a few per cent of the samples (a fade at the
+    hottest facings, a kiss-point drift next to a campaign's ECU bias) leaves a binned chi2 of
+    noise size, of which "removes 13 %" says nothing either way. Such a module is judged where
+    the structure is resolved, inside its own modes: it passes when that structure is
+    significant (z > SIGNATURE_MODE_Z), it removes at least SIGNATURE_MIN_REMOVED of it, and it
+    creates no resolved structure along any of its variables (a chi2 after above the critical
+    value and above the chi2 before). A stand-in for strong unmodelled physics
+    meets a resolved binned structure and is judged by the binned test as before."""
+    binned = [t for t in tests if "chi2_before" in t]
+    if not binned or any(t.get("resolved") for t in binned):
+        return False
+    if any(t["domain"] in ("band", "nuisance_mean") for t in tests
+           if t.get("applicable", True)):
+        return False
+    return bool(where["z_before"] > T.SIGNATURE_MODE_Z
+                and where["removed_fraction"] >= T.SIGNATURE_MIN_REMOVED
+                and not any(t.get("adds_structure") for t in binned))
 
 
 def _logged(domain: str, recs) -> bool:
@@ -314,8 +341,14 @@ def _check_one(domain, variable, module, recs, before, after) -> dict:
                         "bins": int(edges.size - 1), "chi2_before": c0, "chi2_after": c1,
                         "critical": critical, "removed_fraction": removed,
                         "passed": bool(passed)})
-    # the passing one, else the one that removed the larger share (what a reason quotes)
-    return max(results, key=lambda r: (r["passed"], r["removed_fraction"]))
+    # the passing one, else the one that removed the larger share (what a reason quotes);
+    # whether any binning resolves the structure at all, and whether the module adds
+    # structure in any (``_unresolved``)
+    best = max(results, key=lambda r: (r["passed"], r["removed_fraction"]))
+    return {**best, "resolved": any(r["chi2_before"] > r["critical"] for r in results),
+            # creates a resolved structure along its variable that was not there
+            "adds_structure": any(r["chi2_after"] > max(r["chi2_before"], r["critical"])
+                                  for r in results)}
 
 
 def _edges(v: np.ndarray) -> dict:

@@ -34,6 +34,15 @@ variable is binned two ways, quantile and equal-width bins, each tested at SIGNA
 hottest facings) acts in a few per cent of the samples, which a quantile bin dilutes;
 (2) with per-run nuisances, every screened start of a module is refined (only the best one
 was, against ``fit_joint``'s own docstring, leaving fades in a local minimum).
+
+Fifth change, 2026-12-22 (session 19), of computation, no value: a binned signature test
+whose structure before the module is itself unresolved (chi2 below the critical value in both
+binnings) no longer fails the module; the module is then judged inside its own modes
+(``signature._unresolved``: own-mode structure z > SIGNATURE_MODE_Z, at least
+SIGNATURE_MIN_REMOVED of it removed, no resolved structure created along its variables).
+Read from two synth-suite cases (a 0.2 fade and a 0.05 kiss drift beside the campaign's ECU
+bias, dBIC 176 and 84, whose binned chi2 was 3.8 and 2.5 against a critical 24): so the synth
+suite is not blind to this change; both suites were re-scored after it.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
