@@ -470,6 +470,64 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     return row
 
 
+#: Rivals of the best passing module an encompassing comparison is run against (two fits each)
+ENCOMPASSING_RIVALS = 2
+
+
+def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict]:
+    """Passing modules of other families that the data nearly cannot tell from ``best``:
+    within GROUP_DELTA_BIC of its score, with prediction changes correlated above
+    GROUP_CORRELATION (the test ``_groups`` reports indistinguishable modules by)."""
+    change_best = _prediction_change(e_train, best["fit"].evaluation)
+    out = []
+    for r in passing:
+        if r is best or r["family"] == best["family"] \
+                or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
+            continue
+        change = _prediction_change(e_train, r["fit"].evaluation)
+        denom = np.linalg.norm(change_best) * np.linalg.norm(change)
+        if denom > 0 and float(np.dot(change_best, change) / denom) > T.GROUP_CORRELATION:
+            out.append(r)
+    return out[:ENCOMPASSING_RIVALS]
+
+
+def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
+                  e_train: F.Evaluation) -> tuple[dict, list[dict]]:
+    """The module that encompasses its near-tied rivals (Mizon & Richard's encompassing
+    principle for non-nested models).
+
+    Three temperature-dependent torque errors (a fade, a kiss-point drift, a cushion
+    softening) can fit the same recordings to within a few per cent of each other's dBIC; the
+    best score among them is then a matter of form, not of physics. The right model explains
+    what its rival found; the rival does not explain what the right one leaves. So each rival
+    B is fitted on top of the best A and A on top of B: B is taken instead of A when A adds
+    nothing beyond B (dBIC <= MIN_DELTA_BIC) while B still adds to A (dBIC > MIN_DELTA_BIC).
+    Where both add, or neither, the data do not decide and A stays (the group is reported
+    as indistinguishable, as before). Returns (the module taken, the comparisons)."""
+    base = [(a["fit"].module, a["fit"].values) for a in accepted]
+
+    def on_top(upper: dict, lower: dict) -> float:
+        fr = F.fit_module(train, upper["fit"].module, base + [(lower["fit"].module,
+                                                                lower["fit"].values)],
+                          start_nuisance=lower["fit"].evaluation.nuisance)
+        return F.delta_bic(lower["fit"].evaluation.total, fr.evaluation.total,
+                           float(fr.evaluation.n_eff.sum()), upper["fit"].module.k)
+
+    comparisons, taken = [], best
+    for rival in _rivals(best, passing, e_train):
+        rival_on_best, best_on_rival = on_top(rival, best), on_top(best, rival)
+        encompasses = best_on_rival <= T.MIN_DELTA_BIC < rival_on_best
+        comparisons.append({"best": best["module"], "rival": rival["module"],
+                            "rival_on_top_of_best_dbic": rival_on_best,
+                            "best_on_top_of_rival_dbic": best_on_rival,
+                            "rival_encompasses_best": bool(encompasses)})
+        if encompasses and taken is best:
+            taken = rival
+    for c in comparisons:
+        c["taken"] = taken["module"]
+    return taken, comparisons
+
+
 def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
     """Hypotheses of different families the data cannot tell apart, with an experiment."""
     viable = [r for r in ranked if r["score"] > T.MIN_DELTA_BIC
@@ -511,7 +569,7 @@ def _public(row: dict) -> dict:
             "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
             "reasons", "signature", "minor",
-            "params", "correlation_with_best", "round")
+            "params", "correlation_with_best", "round", "encompassing")
     return {k: row[k] for k in keep if k in row}
 
 
@@ -581,6 +639,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
     e_train, e_held = e0_train, e0_held
     nrmse_held = F.nrmse(held, e0_held)
     groups: list[dict] = []
+    encompassing: list[dict] = []   # near-tied rivals compared before a module is taken
     round_no = 0
     # a minor finding (an ECU torque bias within the ECU's accuracy) is taken into the model
     # so that later rounds fit on top of it, but it neither uses up a module slot nor raises
@@ -627,6 +686,10 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
         # parameters are negligible
         best = next((r for r in passing if best["fit"].module.reduces_to(
             r["fit"].module, best["fit"].values)), best)
+        best, compared = _encompassing(best, passing, train, accepted, e_train)
+        if compared:
+            best["encompassing"] = compared
+            encompassing.extend({**c, "round": round_no} for c in compared)
         best["accepted"] = not best["minor"]
         accepted.append(best)
         e_train = best["fit"].evaluation
@@ -729,6 +792,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
                       "experiment": a.get("experiment")}
                      for a in accepted],
         "groups": groups,
+        "encompassing": encompassing,
         "later_rounds": [_public(r) for r in later],
         "unexplained": unexplained,
         "stand_ins": [{"family": a["family"], "module": a["module"],
@@ -801,7 +865,8 @@ def _insufficient_excitation(out, recordings, others, warnings, long_info, recor
         "verdict": "insufficient_excitation",
         "why": why,
         "located": {"summary": [why]},
-        "ranked": [], "accepted": [], "groups": [], "later_rounds": [], "unexplained": [],
+        "ranked": [], "accepted": [], "groups": [], "encompassing": [], "later_rounds": [],
+        "unexplained": [],
         "stand_ins": [], "minor": [], "nuisance": {},
         "nrmse": {"train_before": None, "train_after": None,
                   "heldout_before": None, "heldout_after": None},

@@ -160,6 +160,12 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
     for g in result["groups"]:
         lines += ["", f"**Cannot tell apart:** {', '.join(g['modules'])} "
                       f"({', '.join(g['families'])}). Experiment: {g['experiment']}."]
+    for c in result.get("encompassing", []):
+        verdict = (f"{c['rival']} taken: {c['best']} adds nothing beyond it"
+                   if c["rival_encompasses_best"] else f"{c['taken']} kept")
+        lines.append(f"- encompassing, round {c['round']}: {c['rival']} on top of {c['best']} "
+                     f"dBIC {c['rival_on_top_of_best_dbic']:.0f}, {c['best']} on top of "
+                     f"{c['rival']} dBIC {c['best_on_top_of_rival_dbic']:.0f}: {verdict}")
     for m in result.get("minor", []):
         lines.append(f"- minor (below practical significance, not in the parameter file): "
                      f"**{m['module']}**: {m['statement']}")
