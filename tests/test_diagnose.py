@@ -429,6 +429,50 @@ def test_a_signature_the_noise_hides_is_judged_in_the_modules_own_modes():
     assert not _unresolved([binned(3.8, 3.3), band], where)
 
 
+def test_a_rival_that_encompasses_the_best_module_is_taken(monkeypatch):
+    """Near-tied modules of other families are fitted on top of each other: a rival that
+    explains all the best one does (the best adds nothing on top of it) while the best leaves
+    something the rival explains is taken; where both add, the best stays; an uncorrelated
+    or far-behind module is no rival."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import pipeline as P
+
+    base_res = [np.ones((2, 50))]
+    e_train = SimpleNamespace(residuals=base_res, total=100.0, nuisance=[None])
+
+    def row(name, family, score, change):
+        ev = SimpleNamespace(residuals=[base_res[0] - change], total=100.0 - score / 10,
+                             n_eff=np.array([100.0]), nuisance=[None])
+        module = SimpleNamespace(name=name, k=1)
+        return {"module": name, "family": family, "score": score,
+                "fit": SimpleNamespace(module=module, values=np.zeros(1), evaluation=ev)}
+
+    shape = np.linspace(0.0, 1.0, 100).reshape(2, 50)
+    fade = row("fade", "friction_fade", 1000.0, shape)
+    kiss = row("kiss", "kiss_point_drift", 950.0, shape * 0.98 + 0.001)
+    far = row("far", "sensor_error", 500.0, shape)
+    other = row("other", "inertia_error", 990.0, shape[::-1] - 0.5)
+    # dBIC of (upper on top of lower): kiss explains what fade leaves, not the reverse
+    gains = {("kiss", "fade"): 600.0, ("fade", "kiss"): -30.0}
+
+    def fit_module(train, module, base, start_nuisance=None):
+        lower = base[-1][0].name
+        return SimpleNamespace(evaluation=SimpleNamespace(
+            total=gains[(module.name, lower)], n_eff=np.array([100.0])))
+
+    monkeypatch.setattr(P.F, "fit_module", fit_module)
+    monkeypatch.setattr(P.F, "delta_bic", lambda before, after, n, k: after)
+    taken, compared = P._encompassing(fade, [fade, other, kiss, far], None, [], e_train)
+    assert taken is kiss
+    assert [c["rival"] for c in compared] == ["kiss"]
+    assert compared[0]["rival_encompasses_best"] and compared[0]["taken"] == "kiss"
+    # both add to each other: the data do not decide, the best stays
+    gains[("fade", "kiss")] = 200.0
+    taken, compared = P._encompassing(fade, [fade, kiss], None, [], e_train)
+    assert taken is fade and not compared[0]["rival_encompasses_best"]
+
+
 def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time():
     """The input alignment's command delay is physics the controller meets when the position
     follows the command late, a logging artefact when the command is logged late."""

@@ -42,7 +42,13 @@ binnings) no longer fails the module; the module is then judged inside its own m
 SIGNATURE_MIN_REMOVED of it removed, no resolved structure created along its variables).
 Read from two synth-suite cases (a 0.2 fade and a 0.05 kiss drift beside the campaign's ECU
 bias, dBIC 176 and 84, whose binned chi2 was 3.8 and 2.5 against a critical 24): so the synth
-suite is not blind to this change; both suites were re-scored after it.
+suite is not blind to this change. (2) New selection step, no new value: before a module is
+taken, up to two near-tied rivals of other families (``pipeline._rivals``: the GROUP_DELTA_BIC
+and GROUP_CORRELATION test of the indistinguishable groups) are fitted on top of it and it on
+top of them; a rival is taken instead when the best adds <= MIN_DELTA_BIC on top of it while
+it adds > MIN_DELTA_BIC on top of the best (encompassing, ``pipeline._encompassing``). Read
+from a proving-ground case (a kiss drift that lost to a fade it encompassed). Both suites
+were re-scored after both changes.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
