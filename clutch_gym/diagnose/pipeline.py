@@ -398,11 +398,31 @@ def _params_dict(fr: F.FitResult) -> dict:
                                     strict=True)}
 
 
+class FitCache:
+    """Fits of a module on top of fixed ones, kept for the diagnosis' run: the encompassing
+    comparison fits each rival on top of the best module, which is what the next round fits
+    again when the best is taken (same module, same base values, same nuisance start: the
+    same, deterministic, least-squares problem)."""
+
+    def __init__(self):
+        self._fits: dict = {}
+
+    def fit(self, recs, module: Module, base: list, start_nuisance) -> F.FitResult:
+        key = (module.name, tuple((m.name, np.asarray(v, float).tobytes()) for m, v in base),
+               id(recs))
+        hit = self._fits.get(key)
+        if hit is not None and hit[0] is start_nuisance:
+            return hit[1]
+        fr = F.fit_module(recs, module, base, start_nuisance=start_nuisance)
+        self._fits[key] = (start_nuisance, fr)
+        return fr
+
+
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
-               later_round: bool = False) -> dict:
+               later_round: bool = False, cache: FitCache | None = None) -> dict:
     """Fit one module on top of the accepted ones and run every acceptance test."""
-    fr = F.fit_module(train, module, [(a["fit"].module, a["fit"].values) for a in accepted],
-                      start_nuisance=e_train.nuisance)
+    fr = (cache or FitCache()).fit(train, module, [(a["fit"].module, a["fit"].values)
+                                                   for a in accepted], e_train.nuisance)
     after = fr.evaluation
     n_eff = float(after.n_eff.sum())
     dbic = F.delta_bic(e_train.total, after.total, n_eff, module.k)
@@ -492,7 +512,8 @@ def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict
 
 
 def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
-                  e_train: F.Evaluation) -> tuple[dict, list[dict]]:
+                  e_train: F.Evaluation,
+                  cache: FitCache | None = None) -> tuple[dict, list[dict]]:
     """The module that encompasses its near-tied rivals (Mizon & Richard's encompassing
     principle for non-nested models).
 
@@ -507,9 +528,9 @@ def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
     base = [(a["fit"].module, a["fit"].values) for a in accepted]
 
     def on_top(upper: dict, lower: dict) -> float:
-        fr = F.fit_module(train, upper["fit"].module, base + [(lower["fit"].module,
-                                                                lower["fit"].values)],
-                          start_nuisance=lower["fit"].evaluation.nuisance)
+        fr = (cache or FitCache()).fit(train, upper["fit"].module,
+                                       base + [(lower["fit"].module, lower["fit"].values)],
+                                       lower["fit"].evaluation.nuisance)
         return F.delta_bic(lower["fit"].evaluation.total, fr.evaluation.total,
                            float(fr.evaluation.n_eff.sum()), upper["fit"].module.k)
 
@@ -640,6 +661,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
     nrmse_held = F.nrmse(held, e0_held)
     groups: list[dict] = []
     encompassing: list[dict] = []   # near-tied rivals compared before a module is taken
+    cache = FitCache()
     round_no = 0
     # a minor finding (an ECU torque bias within the ECU's accuracy) is taken into the model
     # so that later rounds fit on top of it, but it neither uses up a module slot nor raises
@@ -668,7 +690,8 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
                 continue
             row = _candidate(train, held, module, [a for a in accepted],
                              e_train, e_held, nrmse_held,
-                             later_round=any(not a.get("minor") for a in accepted))
+                             later_round=any(not a.get("minor") for a in accepted),
+                             cache=cache)
             row["round"] = round_no + 1
             rows.append(row)
         rows.sort(key=lambda r: -r["score"])
@@ -686,7 +709,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
         # parameters are negligible
         best = next((r for r in passing if best["fit"].module.reduces_to(
             r["fit"].module, best["fit"].values)), best)
-        best, compared = _encompassing(best, passing, train, accepted, e_train)
+        best, compared = _encompassing(best, passing, train, accepted, e_train, cache)
         if compared:
             best["encompassing"] = compared
             encompassing.extend({**c, "round": round_no} for c in compared)
