@@ -471,6 +471,16 @@ def test_a_rival_that_encompasses_the_best_module_is_taken(monkeypatch):
     gains[("fade", "kiss")] = 200.0
     taken, compared = P._encompassing(fade, [fade, kiss], None, [], e_train)
     assert taken is fade and not compared[0]["rival_encompasses_best"]
+    # an ECU torque error, or a minor best, is left to the greedy order: its rivals are
+    # fitted on top of it in the next round instead of being compared with it; neither is a
+    # rival of another module
+    gains[("fade", "kiss")] = -30.0
+    for best in ({**fade, "minor": True}, {**fade, "family": "engine_torque_error"}):
+        taken, compared = P._encompassing(best, [best, kiss], None, [], e_train)
+        assert taken is best and compared == []
+    for rival in ({**kiss, "minor": True}, {**kiss, "family": "engine_torque_error"}):
+        taken, compared = P._encompassing(fade, [fade, rival], None, [], e_train)
+        assert taken is fade and compared == []
 
 
 def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time():

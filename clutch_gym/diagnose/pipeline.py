@@ -492,6 +492,13 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
 
 #: Rivals of the best passing module an encompassing comparison is run against (two fits each)
 ENCOMPASSING_RIVALS = 2
+#: Families the encompassing step leaves to the greedy order. The ECU's torque estimate is the
+#: input of every torque balance the replay makes, so any torque-scaling module absorbs an
+#: error in it: that a friction or kiss-point module "explains all the ECU bias does" says
+#: nothing of the physics, and the bias is in every campaign (the ECU's accuracy). Taken
+#: first, the rivals are fitted on top of it in the next round (a 0.2 fade beside the
+#: campaign's bias had lost the bias' place to a slip curve that absorbed it).
+NOT_COMPARED_FAMILIES = frozenset({"engine_torque_error"})
 
 
 def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict]:
@@ -501,8 +508,8 @@ def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict
     change_best = _prediction_change(e_train, best["fit"].evaluation)
     out = []
     for r in passing:
-        if r is best or r["family"] == best["family"] \
-                or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
+        if r is best or r["family"] == best["family"] or r["family"] in NOT_COMPARED_FAMILIES \
+                or r.get("minor") or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
             continue
         change = _prediction_change(e_train, r["fit"].evaluation)
         denom = np.linalg.norm(change_best) * np.linalg.norm(change)
@@ -524,7 +531,13 @@ def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
     B is fitted on top of the best A and A on top of B: B is taken instead of A when A adds
     nothing beyond B (dBIC <= MIN_DELTA_BIC) while B still adds to A (dBIC > MIN_DELTA_BIC).
     Where both add, or neither, the data do not decide and A stays (the group is reported
-    as indistinguishable, as before). Returns (the module taken, the comparisons)."""
+    as indistinguishable, as before). Returns (the module taken, the comparisons).
+
+    A best of :data:`NOT_COMPARED_FAMILIES`, or a minor one (of no practical size), is taken
+    without comparison, and neither kind is a rival: the next round fits every rival on top
+    of it, so the rivals compete there for a slot, not against it."""
+    if best.get("minor") or best["family"] in NOT_COMPARED_FAMILIES:
+        return best, []
     base = [(a["fit"].module, a["fit"].values) for a in accepted]
 
     def on_top(upper: dict, lower: dict) -> float:

@@ -47,8 +47,12 @@ taken, up to two near-tied rivals of other families (``pipeline._rivals``: the G
 and GROUP_CORRELATION test of the indistinguishable groups) are fitted on top of it and it on
 top of them; a rival is taken instead when the best adds <= MIN_DELTA_BIC on top of it while
 it adds > MIN_DELTA_BIC on top of the best (encompassing, ``pipeline._encompassing``). Read
-from a proving-ground case (a kiss drift that lost to a fade it encompassed). Both suites
-were re-scored after both changes.
+from a proving-ground case (a kiss drift that lost to a fade it encompassed). Amended the
+same session after the first re-score: the ECU torque-error family and minor findings are
+neither compared nor rivals (``pipeline.NOT_COMPARED_FAMILIES``): a slip curve that absorbed
+the campaign's ECU bias had taken its place beside a 0.2 fade (synth), and a slip curve had
+taken the place of a negligible kiss offset on a null case (proving ground, a false alarm).
+Both suites were re-scored after all of it.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
