@@ -69,32 +69,6 @@ def njit(*args, **kwargs):
 PARALLEL_MIN_ROWS = 256
 
 
-def _twin(func, suffix: str, global_names=None):
-    """A copy of ``func`` named ``<name><suffix>``: numba names its cache files after the
-    qualified name, and two builds of one function would otherwise share (and overwrite) one
-    cache entry. ``global_names``: globals the copy sees instead of the module's."""
-    twin = types.FunctionType(func.__code__, global_names or func.__globals__,
-                              func.__name__ + suffix, func.__defaults__, func.__closure__)
-    twin.__qualname__ = func.__qualname__ + suffix
-    twin.__doc__ = func.__doc__
-    return twin
-
-
-def _called_not_inlined(func):
-    """The module globals of ``func`` with every ``inline="always"`` jitted function it
-    names replaced by a build that is called instead. The parallel build of a row loop calls
-    its row step: inlined, numba's parfor passes walk the whole plant step and compiling the
-    vehicle env's parallel kernel took 2.5x the serial one (116 s against 46 s, fresh cache).
-    The arithmetic is the same either way (no fastmath), so the rows stay bit-identical."""
-    names = dict(func.__globals__)
-    for name in func.__code__.co_names:
-        callee = names.get(name)
-        if isinstance(callee, numba.core.registry.CPUDispatcher) \
-                and callee.targetoptions.get("inline") == "always":
-            names[name] = njit(inline="never")(_twin(callee.py_func, "_row"))
-    return names
-
-
 def njit_batch(func):
     """Compile a row loop written with ``numba.prange`` twice: serial and parallel.
 
@@ -102,7 +76,12 @@ def njit_batch(func):
     has at least ``PARALLEL_MIN_ROWS`` rows.
     """
     serial = njit(func)
-    twin = _twin(func, "_parallel", _called_not_inlined(func))
+    # a distinct function object: numba names its cache files after the qualified name, and
+    # two builds of one function would otherwise share (and overwrite) one cache entry
+    twin = types.FunctionType(func.__code__, func.__globals__, func.__name__ + "_parallel",
+                              func.__defaults__, func.__closure__)
+    twin.__qualname__ = func.__qualname__ + "_parallel"
+    twin.__doc__ = func.__doc__
     parallel = njit(parallel=True)(twin)
 
     def dispatch(*args):

@@ -485,7 +485,10 @@ def _advance_compliant(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics):
     _end_of_period(s, pv, dt, friction_start, ww_start, thermal_dynamics)
 
 
-@njit
+# called, not inlined: the serial and the parallel build of step_batch (and every other
+# kernel stepping a row) then share one compiled step; inlined, numba compiled the whole
+# step once per caller, and its parfor passes walked it in the parallel build
+@njit(inline="never")
 def advance_vehicle(s, pv, engine_torque_cmd, x_to_ref, thermal_dynamics, fidelity=PAPER):
     """Advance one vehicle (state row ``s``, parameter row ``pv``) by one control period.
 

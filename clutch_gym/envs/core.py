@@ -281,7 +281,10 @@ def track_episode(s, pv, m):
     return phase, success, jerk
 
 
-@njit
+# called, not inlined: the serial and the parallel build of env_step_batch (and every other
+# kernel stepping a row) then share one compiled step; inlined, numba compiled the whole
+# step once per caller, and its parfor passes walked it in the parallel build
+@njit(inline="never")
 def env_step_one(s, pv, m, a_engine, a_clutch, position_mode, thermal, fidelity, w, max_steps,
                  filters, obs, cons):
     """One control period of one environment. Returns (reward, terminated, truncated, cost)."""
