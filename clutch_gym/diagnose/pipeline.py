@@ -490,6 +490,19 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     return row
 
 
+def _near_tie(best: dict, r: dict, change_best: np.ndarray, e_train: F.Evaluation):
+    """The correlation of ``r``'s prediction change with ``best``'s when the data can hardly
+    tell them apart (another family, a score within GROUP_DELTA_BIC of the best's, changes
+    correlated above GROUP_CORRELATION), else None: the test of the indistinguishable groups
+    and of the encompassing step's rivals."""
+    if r["family"] == best["family"] or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
+        return None
+    change = _prediction_change(e_train, r["fit"].evaluation)
+    denom = np.linalg.norm(change_best) * np.linalg.norm(change)
+    corr = float(np.dot(change_best, change) / denom) if denom > 0 else 0.0
+    return corr if corr > T.GROUP_CORRELATION else None
+
+
 #: Rivals of the best passing module an encompassing comparison is run against (two fits each)
 ENCOMPASSING_RIVALS = 2
 #: Families the encompassing step leaves to the greedy order. The ECU's torque estimate is the
@@ -506,15 +519,9 @@ def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict
     within GROUP_DELTA_BIC of its score, with prediction changes correlated above
     GROUP_CORRELATION (the test ``_groups`` reports indistinguishable modules by)."""
     change_best = _prediction_change(e_train, best["fit"].evaluation)
-    out = []
-    for r in passing:
-        if r is best or r["family"] == best["family"] or r["family"] in NOT_COMPARED_FAMILIES \
-                or r.get("minor") or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
-            continue
-        change = _prediction_change(e_train, r["fit"].evaluation)
-        denom = np.linalg.norm(change_best) * np.linalg.norm(change)
-        if denom > 0 and float(np.dot(change_best, change) / denom) > T.GROUP_CORRELATION:
-            out.append(r)
+    out = [r for r in passing
+           if r is not best and r["family"] not in NOT_COMPARED_FAMILIES and not r.get("minor")
+           and _near_tie(best, r, change_best, e_train) is not None]
     return out[:ENCOMPASSING_RIVALS]
 
 
@@ -572,12 +579,8 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
     change_best = _prediction_change(e_train, best["fit"].evaluation)
     members = [best]
     for r in viable[1:]:
-        if r["family"] == best["family"] or r["score"] < (1 - T.GROUP_DELTA_BIC) * best["score"]:
-            continue
-        change = _prediction_change(e_train, r["fit"].evaluation)
-        denom = np.linalg.norm(change_best) * np.linalg.norm(change)
-        corr = float(np.dot(change_best, change) / denom) if denom > 0 else 0.0
-        if corr > T.GROUP_CORRELATION:
+        corr = _near_tie(best, r, change_best, e_train)
+        if corr is not None:
             r["correlation_with_best"] = corr
             members.append(r)
     if len(members) < 2:

@@ -35,7 +35,7 @@ hottest facings) acts in a few per cent of the samples, which a quantile bin dil
 (2) with per-run nuisances, every screened start of a module is refined (only the best one
 was, against ``fit_joint``'s own docstring, leaving fades in a local minimum).
 
-Fifth change, 2026-12-22 (session 19), of computation, no value: a binned signature test
+Fifth change, 2026-12-22 (session 19): (1) of computation, no value: a binned signature test
 whose structure before the module is itself unresolved (chi2 below the critical value in both
 binnings) no longer fails the module; the module is then judged inside its own modes
 (``signature._unresolved``: own-mode structure z > SIGNATURE_MODE_Z, at least
