@@ -231,6 +231,17 @@ def test_suite_covers_the_issue_and_the_scorer_counts_right():
                          accepted="engine_torque_gain_offset"), accepted_beyond_bias="")
     assert summarise([bias_only])["false_alarm_rate"] == 0.0
     assert summarise([bias_only])["null_no_significant_mismatch_rate"] == 0.0
+    # the held-out target is judged run free (effect_to_noise's footing); a module that makes
+    # either held-out NRMSE worse by > 2 % is a degradation
+    strong = dict(row("single", "a", "explained", "a", "a"), heldout_before=1.0,
+                  heldout_after=0.95, heldout_free_before=1.0, heldout_free_after=0.4)
+    s = summarise([strong])
+    assert s["heldout_nrmse_reduction_median"] == pytest.approx(0.05)
+    assert s["heldout_free_nrmse_reduction_median"] == pytest.approx(0.6)
+    assert s["targets"]["heldout_free_nrmse_reduction_median >= 0.30"] is True
+    worse_free = dict(strong, heldout_free_after=1.05)
+    assert summarise([worse_free])["heldout_degradations"] == ["c"]
+    assert summarise([worse_free])["targets"]["no held-out degradation > 2 %"] is False
 
 
 def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():

@@ -31,17 +31,26 @@ parameter_error_median                 relative error of the parameters that mea
                                        in truth and library (sensor gain, engine gain,
                                        offset and delay, mass, grade)
 heldout_nrmse_reduction_median         1 - heldout_after / heldout_before, single in-library
-                                       effects with effect_to_noise >= 5 (>= 30 %)
+                                       effects with effect_to_noise >= 5, in the fit's own
+                                       windowed replay (re-anchored every window)
 heldout_free_nrmse_reduction_median    the same with the held-out recordings run free from
                                        the first sample to the last (the simulator as its
-                                       user runs it; effect_to_noise is measured so)
+                                       user runs it; effect_to_noise is measured so) (>= 30 %)
 heldout_degradations                   cases where an accepted module made the held-out
-                                       NRMSE worse by > 2 % (0)
+                                       NRMSE worse by > 2 %, windowed or run free (0)
 two_effect_both_found_rate             both families accepted, two-effect cases
 collinear_reported_rate                near-collinear pairs: both families accepted or
                                        reported as indistinguishable
 runtime_median_s                       diagnosis wall time per case (10 recordings)
 =====================================  ====================================================
+
+The 30 % target is judged on the free-run NRMSE, the footing ``effect_to_noise`` is measured
+on (and the simulation error system identification validates with). The windowed replay
+starts every window from the logged speeds, so an effect that acts by integration over
+seconds hardly shows in it: a payload of 42x noise (proving ground, case pg38) is fitted by
+the right module and cuts the free-run held-out NRMSE by 46 %, the windowed one by 1 %; with
+noise at the residual floor the windowed reduction of a perfect model is capped near
+1 - 1 / sqrt(1 + s^2) for a structure of s noise sigmas. Both are reported.
 
 Per-case rows go to ``suite_cases.csv``; the scores to ``suite_scores.json`` and
 ``suite_scores.md`` (all written atomically). Existing case outputs are reused (resume).
@@ -318,8 +327,10 @@ def summarise(rows: list[dict]) -> dict:
                   if r["heldout_before"]]
     free_reductions = [1.0 - r["heldout_free_after"] / r["heldout_free_before"] for r in strong
                        if r.get("heldout_free_before")]
-    degraded = [r["case_id"] for r in rows if r["accepted"] and r["heldout_before"]
-                and r["heldout_after"] > 1.02 * r["heldout_before"]]
+    degraded = [r["case_id"] for r in rows if r["accepted"] and (
+        (r["heldout_before"] and r["heldout_after"] > 1.02 * r["heldout_before"])
+        or (r.get("heldout_free_before")
+            and r["heldout_free_after"] > 1.02 * r["heldout_free_before"]))]
 
     def both_found(r):
         truth = set(r["truth_families"].split(";"))
@@ -381,8 +392,8 @@ def summarise(rows: list[dict]) -> dict:
         "family_top3_rate >= 0.95": _met(scores["family_top3_rate"], 0.95, True),
         "out_of_library_unexplained_rate >= 0.70": _met(
             scores["out_of_library_unexplained_rate"], 0.70, True),
-        "heldout_nrmse_reduction_median >= 0.30": _met(
-            scores["heldout_nrmse_reduction_median"], 0.30, True),
+        "heldout_free_nrmse_reduction_median >= 0.30": _met(
+            scores["heldout_free_nrmse_reduction_median"], 0.30, True),
         "no held-out degradation > 2 %": not degraded,
     }
     return scores
