@@ -244,6 +244,21 @@ def test_suite_covers_the_issue_and_the_scorer_counts_right():
     assert summarise([worse_free])["targets"]["no held-out degradation > 2 %"] is False
 
 
+def test_null_battery_is_nulls_on_seeds_beyond_the_suites(capsys, tmp_path):
+    from clutch_gym.diagnose.evaluate import NULL_BATTERY_SEEDS, null_battery
+
+    cases = null_battery(6, "proving_ground")
+    assert [c.kind for c in cases] == ["null"] * 6 and all(not c.effects for c in cases)
+    assert [c.seed for c in cases] == list(NULL_BATTERY_SEEDS["proving_ground"][:6])
+    suite_seeds = {c.seed for g in ("synth", "proving_ground") for c in suite(g)}
+    assert not suite_seeds & {c.seed for g in NULL_BATTERY_SEEDS for c in null_battery(20, g)}
+    # the suites' pattern of missing channels
+    assert [c.temperature_channels for c in cases[:4]] == [True, True, True, False]
+    assert not cases[4].position_sensor
+    assert cli_main(["evaluate-diagnosis", "--out", str(tmp_path / "n"), "--nulls", "0"]) == 2
+    assert "--nulls must be 1..100" in capsys.readouterr().err
+
+
 def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():
     from clutch_gym.diagnose.evaluate import Case, score_case
 

@@ -52,6 +52,10 @@ the right module and cuts the free-run held-out NRMSE by 46 %, the windowed one 
 noise at the residual floor the windowed reduction of a perfect model is capped near
 1 - 1 / sqrt(1 + s^2) for a structure of s noise sigmas. Both are reported.
 
+``--nulls N`` scores, instead of the suite, N null campaigns on seeds beyond it
+(:data:`NULL_BATTERY_SEEDS`): a suite's twelve nulls bound a false-alarm rate of 0 only to
+below 26 % (95 %), so the rate is also measured on more.
+
 Per-case rows go to ``suite_cases.csv``; the scores to ``suite_scores.json`` and
 ``suite_scores.md`` (all written atomically). Existing case outputs are reused (resume).
 """
@@ -63,6 +67,7 @@ import csv
 import io
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,6 +80,10 @@ EVALUATION_SEEDS = tuple(range(1000, 1100))
 PROVING_GROUND_SEEDS = tuple(range(2000, 2100))
 #: Seeds used while developing the method and freezing the thresholds (and by the tests)
 DEVELOPMENT_SEEDS = tuple(range(1, 1000))
+#: Seeds of the null batteries (``--nulls N``): campaigns with per-run tolerances and the
+#: campaign ECU bias only, beyond the suites' twelve, for a sharper false-alarm rate
+NULL_BATTERY_SEEDS = {"synth": tuple(range(9100, 9200)),
+                      "proving_ground": tuple(range(9000, 9100))}
 
 IN_LIBRARY = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
               "cushion_softening_nonlinear", "shaft_compliance", "actuator_deadtime_2nd_order",
@@ -159,6 +168,19 @@ def _proving_ground_suite() -> tuple[Case, ...]:
     pairs = [(PG_IN[i], PG_IN[j]) for i, j in ((0, 7), (6, 4), (2, 8), (1, 5))]
     for pair in pairs:
         add("two", tuple((e, 0.6) for e in pair))
+    return tuple(cases)
+
+
+def null_battery(n: int, generator: str = "synth") -> tuple[Case, ...]:
+    """``n`` null campaigns of ``generator`` (seeds :data:`NULL_BATTERY_SEEDS`, the suites'
+    pattern of missing channels): a false-alarm rate from more than a suite's twelve."""
+    seeds = NULL_BATTERY_SEEDS[generator]
+    if not 1 <= n <= len(seeds):
+        raise ValueError(f"--nulls must be 1..{len(seeds)}, got {n}")
+    cases: list[Case] = []
+    add = _adder(cases, "x", seeds, generator)
+    for _ in range(n):
+        add("null", ())
     return tuple(cases)
 
 
@@ -445,8 +467,10 @@ def _run_one(args):
 
 
 def evaluate_suite(root, workers: int = 2, limit: int | None = None,
-                   progress: bool = True, generator: str = "synth") -> dict:
-    """Run and score a generator's suite (or its first ``limit`` cases) into ``root``."""
+                   progress: bool = True, generator: str = "synth",
+                   nulls: int | None = None) -> dict:
+    """Run and score a generator's suite (or its first ``limit`` cases; or, with ``nulls``,
+    its null battery of that many cases, :func:`null_battery`) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -454,7 +478,7 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
 
     root = Path(root)
     root.mkdir(parents=True, exist_ok=True)
-    cases = suite(generator)
+    cases = null_battery(nulls, generator) if nulls is not None else suite(generator)
     cases = cases[:limit] if limit else cases
     t0 = time.perf_counter()
     jobs = [(c, str(root)) for c in cases]
@@ -485,12 +509,19 @@ def add_cli(subparsers) -> None:
     p.add_argument("--limit", type=int, default=None, help="only the first N cases")
     p.add_argument("--generator", choices=GENERATORS, default="synth",
                    help="which truth generator's suite (default synth)")
+    p.add_argument("--nulls", type=int, default=None, metavar="N",
+                   help="instead of the suite, N null campaigns (tolerances and the ECU "
+                        "bias only; seeds beyond the suite's): the false-alarm rate")
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
-    scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit,
-                            generator=args.generator)
+    try:
+        scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit,
+                                generator=args.generator, nulls=args.nulls)
+    except ValueError as exc:
+        print(f"clutch-gym evaluate-diagnosis: {exc}", file=sys.stderr)
+        return 2
     for k, v in scores["targets"].items():
         print(f"{k:45s} {v}")
     print(f"wrote {args.out}/suite_scores.json, suite_scores.md, suite_cases.csv")
