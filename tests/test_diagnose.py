@@ -296,6 +296,24 @@ def tolerance_campaign(tmp_path_factory):
     return root, key
 
 
+def test_a_torque_that_acts_later_than_logged_is_left_to_the_engine_modules(tmp_path):
+    """The alignment only moves the ECU torque earlier (a late log): a 20 ms engine lag
+    must stay in the data for engine_torque_lag to find (it was aligned away as a sample)."""
+    from clutch_gym.diagnose.proving_ground import synthesize as pg_synthesize
+
+    key = pg_synthesize(tmp_path / "rec", effects=["engine_torque_lag_gain=0.2"], seed=34,
+                        n_launch=3, n_upshift=1)
+    lag = key["effects"][0]["params"]["lag_s"]
+    recs = [prepare(r) for r in read_folder(tmp_path / "rec")[0]]
+    alignment = align_inputs(recs)
+    assert alignment["T_e_Nm"]["samples"] <= 0
+    fr = F.fit_module(recs, Lib.BY_NAME["engine_torque_lag"], [])
+    relative_to_logged = fr.values[2] + alignment["T_e_Nm"]["delay_s"]
+    logged_late = key["noise"]["torque_delay_samples"] * key["noise"]["sample_period_s"]
+    # what the tool finds between the log and the crank: the lag less the log's lateness
+    assert abs(relative_to_logged - (lag - logged_late)) < 0.5 * lag
+
+
 def test_per_run_mass_and_grade_are_recovered_within_their_intervals(tolerance_campaign):
     root, key = tolerance_campaign
     recs = [prepare(r) for r in read_folder(root)[0]]

@@ -170,6 +170,15 @@ def align_inputs(recs: list[Prepared]) -> dict:
     on the windows without slip, the command on the bearing position. Whole samples only:
     a sub-sample alignment fitted on a model that may be wrong elsewhere soaks up that
     error (tried: a fade mismatch pulled it by half a sample).
+
+    The torque is only ever moved earlier (a log that arrives late): a crank torque that
+    acts *after* the ECU's estimate of it is engine physics (manifold filling, combustion
+    delay), which the engine_torque_error modules must find and name, not the alignment
+    hide (tried: a 20 ms engine lag was aligned away as one sample, and the campaign said
+    no_significant_mismatch). On both suites and their null batteries no campaign without
+    an engine effect was ever aligned that way. A bearing that follows its command late is
+    kept in the alignment and folded into the actuator's dead time
+    (:func:`_command_delay_to_params`).
     """
     period = float(np.median(np.concatenate([np.diff(d.t) for d in recs])))
     masks = [_windows_without_slip(d) for d in recs]
@@ -195,7 +204,10 @@ def align_inputs(recs: list[Prepared]) -> dict:
                                               and not np.isnan(d.x_meas[0]) for d in recs):
             continue
         tried = {}
-        for shift in ALIGNMENT_SAMPLES:
+        # shift > 0: the value logged shift samples later is used now (the log is late)
+        shifts = ALIGNMENT_SAMPLES if label == "x_to_ref_mm" else [
+            k for k in ALIGNMENT_SAMPLES if k >= 0]
+        for shift in shifts:
             for d in recs:
                 d.cv[slot] = -shift * period
             _, res = F.run_model(recs, [])
