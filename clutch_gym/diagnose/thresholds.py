@@ -53,6 +53,14 @@ neither compared nor rivals (``pipeline.NOT_COMPARED_FAMILIES``): a slip curve t
 the campaign's ECU bias had taken its place beside a 0.2 fade (synth), and a slip curve had
 taken the place of a negligible kiss offset on a null case (proving ground, a false alarm).
 Both suites were re-scored after all of it.
+
+Sixth change, 2026-12-22 (session 20), of computation, no value: the input alignment moves
+the logged ECU torque only earlier (``pipeline.align_inputs``): a crank torque acting after
+the ECU's estimate is engine physics for the engine_torque_error modules. Read from a
+proving-ground case (a 20 ms engine lag aligned away as one sample). It changes only
+campaigns the old alignment moved the other way, which in both suites and their null
+batteries were the four with an engine effect; those were re-diagnosed. The evaluator's
+held-out target now reads the free-run reduction (``evaluate`` module docstring).
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
