@@ -168,6 +168,10 @@ def test_quick_json_shape(quick):
         assert r["stage"] in ("nominal", "corrected")
         assert isinstance(r["launch_engaged"], bool) and isinstance(r["stalled"], bool)
         assert r["tracking_rmse_rad_s"] > 0.0
+        # the gear change (clutch open, speeds set by the gearbox) adds error to the whole
+        # drive's figure; without it what is left is the clutch controller's
+        if r["upshift_time_s"] is not None:
+            assert 0.0 < r["tracking_rmse_outside_gear_change_rad_s"] < r["tracking_rmse_rad_s"]
     stages = {(r["controller"], r["stage"]) for r in data["runs"]}
     assert stages == {(c, s) for c in ("ppo", "mpc_offset_free", "pi")
                       for s in ("nominal", "corrected")}
@@ -268,3 +272,18 @@ def test_a_command_delay_found_by_the_alignment_names_the_actuator():
     # a command logged late against the position: the diagnosis put no dead time in the file
     rows = family_match(truth, [], alignment={"x_to_ref_mm": {"delay_s": -0.01}})
     assert not rows[0]["named"] and "why_not" in rows[0]
+
+
+def test_outside_gear_change_drops_request_to_second_gear_in():
+    from clutch_gym.eval.real_car import outside_gear_change, tracking_rmse
+
+    t = np.arange(10) * 0.5
+    gear = np.array([1, 1, 1, 1, 0, 0, 2, 2, 2, 2])
+    keep = outside_gear_change(t, gear, request_time_s=1.5)
+    assert keep.tolist() == [True, True, True, False, False, False, True, True, True, True]
+    # never in 2nd after the request (a stall in neutral): everything after it is dropped
+    assert outside_gear_change(t, np.ones(10), 1.5).tolist() == [True] * 3 + [False] * 7
+    we, sp = np.zeros(10), np.zeros(10)
+    wc = np.where(keep, 1.0, 100.0)
+    assert tracking_rmse(we, wc, sp, sp, keep=keep) == pytest.approx(np.sqrt(0.5))
+    assert tracking_rmse(we, wc, sp, sp) == pytest.approx(np.sqrt((3 * 100.0 ** 2 + 7) / 20))

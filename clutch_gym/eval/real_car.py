@@ -246,10 +246,30 @@ TRAJECTORY = ("time", "omega_e", "omega_c", "omega_e_sp", "omega_c_sp", "omega_w
               "x_to", "x_to_ref", "T_e", "theta_cm")
 
 
-def tracking_rmse(we, wc, we_sp, wc_sp) -> float:
-    """RMS over the samples and both speeds of the set-point error, rad/s."""
-    e = np.concatenate([np.asarray(we) - we_sp, np.asarray(wc) - wc_sp])
+def tracking_rmse(we, wc, we_sp, wc_sp, keep=None) -> float:
+    """RMS over the samples (those where ``keep`` is True, default all) and both speeds of
+    the set-point error, rad/s."""
+    we, wc, we_sp, wc_sp = (np.asarray(v, dtype=float) for v in (we, wc, we_sp, wc_sp))
+    if keep is not None:
+        keep = np.asarray(keep, dtype=bool)
+        we, wc, we_sp, wc_sp = we[keep], wc[keep], we_sp[keep], wc_sp[keep]
+    e = np.concatenate([we - we_sp, wc - wc_sp])
     return float(np.sqrt(np.mean(e * e))) if e.size else math.nan
+
+
+def outside_gear_change(time_s, gear, request_time_s: float) -> np.ndarray:
+    """True for the samples outside the gear change: before the upshift request, and from the
+    first sample in 2nd gear after it. In between the clutch is open and the gearbox sets the
+    speeds: the clutch-speed set-point steps to 2nd gear's at the request while the shaft
+    turns with 1st until gear-out, an error no clutch controller can act on (on the real car
+    it is most of ``tracking_rmse_rad_s``: about 70 rad/s RMS for 0.45 s)."""
+    time_s, gear = np.asarray(time_s, dtype=float), np.asarray(gear)
+    after = time_s >= request_time_s
+    in_second = after & (np.round(gear) == 2)
+    start = int(np.argmax(in_second)) if in_second.any() else len(time_s)
+    keep = ~after
+    keep[start:] = True
+    return keep
 
 
 class RealCar:
@@ -459,6 +479,9 @@ class RealCar:
             "success": bool(success),
             "tracking_rmse_rad_s": tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
                                                  traj[1:, 4]),
+            "tracking_rmse_outside_gear_change_rad_s": tracking_rmse(
+                traj[1:, 1], traj[1:, 2], traj[1:, 3], traj[1:, 4],
+                keep=outside_gear_change(traj[1:, 0], traj[1:, 6], request_time)),
             "episode_time_s": float(traj[-1, 0]),
             "max_theta_cm_C": float(np.max(traj[:, 10])),
         }

@@ -39,7 +39,10 @@ Metrics are measured on the real car's truth with the env's definitions
 (``real_car.RealCar.drive``): ``launch_engaged`` (|slip| < 1 rad/s in 1st before the
 upshift request), ``launch_time_s``, ``upshift_time_s`` (gear-out to engaged in 2nd),
 ``jerk_rms_m_s3`` (vehicle jerk per control period), ``stalled`` and ``tracking_rmse_rad_s``
-(RMS over the drive and both speeds of the error to the env's set-points).
+(RMS over the drive and both speeds of the error to the env's set-points); beside it
+``tracking_rmse_outside_gear_change_rad_s``, the same without the gear change (upshift request
+to 2nd gear in, ``real_car.outside_gear_change``), where the gearbox, not the clutch
+controller, sets the speeds and which dominates the whole-drive figure.
 
 ``--quick`` drives two temperature pairs, fine-tunes PPO for one short rollout (2048 steps:
 the plumbing, not a useful fine-tune; ``sim2real.json`` says so under ``finetune``) and skips
@@ -142,13 +145,17 @@ def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 
     import gymnasium as gym
 
     import clutch_gym  # noqa: F401
-    from clutch_gym.eval.rollout import run_episode
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
+    from clutch_gym.scenarios import upshift_request_time
+
+    _GEAR = TRAJECTORY_COLUMNS.index("gear")
 
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
                    params=params, fidelity=FIDELITY, action_mode=controller.action_mode,
                    observe_temperature=controller.observe_temperature)
     traj, info, _ = run_episode(env, controller, seed=seed)
     m = info["metrics"]
+    request = upshift_request_time(RC.MANOEUVRE, env.unwrapped.params.scenario)
     env.close()
 
     def none(v):
@@ -163,6 +170,9 @@ def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 
         "success": bool(m["success"]),
         "tracking_rmse_rad_s": RC.tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
                                                 traj[1:, 4]),
+        "tracking_rmse_outside_gear_change_rad_s": RC.tracking_rmse(
+            traj[1:, 1], traj[1:, 2], traj[1:, 3], traj[1:, 4],
+            keep=RC.outside_gear_change(traj[1:, 0], traj[1:, _GEAR], request)),
         "episode_time_s": float(m["episode_time_s"]),
         "trajectory": traj,
     }
@@ -208,6 +218,8 @@ def _run_row(controller: str, stage: str, run: dict, metrics: dict) -> dict:
     row = {"controller": controller, "stage": stage, "theta_cm": run["theta_cm"]}
     for k in RUN_KEYS[3:]:
         row[k] = metrics[k]
+    row["tracking_rmse_outside_gear_change_rad_s"] = metrics[
+        "tracking_rmse_outside_gear_change_rad_s"]
     row.update(theta_cs=run["theta_cs"], mass_kg=run["mass_kg"],
                road_grade_rad=run["road_grade_rad"], success=metrics["success"],
                episode_time_s=metrics["episode_time_s"])
@@ -394,6 +406,8 @@ def compare(runs: list[dict]) -> dict:
                 "drives": len(rs),
                 "mean_tracking_rmse_rad_s": float(np.mean([r["tracking_rmse_rad_s"]
                                                            for r in rs])),
+                "mean_tracking_rmse_outside_gear_change_rad_s": float(np.mean(
+                    [r["tracking_rmse_outside_gear_change_rad_s"] for r in rs])),
                 "mean_jerk_rms_m_s3": float(np.mean([r["jerk_rms_m_s3"] for r in rs])),
                 "mean_sim_tracking_rmse_rad_s": float(np.mean(
                     [r["simulator"]["tracking_rmse_rad_s"] for r in rs])),
@@ -403,6 +417,9 @@ def compare(runs: list[dict]) -> dict:
                                             >= n["launches_engaged"] + n["upshifts_engaged"])
         per["lower_tracking_error"] = (k["mean_tracking_rmse_rad_s"]
                                        < n["mean_tracking_rmse_rad_s"])
+        per["lower_tracking_error_outside_gear_change"] = (
+            k["mean_tracking_rmse_outside_gear_change_rad_s"]
+            < n["mean_tracking_rmse_outside_gear_change_rad_s"])
         out[c] = per
     return out
 
@@ -495,8 +512,9 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                   f"report: [diagnosis/report.md](diagnosis/report.md)."]
     lines += ["", "## Real car: nominal vs corrected design", "",
               "| controller | theta_cm C | stage | launch engaged | launch s | upshift s | "
-              "jerk rms m/s^3 | stalled | tracking rmse rad/s | (simulator: rmse) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "jerk rms m/s^3 | stalled | tracking rmse rad/s | outside the gear change | "
+              "(simulator: rmse) |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     runs = sorted(data["runs"], key=lambda r: (r["controller"], r["theta_cm"],
                                                r["stage"] != "nominal"))
     for r in runs:
@@ -504,17 +522,21 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                      f"{_fmt(r['launch_engaged'])} | {_fmt(r['launch_time_s'])} | "
                      f"{_fmt(r['upshift_time_s'])} | {_fmt(r['jerk_rms_m_s3'], 1)} | "
                      f"{_fmt(r['stalled'])} | {_fmt(r['tracking_rmse_rad_s'])} | "
+                     f"{_fmt(r.get('tracking_rmse_outside_gear_change_rad_s'))} | "
                      f"{_fmt(r['simulator']['tracking_rmse_rad_s'])} |")
     lines += ["", "Per controller (sums and means over the temperatures):", "",
               "| controller | stage | launches engaged | upshifts engaged | stalls | "
-              "mean tracking rmse rad/s | mean jerk rms | simulator's mean rmse |",
-              "|---|---|---|---|---|---|---|---|"]
+              "mean tracking rmse rad/s | outside the gear change | mean jerk rms | "
+              "simulator's mean rmse |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for c, per in data["comparison"].items():
         for stage in ("nominal", "corrected"):
             s = per[stage]
             lines.append(f"| {c} | {stage} | {s['launches_engaged']}/{s['drives']} | "
                          f"{s['upshifts_engaged']}/{s['drives']} | {s['stalls']} | "
-                         f"{s['mean_tracking_rmse_rad_s']:.2f} | {s['mean_jerk_rms_m_s3']:.1f} "
+                         f"{s['mean_tracking_rmse_rad_s']:.2f} | "
+                         f"{s['mean_tracking_rmse_outside_gear_change_rad_s']:.2f} | "
+                         f"{s['mean_jerk_rms_m_s3']:.1f} "
                          f"| {s['mean_sim_tracking_rmse_rad_s']:.2f} |")
     lines += ["", "## Discussion", ""]
     lines += discussion(data)
