@@ -287,3 +287,8 @@ def test_outside_gear_change_drops_request_to_second_gear_in():
     wc = np.where(keep, 1.0, 100.0)
     assert tracking_rmse(we, wc, sp, sp, keep=keep) == pytest.approx(np.sqrt(0.5))
     assert tracking_rmse(we, wc, sp, sp) == pytest.approx(np.sqrt((3 * 100.0 ** 2 + 7) / 20))
+    # the real car's and the env's trajectories share the columns tracking_metrics reads
+    from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS
+
+    assert RC.TRAJECTORY[:5] == TRAJECTORY_COLUMNS[:5] == (
+        "time", "omega_e", "omega_c", "omega_e_sp", "omega_c_sp")

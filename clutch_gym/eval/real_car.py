@@ -272,6 +272,15 @@ def outside_gear_change(time_s, gear, request_time_s: float) -> np.ndarray:
     return keep
 
 
+def tracking_metrics(time_s, we, wc, we_sp, wc_sp, gear, request_time_s: float) -> dict:
+    """``tracking_rmse_rad_s`` over the whole drive and
+    ``tracking_rmse_outside_gear_change_rad_s`` (:func:`outside_gear_change`), rad/s."""
+    keep = outside_gear_change(time_s, gear, request_time_s)
+    return {"tracking_rmse_rad_s": tracking_rmse(we, wc, we_sp, wc_sp),
+            "tracking_rmse_outside_gear_change_rad_s": tracking_rmse(we, wc, we_sp, wc_sp,
+                                                                     keep=keep)}
+
+
 class RealCar:
     """The proving-ground truth with concealed ``effects`` (list of dicts as in
     :data:`DEFAULT_EFFECTS`), its campaign noise drawn from ``seed``."""
@@ -477,11 +486,8 @@ class RealCar:
                               else 0.0),
             "stalled": bool(stalled),
             "success": bool(success),
-            "tracking_rmse_rad_s": tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
-                                                 traj[1:, 4]),
-            "tracking_rmse_outside_gear_change_rad_s": tracking_rmse(
-                traj[1:, 1], traj[1:, 2], traj[1:, 3], traj[1:, 4],
-                keep=outside_gear_change(traj[1:, 0], traj[1:, 6], request_time)),
+            **tracking_metrics(*traj[1:, :5].T, traj[1:, TRAJECTORY.index("gear")],
+                               request_time),
             "episode_time_s": float(traj[-1, 0]),
             "max_theta_cm_C": float(np.max(traj[:, 10])),
         }

@@ -148,8 +148,6 @@ def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 
     from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
     from clutch_gym.scenarios import upshift_request_time
 
-    _GEAR = TRAJECTORY_COLUMNS.index("gear")
-
     env = gym.make("ClutchGym/LaunchUpshift-v0", temperatures=(theta_cm, theta_cs),
                    params=params, fidelity=FIDELITY, action_mode=controller.action_mode,
                    observe_temperature=controller.observe_temperature)
@@ -168,11 +166,9 @@ def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 
         "jerk_rms_m_s3": float(m["jerk_rms_m_s3"]),
         "stalled": bool(m["stalled"]),
         "success": bool(m["success"]),
-        "tracking_rmse_rad_s": RC.tracking_rmse(traj[1:, 1], traj[1:, 2], traj[1:, 3],
-                                                traj[1:, 4]),
-        "tracking_rmse_outside_gear_change_rad_s": RC.tracking_rmse(
-            traj[1:, 1], traj[1:, 2], traj[1:, 3], traj[1:, 4],
-            keep=RC.outside_gear_change(traj[1:, 0], traj[1:, _GEAR], request)),
+        # the env's trajectory starts with the same five columns as the real car's
+        **RC.tracking_metrics(*traj[1:, :5].T, traj[1:, TRAJECTORY_COLUMNS.index("gear")],
+                              request),
         "episode_time_s": float(m["episode_time_s"]),
         "trajectory": traj,
     }
@@ -522,7 +518,7 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                      f"{_fmt(r['launch_engaged'])} | {_fmt(r['launch_time_s'])} | "
                      f"{_fmt(r['upshift_time_s'])} | {_fmt(r['jerk_rms_m_s3'], 1)} | "
                      f"{_fmt(r['stalled'])} | {_fmt(r['tracking_rmse_rad_s'])} | "
-                     f"{_fmt(r.get('tracking_rmse_outside_gear_change_rad_s'))} | "
+                     f"{_fmt(r['tracking_rmse_outside_gear_change_rad_s'])} | "
                      f"{_fmt(r['simulator']['tracking_rmse_rad_s'])} |")
     lines += ["", "Per controller (sums and means over the temperatures):", "",
               "| controller | stage | launches engaged | upshifts engaged | stalls | "
