@@ -25,7 +25,10 @@ from clutch_gym.recordings import read_folder
 
 # true values for each module's self-recovery (inside the physical ranges, clearly non-null)
 TRUTH = {
-    "fade_hinge": [0.4, 200.0], "mu_slip_gradient": [-0.008],
+    # fade_shift at 60 K: at 35 K the one hot run (launch_03, 240-280 C) trades 8 K of the
+    # shift against its own initial-temperature nuisance (for a single run the two are one
+    # direction, which only the nuisance's prior separates)
+    "fade_hinge": [0.4, 200.0], "fade_shift": [60.0], "mu_slip_gradient": [-0.008],
     "mu_slip_curve": [1.1, 0.7, 1.0], "kiss_point_offset": [0.4],
     "kiss_point_thermal": [0.2, 0.004], "cushion_softening": [1.5e-3, 120.0],
     "drive_shaft": [1.5e4, 400.0], "actuator_lag": [0.16],

@@ -13,6 +13,8 @@ module                     family                  change (parameters, physical 
 =========================  ======================  =============================================
 fade_hinge                 friction_fade           mu x (1 - s max(theta_cm - theta_on, 0)/100)
                                                    s in [-0.5, 1] per 100 K, theta_on 80-350 C
+fade_shift                 friction_fade           the fade table d K earlier: f(theta_cm + d),
+                                                   d in [-60, 100] K
 mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.01, 0.04] s/m
 mu_slip_curve              friction_slip_slope     the Fig. 3 rise refitted: level 0.5-1.5,
                                                    ratio at rest 0.3-1, speed scale 0.2-10 m/s
@@ -55,6 +57,7 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym.params import MAX_KNOTS, ClutchParams
+from clutch_gym.physics.friction import shift_fade_table
 
 from . import replay as R
 
@@ -172,6 +175,17 @@ def _fade_to_params(changes, base: ClutchParams, v):
     if below:
         return [f"fade hinge: the folded table is held at its floor {floor:g} from "
                 f"{min(below):.0f} C up (the linear hinge would fall below it there)"]
+    return []
+
+
+def _fade_shift_apply(pv, cv, v):
+    shift_fade_table(pv, v[0])
+
+
+def _fade_shift_to_params(changes, base: ClutchParams, v):
+    temps = changes.get("friction", {}).get("fade_temperature_C",
+                                            base.friction.fade_temperature_C)
+    _set(changes, "friction", "fade_temperature_C", [float(x) - float(v[0]) for x in temps])
     return []
 
 
@@ -393,6 +407,22 @@ MODULES: tuple[Module, ...] = (
            _fade_apply, _fade_to_params,
            lambda v: f"friction falls a further {100 * v[0]:.1f} % per 100 K above "
                      f"{v[1]:.0f} C facing temperature"),
+    # the data sheet's fade curve, only reached at another temperature: a facing batch that
+    # fades earlier, or facings running hotter than the temperature the table is read at (a
+    # campaign-wide offset the per-run temperature nuisance, zero-mean, cannot take).
+    # Negligible: the per-run nuisance's prior (sigma 7.7 K, nuisance.DEFAULT_THETA_CM0_C)
+    # pins a common offset of ~10 runs to ~2.5 K; twice that is what run-to-run temperature
+    # uncertainty alone leaves
+    Module("fade_shift", "friction_fade",
+           "the facings fade at a lower temperature than the model's fade table",
+           "slipping only; omega_e runs high (clutch torque too low) where the table is "
+           "steep, above its onset", SLIP_MODES,
+           (Parameter("earlier_C", "K", -60.0, 100.0, (10.0, 40.0), neutral=0.0,
+                      negligible=5.0),),
+           _fade_shift_apply, _fade_shift_to_params,
+           lambda v: f"the fade table is reached {v[0]:.0f} K "
+                     f"{'earlier' if v[0] >= 0 else 'later'} (every fade factor at a facing "
+                     f"temperature {abs(v[0]):.0f} K {'lower' if v[0] >= 0 else 'higher'})"),
     Module("mu_slip_gradient", "friction_slip_slope",
            "the friction coefficient changes with sliding speed beyond the model's rise",
            "slipping only; bias in omega_e proportional to slip speed", SLIP_MODES,
@@ -571,6 +601,7 @@ MODULES: tuple[Module, ...] = (
 #: changes and the variable that change depends on
 SIGNATURE_TESTS = {
     "fade_hinge": (("engine_torque", "theta_cm"),),
+    "fade_shift": (("engine_torque", "theta_cm"),),
     "mu_slip_gradient": (("engine_torque", "slip_speed"),),
     "mu_slip_curve": (("engine_torque", "slip_speed"),),
     "kiss_point_offset": (("engine_torque", "x_to"),),

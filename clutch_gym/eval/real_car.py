@@ -66,6 +66,7 @@ from clutch_gym.envs import core as C
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.cushion import kiss_point_mm
 from clutch_gym.physics.engine import delivered_torque
+from clutch_gym.physics.friction import shift_fade_table
 from clutch_gym.physics.thermal import implied_ambient_C
 from clutch_gym.scenarios import ramp_origin, upshift_request_time
 from clutch_gym.tcu import nominal_torque
@@ -193,9 +194,7 @@ class CarEffects:
         """The truth's parameter row: the run's nominal row, payload effects, fade shift."""
         pvw = T.working_params(pv, ev)
         if self.fade_shift_C:
-            k0 = L.FRICTION_FADE_TEMPERATURE_C
-            n = int(pvw[L.FRICTION_FADE_KNOTS])
-            pvw[k0:k0 + n] -= self.fade_shift_C
+            shift_fade_table(pvw, self.fade_shift_C)
         return pvw
 
     def details(self) -> list[dict]:

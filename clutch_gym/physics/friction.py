@@ -22,6 +22,18 @@ def temperature_factor(theta_cm, pv):
                         L.FRICTION_FADE_KNOTS)
 
 
+def shift_fade_table(pv, earlier_C):
+    """Move the packed row's fade table ``earlier_C`` kelvin down the temperature axis, in
+    place: every fade factor is reached that much earlier (a facing batch that fades at a
+    lower temperature than the data sheet's, or facings running that much hotter than the
+    temperature the table is read at). The real car's concealed fade and the diagnosis'
+    ``fade_shift`` module both change the table through this."""
+    k0 = L.FRICTION_FADE_TEMPERATURE_C
+    n = int(pv[L.FRICTION_FADE_KNOTS])
+    pv[k0:k0 + n] -= earlier_C
+    return pv
+
+
 @njit
 def pressure_asymptote(pressure_MPa, pv):
     """Asymptotic (high sliding speed) mu at contact pressure p [MPa], room temperature."""
