@@ -632,6 +632,27 @@ def _pooled_spectrum(runs, grid):
     return pooled, sw2
 
 
+def _band_excess(runs, ch: int, f0: float, annulus: np.ndarray, model: bool) -> float:
+    """Mean power at f0 less the annulus' mean, (rad/s)^2 per run sample, of the measured
+    speed (``model`` False) or the model's output over the slipping runs, each run less its
+    quadratic trend (the launch's speed ramps)."""
+    col = (R.O_WE, R.O_WC)[ch]
+    phases, values = [], []
+    for ph, _, _, _, rec, a, b in runs:
+        y = rec.out[a:b, col] if model else (rec.we, rec.wc)[ch][a:b]
+        tt = rec.t[a:b] - rec.t[a]
+        if y.size < 4:
+            continue
+        y = y - np.polyval(np.polyfit(tt, y, 2), tt)
+        phases.append(ph)
+        values.append(np.where(rec.fresh[a:b], np.nan, y))
+    if not values:
+        return 0.0
+    c, _, sw2 = _projections(phases, values, np.r_[f0, annulus])
+    power = np.abs(c) ** 2
+    return float(((power[:, 0] - power[:, 1:].mean(axis=1)) / sw2).mean())
+
+
 def _judder(recs: list[_Rec]) -> dict | None:
     lo, hi = JUDDER_BAND_HZ
     results = []
@@ -729,6 +750,16 @@ def _judder(recs: list[_Rec]) -> dict | None:
           "halves": halves, "follows_speed": follows}
     if follows:
         return None       # a speed order, not a fixed frequency: the order tests' business
+    # judder is an oscillation of the car: the measured speed must ring at f0 more than the
+    # model's does. A residual peak the model's own output carries (a compliant driveline's
+    # take-up mode the replay drives harder than the car does, e.g. with the position
+    # sensor's noise as its input) is the opposite of missing judder (tried: the sim-to-real
+    # car, with no judder at all, showed an 8 Hz "judder" of strength 27 this way)
+    ring = {name: _band_excess(runs, ch, f0, grid[ann], model)
+            for name, model in (("measured", False), ("model", True))}
+    ev["band_excess_rad2_s2"] = ring
+    if ring["measured"] <= ring["model"]:
+        return None
     physics = (f"Self-excited judder at {f0:.1f} Hz while slipping (a fixed frequency that "
                f"does not follow the speeds, ~{torque:.1f} N m): a negative friction gradient "
                f"d mu / d v < 0 feeding the driveline's take-up mode; a module would add the "

@@ -339,6 +339,12 @@ def _final_model(recs, minor, accepted, e0_all):
     return taken, final, evaluation, structure, mmap, PR.size(recs, evaluation, structure)
 
 
+def _refit(recs, taken, *starts: F.Evaluation) -> F.Evaluation:
+    """``taken`` on ``recs`` with the nuisances fitted from each start's; the lowest cost."""
+    fits = [F.evaluate(recs, taken, start=e.nuisance) for e in starts]
+    return min(fits, key=lambda e: e.total if e.prior is not None else float(e.sse.sum()))
+
+
 def _command_delay_to_params(params, notes: list, alignment: dict, accepted: list):
     """Fold a late response of the bearing to its logged command into the actuator's dead
     time.
@@ -369,7 +375,42 @@ def _command_delay_to_params(params, notes: list, alignment: dict, accepted: lis
     return params.replace(actuator={"dead_time_s": total}), notes
 
 
-def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
+def _band_share(a: dict, recs, candidate: dict) -> float:
+    """Share of module ``a``'s gain (the power its fit took out of the training residuals:
+    the judder's channel, slipping runs, 0.5 Hz .. Nyquist) that lies within the judder's
+    frequency +- JUDDER_STAND_IN_HALF_WIDTH_HZ."""
+    from .characterise import _projections
+
+    before, after = a.get("before_eval"), a["fit"].evaluation
+    channel = candidate["evidence"].get("channel")
+    f0 = float(candidate["evidence"].get("frequency_hz", np.nan))
+    if before is None or channel is None or not np.isfinite(f0):
+        return 1.0
+    phases, runs0, runs1, nyquist = [], [], [], np.inf
+    for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
+        names = [c.name for c in d.channels]
+        if channel not in names:
+            continue
+        i = names.index(channel)
+        slipping = d.mode == MODES.index("slipping")
+        edges = np.flatnonzero(np.diff(np.r_[0, slipping.astype(np.int8), 0]))
+        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
+            if hi - lo >= 16:
+                phases.append(2.0 * np.pi * (d.t[lo:hi] - d.t[lo]))
+                runs0.append(r0[i, lo:hi])
+                runs1.append(r1[i, lo:hi])
+        nyquist = min(nyquist, 0.5 / float(np.median(np.diff(d.t))))
+    if not phases or not np.isfinite(nyquist):
+        return 1.0
+    grid = np.arange(0.5, nyquist, 0.25)
+    gain = ((np.abs(_projections(phases, runs0, grid)[0]) ** 2).sum(axis=0)
+            - (np.abs(_projections(phases, runs1, grid)[0]) ** 2).sum(axis=0))
+    band = np.abs(grid - f0) <= T.JUDDER_STAND_IN_HALF_WIDTH_HZ
+    total = float(np.maximum(gain, 0.0).sum())
+    return float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
+
+
+def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[dict]:
     """Accepted modules that stand in for strong out-of-library physics.
 
     When structure that no module explains is left and ``characterise`` names physics
@@ -389,6 +430,19 @@ def _stand_ins(accepted: list[dict], candidates: list[dict]) -> list[dict]:
                 continue
             modes = OUT_OF_LIBRARY_MODES[c["kind"]]
             share = sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0
+            if share >= T.STAND_IN_SHARE and c["kind"] == "judder_band" and recs is not None:
+                # a ringing is stood in for only by a fit that lowers the residual at its
+                # frequency; a gain spread evenly would put (band width / Nyquist band) there
+                band = _band_share(a, recs, c)
+                width = 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ
+                nyquist = 0.5 / float(np.median(np.diff(recs[0].t)))
+                if band < width / (nyquist - 0.5):
+                    a.setdefault("stand_in_checked", []).append(
+                        f"not a stand-in for the judder_band at "
+                        f"{c['evidence']['frequency_hz']:.1f} Hz: {100 * band:.1f} % of its "
+                        f"gain while slipping lies within "
+                        f"{T.JUDDER_STAND_IN_HALF_WIDTH_HZ:g} Hz of it")
+                    continue
             if share >= T.STAND_IN_SHARE:
                 a["stand_in"] = (f"{100 * share:.0f} % of its gain lies while "
                                  f"{' or '.join(modes)}, where the unexplained {c['kind']} "
@@ -742,6 +796,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
             best["encompassing"] = compared
             encompassing.extend({**c, "round": round_no} for c in compared)
         best["accepted"] = not best["minor"]
+        best["before_eval"] = e_train
         accepted.append(best)
         e_train = best["fit"].evaluation
         e_held = best["heldout_eval"]
@@ -778,7 +833,7 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
         from .characterise import characterise
 
         candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
-        stand_ins = _stand_ins(accepted, candidates)
+        stand_ins = _stand_ins(accepted, candidates, train)
         if stand_ins:
             accepted = [a for a in accepted if a not in stand_ins]
             for a in stand_ins:   # the ranked row says why it is out after all
@@ -788,8 +843,12 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
                                                                           e0_all)
             matters1, why1 = PR.matters(size1)
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
-            e_train = F.evaluate(train, taken, start=e_train.nuisance)
-            e_held = F.evaluate(held, taken, start=e_held.nuisance)
+            # the nuisances were last fitted with the stand-ins in the model: from there the
+            # optimiser can stay in a basin they made (tried: a withheld fade shift left the
+            # per-run temperatures where the shift had put them, held-out NRMSE 0.036 ->
+            # 0.075); the better of that start and the no-module model's is kept
+            e_train = _refit(train, taken, e_train, e0_train)
+            e_held = _refit(held, taken, e_held, e0_held)
 
     located = {"summary": locate.describe(mmap0, structure0),
                "structure": structure0,
@@ -840,7 +899,9 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
                       "bootstrap_fraction": a.get("bootstrap_fraction"),
                       "heldout_gain": a.get("heldout_gain"), "round": a["round"],
                       "indistinguishable_from": a.get("indistinguishable_from", []),
-                      "experiment": a.get("experiment")}
+                      "experiment": a.get("experiment"),
+                      **({"stand_in_checked": a["stand_in_checked"]}
+                         if a.get("stand_in_checked") else {})}
                      for a in accepted],
         "groups": groups,
         "encompassing": encompassing,

@@ -61,6 +61,14 @@ proving-ground case (a 20 ms engine lag aligned away as one sample). It changes 
 campaigns the old alignment moved the other way, which in both suites and their null
 batteries were the four with an engine effect; those were re-diagnosed. The evaluator's
 held-out target now reads the free-run reduction (``evaluate`` module docstring).
+
+Seventh change, 2026-12-22 (session 21), of computation, one new value: a module is a
+judder's stand-in only if its gain reaches the judder's frequency
+(JUDDER_STAND_IN_HALF_WIDTH_HZ). Read from the sim-to-real car (not a suite case): its fade
+shift and ECU gain were withheld for a ringing the closed-loop controller excites on the soft
+shaft. In the stored outputs of both suites no stand-in was ever withheld for a judder, so
+the change reaches only campaigns whose modules change; the new ``fade_shift`` module
+(friction_fade) was added with it, and both suites were re-scored.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
@@ -133,3 +141,10 @@ NUISANCE_SHIFT_MIN_RUNS = 4
 #: An accepted module whose training gain lies at least this share in the modes of a strong
 #: out-of-library finding is a stand-in for it (``pipeline._stand_ins``)
 STAND_IN_SHARE = 0.6
+#: ... and, for a judder (an oscillation at a fixed frequency f0), only a module that took
+#: at least the share of its gain (residual power while slipping) out of f0 +-
+#: JUDDER_STAND_IN_HALF_WIDTH_HZ that a gain spread evenly over 0.5 Hz .. Nyquist would (that
+#: band's width over the whole): a quasi-static correction (a fade, a torque gain) that
+#: lowers the residual below the judder's frequency is not fitting the ringing (seventh
+#: change, below)
+JUDDER_STAND_IN_HALF_WIDTH_HZ = 1.5
