@@ -8,6 +8,7 @@ injected, so each kind's detection and its false-positive rate are checked direc
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -133,12 +134,42 @@ def test_judder_band(case, base):
     recs, outs, model_res = case
     rng = np.random.default_rng(13)
     res = _white(recs, rng) if base == "white" else [r.copy() for r in model_res]
+    rung = []
     for d, r in zip(recs, res, strict=True):
-        r[0] += np.where(d.mode == SLIPPING,
-                         2.0 * np.sin(2 * np.pi * 9.0 * d.t + rng.uniform(0, 6.3)), 0.0)
-    top = _first(characterise(recs, outs, _windowed(recs, res)), "judder_band")
+        ringing = np.where(d.mode == SLIPPING,
+                           2.0 * np.sin(2 * np.pi * 9.0 * d.t + rng.uniform(0, 6.3)), 0.0)
+        r[0] += ringing
+        rung.append(_with_measured(d, 0, ringing))     # the car rings: so does the log
+    top = _first(characterise(rung, outs, _windowed(recs, res)), "judder_band")
     assert abs(top["evidence"]["frequency_hz"] - 9.0) <= 0.5
     assert not top["evidence"]["follows_speed"]
+    ring = top["evidence"]["band_excess_rad2_s2"]
+    assert ring["measured"] > ring["model"]
+
+
+def _with_measured(d, channel, added):
+    """``d`` with ``added`` (rad/s) on the measured speed of ``channel``."""
+    chans = list(d.channels)
+    chans[channel] = dataclasses.replace(chans[channel],
+                                         measured=chans[channel].measured + added)
+    return dataclasses.replace(d, channels=chans)
+
+
+def test_a_ringing_only_the_model_has_is_no_judder(case):
+    """The same residual peak, but from the model's output ringing (a driveline mode the
+    replay drives harder than the car): the log is quiet, so it is no judder."""
+    recs, outs, model_res = case
+    rng = np.random.default_rng(13)
+    res, outs_rung = [r.copy() for r in model_res], []
+    for d, r, o in zip(recs, res, outs, strict=True):
+        ringing = np.where(d.mode == SLIPPING,
+                           2.0 * np.sin(2 * np.pi * 9.0 * d.t + rng.uniform(0, 6.3)), 0.0)
+        r[0] -= ringing
+        o = o.copy()
+        o[:, R.O_WE] += ringing
+        outs_rung.append(o)
+    cands = characterise(recs, outs_rung, _windowed(recs, res))
+    assert "judder_band" not in [c["kind"] for c in cands]
 
 
 def _reversals(d, out):

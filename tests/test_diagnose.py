@@ -553,3 +553,32 @@ def test_a_late_bearing_response_to_its_command_becomes_the_actuator_dead_time()
     assert params == base and notes == []
     assert "actuator_dead_time_s" not in early["x_to_ref_mm"]
     assert _command_delay_to_params(base, [], {}, [])[0] == base
+
+
+def test_a_judders_stand_in_must_take_its_gain_at_the_judders_frequency():
+    """pipeline._band_share: a fit that removes a slow drift while slipping has (almost) none
+    of its gain at an 8 Hz judder; one that removes an 8 Hz ringing has nearly all of it."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import pipeline as PL
+    from clutch_gym.diagnose.data import MODES
+
+    t = np.arange(0.0, 3.0, 0.01)
+    mode = np.full(t.size, MODES.index("slipping"))
+    mode[150:160] = MODES.index("locked")
+    d = SimpleNamespace(t=t, mode=mode, channels=[SimpleNamespace(name="omega_e_rad_s"),
+                                                  SimpleNamespace(name="omega_c_rad_s")])
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0.0, 1.0, (2, t.size))
+    drift = np.vstack([np.zeros(t.size), 3.0 * np.sin(2 * np.pi * 0.4 * t)])
+    ring = np.vstack([np.zeros(t.size), 3.0 * np.sin(2 * np.pi * 8.0 * t)])
+    judder = {"evidence": {"channel": "omega_c_rad_s", "frequency_hz": 8.0}}
+
+    def share(removed):
+        a = {"before_eval": SimpleNamespace(residuals=[noise + removed]),
+             "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+        return PL._band_share(a, [d], judder)
+
+    white_share = 2 * 1.5 / (50.0 - 0.5)
+    assert share(drift) < 0.2 * white_share
+    assert share(ring) > 0.8
