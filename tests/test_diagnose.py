@@ -580,5 +580,24 @@ def test_a_judders_stand_in_must_take_its_gain_at_the_judders_frequency():
         return PL._band_share(a, [d], judder)
 
     white_share = 2 * 1.5 / (50.0 - 0.5)
-    assert share(drift) < 0.2 * white_share
-    assert share(ring) > 0.8
+    assert share(drift)[1] == pytest.approx(white_share)
+    assert share(drift)[0] < 0.2 * white_share
+    assert share(ring)[0] > 0.8
+
+
+def test_fade_shift_writes_the_table_it_replayed():
+    """The fitted_params.toml of a fade_shift is the shifted table the replay used."""
+    from clutch_gym.params import pack
+
+    module = Lib.BY_NAME["fade_shift"]
+    base = ClutchParams()
+    pv, _ = Lib.apply_modules(pack(base), [(module, np.array([30.0]))])
+    written, notes = Lib.fitted_params(base, [(module, np.array([30.0]))])
+    assert notes == []
+    # every slot the plant reads: the table's knots (the padding beyond them is never read)
+    n = int(pv[Lib.L.FRICTION_FADE_KNOTS])
+    used = np.ones(pv.size, bool)
+    used[Lib.L.FRICTION_FADE_TEMPERATURE_C + n:Lib.L.FRICTION_FADE_TEMPERATURE_C
+         + Lib.MAX_KNOTS] = False
+    assert np.array_equal(pack(written)[used], pv[used])
+    assert written.friction.fade_temperature_C[2] == base.friction.fade_temperature_C[2] - 30.0

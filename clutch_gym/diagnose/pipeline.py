@@ -375,39 +375,38 @@ def _command_delay_to_params(params, notes: list, alignment: dict, accepted: lis
     return params.replace(actuator={"dead_time_s": total}), notes
 
 
-def _band_share(a: dict, recs, candidate: dict) -> float:
+def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     """Share of module ``a``'s gain (the power its fit took out of the training residuals:
     the judder's channel, slipping runs, 0.5 Hz .. Nyquist) that lies within the judder's
-    frequency +- JUDDER_STAND_IN_HALF_WIDTH_HZ."""
-    from .characterise import _projections
+    frequency +- JUDDER_STAND_IN_HALF_WIDTH_HZ, and the share an even spread would put there.
+    (1, 0) when it cannot be measured: the mode-share rule alone then decides."""
+    from .characterise import _projections, _runs
 
     before, after = a.get("before_eval"), a["fit"].evaluation
     channel = candidate["evidence"].get("channel")
     f0 = float(candidate["evidence"].get("frequency_hz", np.nan))
     if before is None or channel is None or not np.isfinite(f0):
-        return 1.0
+        return 1.0, 0.0
     phases, runs0, runs1, nyquist = [], [], [], np.inf
     for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
         names = [c.name for c in d.channels]
         if channel not in names:
             continue
         i = names.index(channel)
-        slipping = d.mode == MODES.index("slipping")
-        edges = np.flatnonzero(np.diff(np.r_[0, slipping.astype(np.int8), 0]))
-        for lo, hi in zip(edges[::2], edges[1::2], strict=True):
-            if hi - lo >= 16:
-                phases.append(2.0 * np.pi * (d.t[lo:hi] - d.t[lo]))
-                runs0.append(r0[i, lo:hi])
-                runs1.append(r1[i, lo:hi])
+        for lo, hi in _runs(d.mode == MODES.index("slipping"), 16):
+            phases.append(2.0 * np.pi * (d.t[lo:hi] - d.t[lo]))
+            runs0.append(r0[i, lo:hi])
+            runs1.append(r1[i, lo:hi])
         nyquist = min(nyquist, 0.5 / float(np.median(np.diff(d.t))))
-    if not phases or not np.isfinite(nyquist):
-        return 1.0
+    if not phases:
+        return 1.0, 0.0
     grid = np.arange(0.5, nyquist, 0.25)
     gain = ((np.abs(_projections(phases, runs0, grid)[0]) ** 2).sum(axis=0)
             - (np.abs(_projections(phases, runs1, grid)[0]) ** 2).sum(axis=0))
     band = np.abs(grid - f0) <= T.JUDDER_STAND_IN_HALF_WIDTH_HZ
     total = float(np.maximum(gain, 0.0).sum())
-    return float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
+    share = float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
+    return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
 
 
 def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[dict]:
@@ -432,11 +431,9 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
             share = sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0
             if share >= T.STAND_IN_SHARE and c["kind"] == "judder_band" and recs is not None:
                 # a ringing is stood in for only by a fit that lowers the residual at its
-                # frequency; a gain spread evenly would put (band width / Nyquist band) there
-                band = _band_share(a, recs, c)
-                width = 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ
-                nyquist = 0.5 / float(np.median(np.diff(recs[0].t)))
-                if band < width / (nyquist - 0.5):
+                # frequency at least as much as an even spread of its gain would
+                band, even = _band_share(a, recs, c)
+                if band < even:
                     a.setdefault("stand_in_checked", []).append(
                         f"not a stand-in for the judder_band at "
                         f"{c['evidence']['frequency_hz']:.1f} Hz: {100 * band:.1f} % of its "
