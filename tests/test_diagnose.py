@@ -601,3 +601,5 @@ def test_fade_shift_writes_the_table_it_replayed():
          + Lib.MAX_KNOTS] = False
     assert np.array_equal(pack(written)[used], pv[used])
     assert written.friction.fade_temperature_C[2] == base.friction.fade_temperature_C[2] - 30.0
+    assert module.statement(np.array([30.0])).startswith("the fade table is reached 30 K earlier")
+    assert module.statement(np.array([-20.0])).startswith("the fade table is reached 20 K later")

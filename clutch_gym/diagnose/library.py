@@ -420,7 +420,7 @@ MODULES: tuple[Module, ...] = (
            (Parameter("earlier_C", "K", -60.0, 100.0, (10.0, 40.0), neutral=0.0,
                       negligible=5.0),),
            _fade_shift_apply, _fade_shift_to_params,
-           lambda v: f"the fade table is reached {v[0]:.0f} K "
+           lambda v: f"the fade table is reached {abs(v[0]):.0f} K "
                      f"{'earlier' if v[0] >= 0 else 'later'} (every fade factor at a facing "
                      f"temperature {abs(v[0]):.0f} K {'lower' if v[0] >= 0 else 'higher'})"),
     Module("mu_slip_gradient", "friction_slip_slope",
