@@ -137,6 +137,50 @@ def test_concealed_effects_change_the_car():
         RC.RealCar(effects=({"name": "nope"},))
 
 
+def test_oracle_parameters_are_the_car_as_far_as_the_file_states_it():
+    """The oracle's parameter file carries each concealed effect in the field the diagnosis
+    writes it to, and says what it cannot state; driven open loop (a held torque request) at
+    a hot facing, the simulator on it follows the car far closer than the nominal one."""
+    from clutch_gym.eval.sim2real import sim_drive
+
+    nominal = ClutchParams()
+    car = RC.RealCar()
+    oracle, not_stated = car.effects.oracle_params(nominal)
+    assert np.allclose(oracle.friction.fade_temperature_C,
+                       np.asarray(nominal.friction.fade_temperature_C) - 30.0)
+    assert oracle.actuator.dead_time_s == 0.025
+    assert oracle.engine.delivered_torque_gain == 1.02
+    assert (oracle.compliance.halfshaft_stiffness_Nm_rad,
+            oracle.compliance.halfshaft_damping_Nms_rad) == (8190.0, 52.0)
+    import dataclasses
+
+    from clutch_gym.params import SECTIONS
+
+    moved = {(sec, k) for sec in SECTIONS
+             for k, v in dataclasses.asdict(getattr(oracle, sec)).items()
+             if v != dataclasses.asdict(getattr(nominal, sec))[k]}
+    assert moved == {("friction", "fade_temperature_C"), ("actuator", "dead_time_s"),
+                     ("engine", "delivered_torque_gain"),
+                     ("compliance", "halfshaft_stiffness_Nm_rad"),
+                     ("compliance", "halfshaft_damping_Nms_rad"),
+                     ("compliance", "damper_stage1_angle_rad")}
+    assert any("no clutch damper" in n for n in not_stated)
+    _, pg = RC.CarEffects.from_list(
+        [{"name": "torque_ripple", "params": {"size": 0.5}}]).oracle_params(nominal)
+    assert any(n.startswith("torque_ripple (size 0.5)") for n in pg)
+
+    held = Constant([0.6, 0.4])
+    drive = car.drive(held, 275.0, 213.0, mass_kg=nominal.vehicle.mass_kg,
+                      road_grade_rad=0.0, tcu_params=nominal, seed=3, max_steps=200)
+
+    def distance(params):
+        sim = sim_drive(held, params, 275.0, 213.0, seed=3)["trajectory"]
+        n = min(len(sim), len(drive.trajectory))
+        return float(np.sqrt(np.mean((sim[1:n, 1] - drive.trajectory[1:n, 1]) ** 2)))
+
+    assert distance(oracle) < 0.5 * distance(nominal)
+
+
 # --------------------------------------------------------------------------------------
 # clutch-gym sim2real --quick
 # --------------------------------------------------------------------------------------
@@ -182,6 +226,17 @@ def test_quick_json_shape(quick):
         assert (out / name).is_file(), name
     md = (out / "sim2real.md").read_text()
     assert data["diagnosis"]["verdict"] in md and "corrected" in md
+    # the oracle stage: the same re-design on the car's true parameters, kept out of "runs"
+    ora = data["oracle"]
+    assert ClutchParams.from_toml(out / ora["params"]).actuator.dead_time_s == 0.025
+    assert {(r["controller"], r["stage"]) for r in ora["runs"]} == {
+        (c, "oracle") for c in ("ppo", "mpc_offset_free", "pi")}
+    assert {r["theta_cm"] for r in ora["runs"]} == temps
+    assert (out / ora["finetune"] / "manifest.json").is_file()
+    for c, per in data["comparison"].items():
+        assert {"nominal", "corrected", "oracle"} <= set(per), c
+        assert isinstance(per["oracle_lower_tracking_error"], bool)
+    assert "oracle" in md and "cannot state" in md
 
 
 def test_quick_real_car_is_not_the_nominal_simulator(quick):

@@ -57,7 +57,7 @@ import numpy as np
 
 from clutch_gym import layout as L
 from clutch_gym.params import MAX_KNOTS, ClutchParams
-from clutch_gym.physics.friction import shift_fade_table
+from clutch_gym.physics.friction import shift_fade_table, shifted_fade_temperatures
 
 from . import replay as R
 
@@ -185,7 +185,7 @@ def _fade_shift_apply(pv, cv, v):
 def _fade_shift_to_params(changes, base: ClutchParams, v):
     temps = changes.get("friction", {}).get("fade_temperature_C",
                                             base.friction.fade_temperature_C)
-    _set(changes, "friction", "fade_temperature_C", [float(x) - float(v[0]) for x in temps])
+    _set(changes, "friction", "fade_temperature_C", list(shifted_fade_temperatures(temps, v[0])))
     return []
 
 

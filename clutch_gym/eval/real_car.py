@@ -66,7 +66,7 @@ from clutch_gym.envs import core as C
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.cushion import kiss_point_mm
 from clutch_gym.physics.engine import delivered_torque
-from clutch_gym.physics.friction import shift_fade_table
+from clutch_gym.physics.friction import shift_fade_table, shifted_fade_temperatures
 from clutch_gym.physics.thermal import implied_ambient_C
 from clutch_gym.scenarios import ramp_origin, upshift_request_time
 from clutch_gym.tcu import nominal_torque
@@ -196,6 +196,40 @@ class CarEffects:
         if self.fade_shift_C:
             shift_fade_table(pvw, self.fade_shift_C)
         return pvw
+
+    def oracle_params(self, base: ClutchParams) -> tuple[ClutchParams, list[str]]:
+        """The simulator's parameter file ``base`` with the concealed campaign written where
+        the file has a field for it: the most a diagnosis could hand the re-design (the
+        sim-to-real loop's "oracle" stage). Returns the parameters and what the file cannot
+        state (sentences); the fields written are the ones the diagnosis' own modules write
+        (``fade_shift``, the input alignment's dead time, ``engine_torque_gain_offset``,
+        ``drive_shaft``)."""
+        friction, actuator, engine, compliance = {}, {}, {}, {}
+        if self.fade_shift_C:
+            friction["fade_temperature_C"] = shifted_fade_temperatures(
+                base.friction.fade_temperature_C, self.fade_shift_C)
+        if self.dead_time_s:
+            # the adapter's dead time is the car's whole command-to-bearing delay (the
+            # truth's actuator has none of its own), as the file's dead_time_s is
+            actuator["dead_time_s"] = self.dead_time_s
+        if self.ecu_gain != 1.0:
+            engine["delivered_torque_gain"] = self.ecu_gain
+        not_stated = ["the truth plant's own structure: Karnopp stick/slip, its synchroniser "
+                      "and thermal network, the tooth-wheel sensor chain; each run's mass "
+                      "and grade (per-run tolerances, not campaign physics)"]
+        if self.shaft:
+            compliance.update(halfshaft_stiffness_Nm_rad=self.shaft[0],
+                              halfshaft_damping_Nms_rad=self.shaft[1],
+                              damper_stage1_angle_rad=0.0)
+            not_stated.append("the car has no clutch damper (its disc is rigid on the primary "
+                              "shaft); the file's drive-stage damper stays in series with the "
+                              "half-shafts")
+        for name, size in self.proving_ground:
+            not_stated.append(f"{name} (size {size:g}): {FX.EFFECTS[name].form}, a "
+                              f"proving-ground effect in a form the file has no field for")
+        changes = {k: v for k, v in (("friction", friction), ("actuator", actuator),
+                                     ("engine", engine), ("compliance", compliance)) if v}
+        return base.replace(**changes), not_stated
 
     def details(self) -> list[dict]:
         """Every effect with its physical parameters (for sim2real.json)."""

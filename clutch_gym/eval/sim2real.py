@@ -30,7 +30,15 @@ re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their mod
                temperature and vehicle randomisation; ``ppo_finetune/``)
 corrected      the re-designed controllers drive the same runs (same mass, grade, noise
                seed); recordings in ``recordings/corrected``
-report         ``sim2real.json``, ``sim2real.md`` (tables, diagnosis vs truth, discussion),
+oracle         the same re-design on the car's true parameters, as far as the parameter file
+               can state them (``real_car.CarEffects.oracle_params``: ``oracle/vehicle.toml``;
+               PPO fine-tuned on it the same way, ``oracle/ppo_finetune/``), driving the same
+               runs (``recordings/oracle``): the most a perfect diagnosis could give each
+               design, so that a corrected design that does not help can be told from a design
+               that no diagnosis could help (``--no-oracle`` skips it)
+report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
+               whose stages stay "nominal" and "corrected"), ``sim2real.md`` (tables,
+               diagnosis vs truth, discussion),
                ``speeds_<controller>.png`` (real car, nominal vs corrected design),
                ``summary.png``; the diagnosis' own fit figures in ``diagnosis/``
 =============  ===============================================================================
@@ -77,6 +85,7 @@ FULL_FINETUNE_STEPS = 3_000_000
 QUICK_FINETUNE_STEPS = 2048
 MASS_TOL = 0.02
 GRADE_TOL = 0.003
+STAGES = ("nominal", "corrected", "oracle")
 RUN_KEYS = ("controller", "stage", "theta_cm", "launch_engaged", "launch_time_s",
             "upshift_time_s", "jerk_rms_m_s3", "stalled", "tracking_rmse_rad_s")
 
@@ -260,7 +269,7 @@ def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_tom
 
 def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
              finetune_steps: int | None = None, progress: bool = True, plots: bool = True,
-             temperatures=None, effects=None) -> dict:
+             temperatures=None, effects=None, oracle: bool = True) -> dict:
     """The whole loop into ``out`` (see the module docstring); returns sim2real.json's data."""
     from clutch_gym.diagnose.pipeline import diagnose
     from clutch_gym.files import atomic_write_json, atomic_write_text, replace_dir, temporary_dir
@@ -289,7 +298,8 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         rec_nom = tmp / "recordings" / "nominal"
         rec_out = tmp / "recordings" / "nominal_outside_range"
         rec_cor = tmp / "recordings" / "corrected"
-        for folder in (rec_nom, rec_out, rec_cor):
+        rec_ora = tmp / "recordings" / "oracle"
+        for folder in (rec_nom, rec_out, rec_cor) + ((rec_ora,) if oracle else ()):
             folder.mkdir(parents=True)
             nominal.to_toml(folder / "vehicle.toml")    # the car's data sheet, per set
 
@@ -337,6 +347,30 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                             rec_cor / "vehicle.toml", corrected, progress)
         timings["corrected_drives_s"] = time.perf_counter() - t0
 
+        # ---- 5. the same re-design on the car's true parameters (oracle)
+        oracle_block, drives_ora = None, {}
+        if oracle:
+            t0 = time.perf_counter()
+            oracle_params, not_stated = car.effects.oracle_params(nominal)
+            oracle_toml = tmp / "oracle" / "vehicle.toml"
+            oracle_toml.parent.mkdir()
+            oracle_params.to_toml(oracle_toml)
+            ppo_oracle = SHIPPED_PPO
+            if "ppo" in controllers and steps > 0:
+                run_dir = finetune_ppo(oracle_toml, tmp / "oracle" / "ppo_finetune", steps,
+                                       seed, progress)
+                ppo_oracle = str(run_dir / "policy")
+                shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+            ctl_ora = {c: build_controller(c, oracle_params, ppo_oracle) for c in controllers}
+            rows_ora, drives_ora = _drive_stage(car, "oracle", ctl_ora, oracle_params, plan,
+                                                rec_ora, rec_ora / "vehicle.toml",
+                                                oracle_params, progress)
+            oracle_block = {"params": "oracle/vehicle.toml", "not_stated": not_stated,
+                            "finetune": "oracle/ppo_finetune/policy"
+                            if ppo_oracle != SHIPPED_PPO else None,
+                            "runs": rows_ora}
+            timings["oracle_s"] = time.perf_counter() - t0
+
         data = {
             "truth_effects": car.effects.details(),
             "diagnosis": {
@@ -354,6 +388,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                 "file's fade table describes (friction.fade_temperature_C)",
             },
             "runs": rows_nom + rows_cor,
+            "oracle": oracle_block,
             "finetune": finetune,
             "quick": bool(quick),
             "seed": int(seed),
@@ -363,7 +398,8 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         }
         data["diagnosis"]["figures"] = sorted(f"diagnosis/{f.name}"
                                               for f in diag_dir.glob("*.png"))
-        data["comparison"] = compare(data["runs"])
+        data["comparison"] = compare(data["runs"], oracle_block["runs"] if oracle_block
+                                     else ())
         data["diagnosis"]["input_alignment"] = result.get("input_alignment") or {}
         data["diagnosis"]["fitted_params_notes"] = result.get("fitted_params_notes") or []
         data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"],
@@ -373,7 +409,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         data["diagnosis"]["stand_ins"] = result.get("stand_ins") or []
         timings["total_s"] = time.perf_counter() - t_start
         if plots:
-            write_plots(tmp, controllers, plan, drives_nom, drives_cor, data)
+            write_plots(tmp, controllers, plan, drives_nom, drives_cor, data, drives_ora)
         atomic_write_json(tmp / "sim2real.json", _jsonable(data), indent=2)
         atomic_write_text(tmp / "sim2real.md", report_md(data, result, plots))
         replace_dir(tmp, out)
@@ -388,13 +424,17 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
 # --------------------------------------------------------------------------------------
 
 
-def compare(runs: list[dict]) -> dict:
-    """Per controller: engagements and mean tracking RMSE, nominal vs corrected design."""
+def compare(runs: list[dict], oracle_runs=()) -> dict:
+    """Per controller: engagements and mean tracking RMSE, nominal vs corrected design (and,
+    given ``oracle_runs``, the design on the car's true parameters)."""
     out = {}
+    runs = list(runs) + list(oracle_runs)
     for c in dict.fromkeys(r["controller"] for r in runs):
         per = {}
-        for stage in ("nominal", "corrected"):
+        for stage in STAGES:
             rs = [r for r in runs if r["controller"] == c and r["stage"] == stage]
+            if not rs:
+                continue
             per[stage] = {
                 "launches_engaged": sum(bool(r["launch_engaged"]) for r in rs),
                 "upshifts_engaged": sum(r["upshift_time_s"] is not None for r in rs),
@@ -416,6 +456,13 @@ def compare(runs: list[dict]) -> dict:
         per["lower_tracking_error_outside_gear_change"] = (
             k["mean_tracking_rmse_outside_gear_change_rad_s"]
             < n["mean_tracking_rmse_outside_gear_change_rad_s"])
+        if "oracle" in per:
+            o = per["oracle"]
+            per["oracle_engages_at_least_as_often"] = (
+                o["launches_engaged"] + o["upshifts_engaged"]
+                >= n["launches_engaged"] + n["upshifts_engaged"])
+            per["oracle_lower_tracking_error"] = (o["mean_tracking_rmse_rad_s"]
+                                                  < n["mean_tracking_rmse_rad_s"])
         out[c] = per
     return out
 
@@ -506,13 +553,16 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         lines += ["", f"Held-out NRMSE {n['heldout_before']:.4g} -> {n['heldout_after']:.4g} "
                   f"(training {n['train_before']:.4g} -> {n['train_after']:.4g}). Full "
                   f"report: [diagnosis/report.md](diagnosis/report.md)."]
-    lines += ["", "## Real car: nominal vs corrected design", "",
+    ora = data.get("oracle")
+    lines += ["", "## Real car: nominal vs corrected design"
+              + (" (and the oracle: the design on the car's true parameters)" if ora else ""),
+              "",
               "| controller | theta_cm C | stage | launch engaged | launch s | upshift s | "
               "jerk rms m/s^3 | stalled | tracking rmse rad/s | outside the gear change | "
               "(simulator: rmse) |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
-    runs = sorted(data["runs"], key=lambda r: (r["controller"], r["theta_cm"],
-                                               r["stage"] != "nominal"))
+    runs = sorted(data["runs"] + (ora["runs"] if ora else []),
+                  key=lambda r: (r["controller"], r["theta_cm"], STAGES.index(r["stage"])))
     for r in runs:
         lines.append(f"| {r['controller']} | {r['theta_cm']:.0f} | {r['stage']} | "
                      f"{_fmt(r['launch_engaged'])} | {_fmt(r['launch_time_s'])} | "
@@ -526,7 +576,7 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
               "simulator's mean rmse |",
               "|---|---|---|---|---|---|---|---|---|"]
     for c, per in data["comparison"].items():
-        for stage in ("nominal", "corrected"):
+        for stage in (st for st in STAGES if st in per):
             s = per[stage]
             lines.append(f"| {c} | {stage} | {s['launches_engaged']}/{s['drives']} | "
                          f"{s['upshifts_engaged']}/{s['drives']} | {s['stalls']} | "
@@ -534,6 +584,10 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                          f"{s['mean_tracking_rmse_outside_gear_change_rad_s']:.2f} | "
                          f"{s['mean_jerk_rms_m_s3']:.1f} "
                          f"| {s['mean_sim_tracking_rmse_rad_s']:.2f} |")
+    if ora:
+        lines += ["", "The oracle's parameter file ([oracle/vehicle.toml](oracle/vehicle.toml)) "
+                  "is the nominal one with the concealed campaign written into the fields the "
+                  "diagnosis writes; it cannot state: " + "; ".join(ora["not_stated"]) + "."]
     lines += ["", "## Discussion", ""]
     lines += discussion(data)
     ft = data["finetune"]
@@ -603,6 +657,24 @@ def discussion(data: dict) -> list[str]:
         if same and c != "ppo":
             out.append("  The drives are identical: the accepted modules change nothing this "
                        "design reads, so the re-designed controller is the nominal one.")
+        if "oracle" in per:
+            o = per["oracle"]
+            if c == "ppo" and data["quick"]:
+                gap = "(a token fine-tune as well)"
+            elif per["oracle_lower_tracking_error"]:
+                gap = ("against the nominal design the oracle lowers it: the corrected "
+                       "design's shortfall is the diagnosis' (what it did not name or sized "
+                       "wrong)" if not per["lower_tracking_error"] else
+                       "against the nominal design the oracle lowers it too")
+            else:
+                gap = ("against the nominal design the oracle does not lower it either: a "
+                       "better diagnosis alone would not lower this design's tracking error "
+                       "on the car")
+            out.append(f"  Designed on the car's true parameters (oracle): engagements "
+                       f"{o['launches_engaged'] + o['upshifts_engaged']} of {2 * o['drives']}, "
+                       f"mean tracking RMSE {o['mean_tracking_rmse_rad_s']:.2f} rad/s "
+                       f"(outside the gear change "
+                       f"{o['mean_tracking_rmse_outside_gear_change_rad_s']:.2f}); {gap}.")
     hot = [r for r in runs if r["stage"] == "nominal" and not r["launch_engaged"]]
     if hot:
         temps = sorted({r["theta_cm"] for r in hot})
@@ -617,7 +689,8 @@ def discussion(data: dict) -> list[str]:
     return out
 
 
-def write_plots(folder: Path, controllers, plan, drives_nom, drives_cor, data) -> None:
+def write_plots(folder: Path, controllers, plan, drives_nom, drives_cor, data,
+                drives_ora=None) -> None:
     from matplotlib.figure import Figure
 
     from clutch_gym.files import atomic_savefig
@@ -634,6 +707,10 @@ def write_plots(folder: Path, controllers, plan, drives_nom, drives_cor, data) -
                         label="real car, nominal design")
                 ax.plot(dc.trajectory[:, 0], dc.trajectory[:, idx], color="tab:blue", lw=1.0,
                         label="real car, corrected design")
+                if drives_ora:
+                    do = drives_ora[key][0]
+                    ax.plot(do.trajectory[:, 0], do.trajectory[:, idx], color="tab:green",
+                            lw=0.8, label="real car, oracle design")
                 ax.plot(simn[:, 0], simn[:, idx], color="0.5", lw=0.8, ls="--",
                         label="nominal simulator, nominal design")
                 ax.plot(dn.trajectory[:, 0], dn.trajectory[:, idx + 2], color="k", lw=0.6,
@@ -645,19 +722,26 @@ def write_plots(folder: Path, controllers, plan, drives_nom, drives_cor, data) -
                 else:
                     ax.set_xlabel("t [s]", fontsize=8)
         axes[0, 0].legend(fontsize=6, loc="lower right")
-        fig.suptitle(f"{c}: speeds on the real car, before / after the re-design", fontsize=10)
+        fig.suptitle(f"{c}: speeds on the real car, before / after the re-design"
+                     + (" (green: designed on the car's true parameters)" if drives_ora else ""),
+                     fontsize=10)
         fig.tight_layout()
         atomic_savefig(fig, folder / f"speeds_{c}.png")
     fig = Figure(figsize=(9, 3.5), dpi=100)
     ax_r, ax_e = fig.subplots(1, 2)
     names = list(data["comparison"])
     x = np.arange(len(names))
-    for off, stage, color in ((-0.2, "nominal", "tab:red"), (0.2, "corrected", "tab:blue")):
+    stages = [(st, col) for st, col in zip(STAGES, ("tab:red", "tab:blue", "tab:green"),
+                                           strict=True)
+              if all(st in data["comparison"][c] for c in names)]
+    width = 0.8 / len(stages)
+    for j, (stage, color) in enumerate(stages):
+        off = (j - (len(stages) - 1) / 2) * width
         ax_r.bar(x + off, [data["comparison"][c][stage]["mean_tracking_rmse_rad_s"]
-                           for c in names], 0.4, color=color, label=stage)
+                           for c in names], width, color=color, label=stage)
         ax_e.bar(x + off, [data["comparison"][c][stage]["launches_engaged"]
                            + data["comparison"][c][stage]["upshifts_engaged"] for c in names],
-                 0.4, color=color, label=stage)
+                 width, color=color, label=stage)
     for ax, title in ((ax_r, "mean tracking RMSE [rad/s]"),
                       (ax_e, "engagements (launch + upshift)")):
         ax.set_xticks(x, names, fontsize=8)
@@ -707,6 +791,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--finetune-steps", type=int, default=None, metavar="N",
                    help=f"PPO fine-tune timesteps (default {FULL_FINETUNE_STEPS}, quick "
                         f"{QUICK_FINETUNE_STEPS}; 0 skips it)")
+    p.add_argument("--no-oracle", action="store_true",
+                   help="skip the oracle stage (the re-design on the car's true parameters)")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
@@ -721,7 +807,7 @@ def main(argv=None) -> int:
         data = run_loop(args.out, quick=args.quick, seed=args.seed,
                         controllers=tuple(args.controllers) if args.controllers else None,
                         finetune_steps=args.finetune_steps, progress=not args.quiet,
-                        plots=not args.no_plots)
+                        plots=not args.no_plots, oracle=not args.no_oracle)
     except (Sim2RealError, *user_error_classes()) as exc:
         print(f"clutch-gym sim2real: {user_error_message(exc, argv)}", file=sys.stderr)
         return 2
@@ -733,7 +819,9 @@ def main(argv=None) -> int:
         print(f"{c:>16}: engaged {n['launches_engaged'] + n['upshifts_engaged']} -> "
               f"{k['launches_engaged'] + k['upshifts_engaged']} of {2 * n['drives']}, "
               f"tracking rmse {n['mean_tracking_rmse_rad_s']:.2f} -> "
-              f"{k['mean_tracking_rmse_rad_s']:.2f} rad/s")
+              f"{k['mean_tracking_rmse_rad_s']:.2f} rad/s"
+              + (f" (oracle {per['oracle']['mean_tracking_rmse_rad_s']:.2f})"
+                 if "oracle" in per else ""))
     print(f"wrote {args.out}/sim2real.json, sim2real.md and figures "
           f"({data['timings_s']['total_s']:.0f} s)")
     return 0

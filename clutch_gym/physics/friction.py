@@ -34,6 +34,12 @@ def shift_fade_table(pv, earlier_C):
     return pv
 
 
+def shifted_fade_temperatures(temperatures_C, earlier_C) -> tuple[float, ...]:
+    """The parameter file's form of :func:`shift_fade_table`: the fade table's temperature
+    axis (``friction.fade_temperature_C``) ``earlier_C`` kelvin down."""
+    return tuple(float(t) - float(earlier_C) for t in temperatures_C)
+
+
 @njit
 def pressure_asymptote(pressure_MPa, pv):
     """Asymptotic (high sliding speed) mu at contact pressure p [MPa], room temperature."""
