@@ -237,6 +237,17 @@ def test_quick_json_shape(quick):
         assert {"nominal", "corrected", "oracle"} <= set(per), c
         assert isinstance(per["oracle_lower_tracking_error"], bool)
     assert "oracle" in md and "cannot state" in md
+    # what each concealed effect costs the nominal designs: the same drives with it taken out
+    costs = data["effect_costs"]
+    names = [e["name"] for e in data["truth_effects"]]
+    for c in ("ppo", "mpc_offset_free", "pi"):
+        assert set(costs[c]) == {"none"} | {f"without {n}" for n in names}
+        assert costs[c]["none"]["removed"] == names
+        assert all(0 <= v["engagements"] <= 2 * v["drives"] for v in costs[c].values())
+        real = data["comparison"][c]["nominal"]["mean_tracking_rmse_rad_s"]
+        # taking the whole campaign out changes the car the design drives
+        assert costs[c]["none"]["mean_tracking_rmse_rad_s"] != pytest.approx(real, abs=0.05)
+    assert "What each concealed effect costs" in md
 
 
 def test_quick_real_car_is_not_the_nominal_simulator(quick):

@@ -36,6 +36,9 @@ oracle         the same re-design on the car's true parameters, as far as the pa
                runs (``recordings/oracle``): the most a perfect diagnosis could give each
                design, so that a corrected design that does not help can be told from a design
                that no diagnosis could help (``--no-oracle`` skips it)
+effect costs   the nominal designs on the car with each concealed effect taken out in turn,
+               and with none (``effect_costs``): what each effect costs each design, so the
+               most any re-design could gain on it (skipped with the oracle)
 report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
                whose stages stay "nominal" and "corrected"), ``sim2real.md`` (tables,
                diagnosis vs truth, discussion),
@@ -267,6 +270,45 @@ def _drive_stage(car, stage, controllers, tcu_params, plan, rec_dir, vehicle_tom
     return rows, drives
 
 
+def effect_costs(controllers: dict, effects, plan, params, seed: int,
+                 progress: bool) -> dict:
+    """What each concealed effect costs each design on the car: the drives of ``plan`` on
+    the car with that effect taken out (``"without <name>"``) and with none (``"none"``:
+    the proving ground's truth plant as the parameter file describes it), same runs and
+    noise seeds. ``{controller: {variant: {"removed", "engagements", "drives",
+    "mean_tracking_rmse_rad_s", "mean_tracking_rmse_outside_gear_change_rad_s"}}}``."""
+    from tqdm import tqdm
+
+    effects = list(effects)
+    variants = {"none": ([], [e["name"] for e in effects])}
+    for e in effects:
+        variants[f"without {e['name']}"] = ([x for x in effects if x is not e], [e["name"]])
+    out: dict = {}
+    bar = tqdm(total=len(variants) * len(controllers) * len(plan), unit="drive",
+               desc="sim2real: effect costs", disable=not progress, leave=False)
+    for label, (kept, removed) in variants.items():
+        car = RC.RealCar(kept, seed=seed)
+        for name, ctl in controllers.items():
+            ms = []
+            for run in plan:
+                ms.append(car.drive(ctl, run["theta_cm"], run["theta_cs"], run["mass_kg"],
+                                    run["road_grade_rad"], tcu_params=params,
+                                    seed=run["seed"], name="effect_cost").metrics)
+                bar.update()
+            out.setdefault(name, {})[label] = {
+                "removed": removed,
+                "engagements": sum(bool(m["launch_engaged"]) + (m["upshift_time_s"] is not None)
+                                   for m in ms),
+                "drives": len(ms),
+                "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"]
+                                                           for m in ms])),
+                "mean_tracking_rmse_outside_gear_change_rad_s": float(np.mean(
+                    [m["tracking_rmse_outside_gear_change_rad_s"] for m in ms])),
+            }
+    bar.close()
+    return out
+
+
 def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
              finetune_steps: int | None = None, progress: bool = True, plots: bool = True,
              temperatures=None, effects=None, oracle: bool = True) -> dict:
@@ -348,7 +390,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         timings["corrected_drives_s"] = time.perf_counter() - t0
 
         # ---- 5. the same re-design on the car's true parameters (oracle)
-        oracle_block, drives_ora = None, {}
+        oracle_block, drives_ora, costs = None, {}, None
         if oracle:
             t0 = time.perf_counter()
             oracle_params, not_stated = car.effects.oracle_params(nominal)
@@ -370,6 +412,9 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                             if ppo_oracle != SHIPPED_PPO else None,
                             "runs": rows_ora}
             timings["oracle_s"] = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            costs = effect_costs(ctl_nom, car.effects_list, plan, nominal, seed, progress)
+            timings["effect_costs_s"] = time.perf_counter() - t0
 
         data = {
             "truth_effects": car.effects.details(),
@@ -389,6 +434,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             },
             "runs": rows_nom + rows_cor,
             "oracle": oracle_block,
+            "effect_costs": costs,
             "finetune": finetune,
             "quick": bool(quick),
             "seed": int(seed),
@@ -588,6 +634,32 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         lines += ["", "The oracle's parameter file ([oracle/vehicle.toml](oracle/vehicle.toml)) "
                   "is the nominal one with the concealed campaign written into the fields the "
                   "diagnosis writes; it cannot state: " + "; ".join(ora["not_stated"]) + "."]
+    costs = data.get("effect_costs")
+    if costs:
+        names = list(costs)
+        lines += ["", "## What each concealed effect costs the nominal designs", "",
+                  "The nominal designs on the car with one concealed effect taken out, and "
+                  "with none: mean tracking RMSE rad/s (outside the gear change), engagements "
+                  "(launch + upshift). A design gains nothing from a diagnosis of an effect "
+                  "whose removal does not lower its error.", "",
+                  "| car | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        variants = ["the real car (all effects)"] + list(costs[names[0]])
+
+        def cell(c, v):
+            if v == variants[0]:
+                n = data["comparison"][c]["nominal"]
+                rmse, out_gc = (n["mean_tracking_rmse_rad_s"],
+                                n["mean_tracking_rmse_outside_gear_change_rad_s"])
+                eng, drives = n["launches_engaged"] + n["upshifts_engaged"], n["drives"]
+            else:
+                k = costs[c][v]
+                rmse, out_gc = (k["mean_tracking_rmse_rad_s"],
+                                k["mean_tracking_rmse_outside_gear_change_rad_s"])
+                eng, drives = k["engagements"], k["drives"]
+            return f"{rmse:.2f} ({out_gc:.2f}), {eng}/{2 * drives}"
+
+        for v in variants:
+            lines.append(f"| {v} | " + " | ".join(cell(c, v) for c in names) + " |")
     lines += ["", "## Discussion", ""]
     lines += discussion(data)
     ft = data["finetune"]
@@ -675,6 +747,22 @@ def discussion(data: dict) -> list[str]:
                        f"mean tracking RMSE {o['mean_tracking_rmse_rad_s']:.2f} rad/s "
                        f"(outside the gear change "
                        f"{o['mean_tracking_rmse_outside_gear_change_rad_s']:.2f}); {gap}.")
+    for c, per_variant in (data.get("effect_costs") or {}).items():
+        real = data["comparison"][c]["nominal"]["mean_tracking_rmse_rad_s"]
+        singles = {k: v for k, v in per_variant.items() if k != "none"}
+        best = min(singles, key=lambda k: singles[k]["mean_tracking_rmse_rad_s"])
+        gain = real - singles[best]["mean_tracking_rmse_rad_s"]
+        parts = ", ".join(f"{k[len('without '):]} {real - v['mean_tracking_rmse_rad_s']:+.2f}"
+                          for k, v in singles.items())
+        out.append(f"- What each concealed effect costs the nominal {c} on the car (its "
+                   f"tracking RMSE there {real:.2f} rad/s, less the same without the effect; "
+                   f"negative: the effect makes tracking easier): {parts}; all four together "
+                   f"{real - per_variant['none']['mean_tracking_rmse_rad_s']:+.2f}."
+                   + (f" At most about {gain:.2f} rad/s ({100 * gain / real:.0f} %) is to be "
+                      f"gained from a perfect correction of one effect ("
+                      f"{best[len('without '):]})." if gain > 0 else
+                      " No single effect costs it tracking: no re-design can gain from its "
+                      "diagnosis."))
     hot = [r for r in runs if r["stage"] == "nominal" and not r["launch_engaged"]]
     if hot:
         temps = sorted({r["theta_cm"] for r in hot})
