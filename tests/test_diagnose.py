@@ -262,6 +262,39 @@ def test_null_battery_is_nulls_on_seeds_beyond_the_suites(capsys, tmp_path):
     assert "--nulls must be 1..100" in capsys.readouterr().err
 
 
+def test_a_replica_is_the_suite_on_seeds_nothing_was_tuned_on(capsys, tmp_path):
+    """``--replica R``: the same cases (ids, kinds, effects, channels) on new seeds, apart
+    from every development, suite and null-battery seed; a folder holding another seed's
+    case is refused, not silently reused."""
+    from clutch_gym.diagnose.evaluate import (
+        DEVELOPMENT_SEEDS,
+        NULL_BATTERY_SEEDS,
+        Case,
+        run_case,
+    )
+
+    used = set(DEVELOPMENT_SEEDS) | {s for g in NULL_BATTERY_SEEDS.values() for s in g}
+    for g in ("synth", "proving_ground"):
+        base, rep = suite(g), suite(g, replica=1)
+        assert [(c.case_id, c.kind, c.effects, c.position_sensor, c.temperature_channels)
+                for c in rep] == [(c.case_id, c.kind, c.effects, c.position_sensor,
+                                   c.temperature_channels) for c in base]
+        used |= {c.seed for c in base}
+        assert not used & {c.seed for c in rep}
+        assert {c.seed for c in rep}.isdisjoint({c.seed for c in suite(g, replica=2)})
+    key_dir = tmp_path / "cases" / "00_null_none" / "recordings"
+    key_dir.mkdir(parents=True)
+    (key_dir / "answer_key.json").write_text('{"seed": 1000, "effects": []}')
+    with pytest.raises(ValueError, match="drawn on seed 1000, this run asks for seed 11000"):
+        run_case(Case("00_null_none", "null", (), 11000), tmp_path)
+    out = str(tmp_path / "r")
+    assert cli_main(["evaluate-diagnosis", "--out", out, "--replica", "-1"]) == 2
+    assert "--replica must be >= 0" in capsys.readouterr().err
+    assert cli_main(["evaluate-diagnosis", "--out", out, "--replica", "1", "--nulls", "3"]) == 2
+    assert "exclusive" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
 def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():
     from clutch_gym.diagnose.evaluate import Case, score_case
 

@@ -54,7 +54,10 @@ noise at the residual floor the windowed reduction of a perfect model is capped 
 
 ``--nulls N`` scores, instead of the suite, N null campaigns on seeds beyond it
 (:data:`NULL_BATTERY_SEEDS`): a suite's twelve nulls bound a false-alarm rate of 0 only to
-below 26 % (95 %), so the rate is also measured on more.
+below 26 % (95 %), so the rate is also measured on more. ``--replica R`` scores the suite's
+cases re-drawn on seeds + 10 000 R (:data:`REPLICA_SEED_STEP`): every threshold and rule was
+set while looking at the suites' own cases, so their scores are no longer blind; a replica's
+campaigns (noise, tolerances, ECU bias, temperatures) are ones nothing was tuned on.
 
 Per-case rows go to ``suite_cases.csv``; the scores to ``suite_scores.json`` and
 ``suite_scores.md`` (all written atomically). Existing case outputs are reused (resume).
@@ -84,6 +87,9 @@ DEVELOPMENT_SEEDS = tuple(range(1, 1000))
 #: campaign ECU bias only, beyond the suites' twelve, for a sharper false-alarm rate
 NULL_BATTERY_SEEDS = {"synth": tuple(range(9100, 9200)),
                       "proving_ground": tuple(range(9000, 9100))}
+#: ``--replica R``: the suite's cases re-drawn on its seeds + REPLICA_SEED_STEP x R, seeds
+#: no development, threshold or scoring run has used (every seed above is below 10 000)
+REPLICA_SEED_STEP = 10_000
 
 IN_LIBRARY = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
               "cushion_softening_nonlinear", "shaft_compliance", "actuator_deadtime_2nd_order",
@@ -120,10 +126,10 @@ def _adder(cases: list[Case], prefix: str, seeds: tuple[int, ...], generator: st
     return add
 
 
-def _suite() -> tuple[Case, ...]:
+def _suite(seeds: tuple[int, ...] = EVALUATION_SEEDS) -> tuple[Case, ...]:
     """The synth suite: every case with per-run tolerances (mass, grade, ECU bias)."""
     cases: list[Case] = []
-    add = _adder(cases, "", EVALUATION_SEEDS, "synth")
+    add = _adder(cases, "", seeds, "synth")
 
     for _ in range(12):
         add("null", ())
@@ -149,13 +155,13 @@ def _suite() -> tuple[Case, ...]:
 SUITE = _suite()
 
 
-def _proving_ground_suite() -> tuple[Case, ...]:
+def _proving_ground_suite(seeds: tuple[int, ...] = PROVING_GROUND_SEEDS) -> tuple[Case, ...]:
     """The proving-ground suite (tolerances are always on in that generator)."""
     from clutch_gym.diagnose.proving_ground import IN_LIBRARY as PG_IN
     from clutch_gym.diagnose.proving_ground import OUT_OF_LIBRARY as PG_OUT
 
     cases: list[Case] = []
-    add = _adder(cases, "pg", PROVING_GROUND_SEEDS, "proving_ground")
+    add = _adder(cases, "pg", seeds, "proving_ground")
 
     for _ in range(12):
         add("null", ())
@@ -184,12 +190,17 @@ def null_battery(n: int, generator: str = "synth") -> tuple[Case, ...]:
     return tuple(cases)
 
 
-def suite(generator: str = "synth") -> tuple[Case, ...]:
-    """The fixed evaluation suite of one generator."""
+def suite(generator: str = "synth", replica: int = 0) -> tuple[Case, ...]:
+    """The fixed evaluation suite of one generator; ``replica`` R >= 1: the same cases (kinds,
+    effects, sizes, channels) on the seeds + :data:`REPLICA_SEED_STEP` x R, campaigns the
+    method was never developed, frozen or scored on."""
+    if replica < 0:
+        raise ValueError(f"--replica must be >= 0, got {replica}")
+    shift = REPLICA_SEED_STEP * replica
     if generator == "synth":
-        return SUITE
+        return SUITE if not replica else _suite(tuple(s + shift for s in EVALUATION_SEEDS))
     if generator == "proving_ground":
-        return _proving_ground_suite()
+        return _proving_ground_suite(tuple(s + shift for s in PROVING_GROUND_SEEDS))
     raise ValueError(f"unknown generator {generator!r}; choose from {', '.join(GENERATORS)}")
 
 CASE_COLUMNS = ("case_id", "kind", "effects", "truth_families", "in_library",
@@ -316,6 +327,10 @@ def run_case(case: Case, root: Path) -> dict:
                        position_sensor=case.position_sensor,
                        temperature_channels=case.temperature_channels, tolerances=True)
     key = json.loads(key_path.read_text())
+    if int(key.get("seed", case.seed)) != case.seed:
+        raise ValueError(f"{case_dir} holds case {case.case_id} drawn on seed {key['seed']}, "
+                         f"this run asks for seed {case.seed} (another --replica or suite): "
+                         f"use another --out")
     out = case_dir / "diagnosis"
     result_path = out / "diagnosis.json"
     if result_path.exists():
@@ -468,17 +483,22 @@ def _run_one(args):
 
 def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                    progress: bool = True, generator: str = "synth",
-                   nulls: int | None = None) -> dict:
+                   nulls: int | None = None, replica: int = 0) -> dict:
     """Run and score a generator's suite (or its first ``limit`` cases; or, with ``nulls``,
-    its null battery of that many cases, :func:`null_battery`) into ``root``."""
+    its null battery of that many cases, :func:`null_battery`; or, with ``replica``, the
+    suite re-drawn on unused seeds, :func:`suite`) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     from tqdm import tqdm
 
     root = Path(root)
+    if nulls is not None and replica:
+        raise ValueError("--nulls and --replica are exclusive: the null battery has its own "
+                         "seeds")
+    cases = (null_battery(nulls, generator) if nulls is not None
+             else suite(generator, replica))
     root.mkdir(parents=True, exist_ok=True)
-    cases = null_battery(nulls, generator) if nulls is not None else suite(generator)
     cases = cases[:limit] if limit else cases
     t0 = time.perf_counter()
     jobs = [(c, str(root)) for c in cases]
@@ -492,6 +512,7 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                                           disable=not progress)]
     scores = summarise(rows)
     scores["generator"] = generator
+    scores["replica"] = int(replica)
     scores["seeds"] = [cases[0].seed, cases[-1].seed] if cases else []
     scores["wall_time_s"] = time.perf_counter() - t0
     write_outputs(root, rows, scores)
@@ -512,13 +533,18 @@ def add_cli(subparsers) -> None:
     p.add_argument("--nulls", type=int, default=None, metavar="N",
                    help="instead of the suite, N null campaigns (tolerances and the ECU "
                         "bias only; seeds beyond the suite's): the false-alarm rate")
+    p.add_argument("--replica", type=int, default=0, metavar="R",
+                   help="the suite's cases re-drawn on seeds + 10000 R, which no "
+                        "development or scoring run has used: how the scores hold on "
+                        "campaigns the method was never tuned on (default 0: the suite)")
     p.set_defaults(func=_cli)
 
 
 def _cli(args: argparse.Namespace) -> int:
     try:
         scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit,
-                                generator=args.generator, nulls=args.nulls)
+                                generator=args.generator, nulls=args.nulls,
+                                replica=args.replica)
     except ValueError as exc:
         print(f"clutch-gym evaluate-diagnosis: {exc}", file=sys.stderr)
         return 2
