@@ -750,19 +750,17 @@ def discussion(data: dict) -> list[str]:
     for c, per_variant in (data.get("effect_costs") or {}).items():
         real = data["comparison"][c]["nominal"]["mean_tracking_rmse_rad_s"]
         singles = {k: v for k, v in per_variant.items() if k != "none"}
-        best = min(singles, key=lambda k: singles[k]["mean_tracking_rmse_rad_s"])
-        gain = real - singles[best]["mean_tracking_rmse_rad_s"]
         parts = ", ".join(f"{k[len('without '):]} {real - v['mean_tracking_rmse_rad_s']:+.2f}"
                           for k, v in singles.items())
         out.append(f"- What each concealed effect costs the nominal {c} on the car (its "
                    f"tracking RMSE there {real:.2f} rad/s, less the same without the effect; "
-                   f"negative: the effect makes tracking easier): {parts}; all four together "
-                   f"{real - per_variant['none']['mean_tracking_rmse_rad_s']:+.2f}."
-                   + (f" At most about {gain:.2f} rad/s ({100 * gain / real:.0f} %) is to be "
-                      f"gained from a perfect correction of one effect ("
-                      f"{best[len('without '):]})." if gain > 0 else
-                      " No single effect costs it tracking: no re-design can gain from its "
-                      "diagnosis."))
+                   f"negative: the effect makes tracking easier): {parts}; all of them "
+                   f"{real - per_variant['none']['mean_tracking_rmse_rad_s']:+.2f}. "
+                   f"That is what the effects' physics does to this design, not what a model "
+                   f"error costs it: the car keeps its effects whatever the design knows"
+                   + (f"; the oracle, which knows all of them, wins back "
+                      f"{real - data['comparison'][c]['oracle']['mean_tracking_rmse_rad_s']:+.2f}"
+                      f" rad/s" if "oracle" in data["comparison"][c] else "") + ".")
     hot = [r for r in runs if r["stage"] == "nominal" and not r["launch_engaged"]]
     if hot:
         temps = sorted({r["theta_cm"] for r in hot})
