@@ -37,8 +37,10 @@ oracle         the same re-design on the car's true parameters, as far as the pa
                design, so that a corrected design that does not help can be told from a design
                that no diagnosis could help (``--no-oracle`` skips it)
 effect costs   the nominal designs on the car with each concealed effect taken out in turn,
-               and with none (``effect_costs``): what each effect costs each design, so the
-               most any re-design could gain on it (skipped with the oracle)
+               and with none (``effect_costs``): what each effect's physics costs each design
+               on the car, which no re-design removes (the car keeps it); beside the oracle's
+               gain it tells an effect that hurts from a model error that hurts (skipped with
+               the oracle)
 report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
                whose stages stay "nominal" and "corrected"), ``sim2real.md`` (tables,
                diagnosis vs truth, discussion),
@@ -878,7 +880,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"PPO fine-tune timesteps (default {FULL_FINETUNE_STEPS}, quick "
                         f"{QUICK_FINETUNE_STEPS}; 0 skips it)")
     p.add_argument("--no-oracle", action="store_true",
-                   help="skip the oracle stage (the re-design on the car's true parameters)")
+                   help="skip the oracle stage (the re-design on the car's true parameters) "
+                        "and the effect costs")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     return p
