@@ -636,3 +636,27 @@ def test_fade_shift_writes_the_table_it_replayed():
     assert written.friction.fade_temperature_C[2] == base.friction.fade_temperature_C[2] - 30.0
     assert module.statement(np.array([30.0])).startswith("the fade table is reached 30 K earlier")
     assert module.statement(np.array([-20.0])).startswith("the fade table is reached 20 K later")
+
+
+def test_a_fit_outside_the_files_physical_domain_is_refused_not_written():
+    """A module's range is one for every vehicle: a gearbox-drag correction below minus the
+    file's own drag would write a negative damping. Such a fit is refused with the file's own
+    message (the synth replica's case 35 crashed the whole suite on it before)."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.library import BY_NAME
+    from clutch_gym.diagnose.pipeline import _unphysical
+
+    base = ClutchParams()
+    recs = [SimpleNamespace(rec=SimpleNamespace(params=lambda: base))]
+    drag = base.driveline.gearbox_damping_Nms_rad
+    module = BY_NAME["gearbox_damping"]
+    assert _unphysical(recs, [], module, np.array([-0.5 * drag])) == ""
+    why = _unphysical(recs, [], module, np.array([-2.0 * drag]))
+    assert why.startswith("not a physical parameter file") and "gearbox_damping_Nms_rad" in why
+    # judged with the modules taken before it: the file they make together is what is written
+    taken = [{"fit": SimpleNamespace(module=module, values=np.array([-0.6 * drag]))}]
+    assert _unphysical(recs, taken, BY_NAME["friction_level"], np.array([1.0])) == ""
+    taken[0]["fit"].values = np.array([-2.0 * drag])
+    assert "gearbox_damping_Nms_rad" in _unphysical(recs, taken, BY_NAME["friction_level"],
+                                                    np.array([1.0]))

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clutch_gym.params import ParameterError
 from clutch_gym.recordings import RecordingError, list_folder, read_recording
 
 from . import fit as F
@@ -481,6 +482,19 @@ class FitCache:
         return fr
 
 
+def _unphysical(recs, accepted, module, values) -> str:
+    """Why the accepted modules with ``module`` at ``values`` do not make a physical parameter
+    file ('' when they do): a module's range is set once for every vehicle, so its fit can
+    leave the recordings' own file's physical domain (a gearbox drag below zero); such a fit
+    is refused with the file's own message, never written or clipped."""
+    taken = [(a["fit"].module, a["fit"].values) for a in accepted] + [(module, values)]
+    try:
+        fitted_params(recs[0].rec.params(), taken)
+    except ParameterError as exc:
+        return f"not a physical parameter file: {exc}"
+    return ""
+
+
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                later_round: bool = False, cache: FitCache | None = None) -> dict:
     """Fit one module on top of the accepted ones and run every acceptance test."""
@@ -528,6 +542,9 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
               f"physics does not explain the residual where it acts")
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
+    unphysical = _unphysical(train, accepted, module, fr.values)
+    if unphysical:
+        row["reasons"].append(unphysical)
     if not row["reasons"]:
         row["bootstrap_fraction"] = F.bootstrap_fraction(
             e_train, after, module.k, reduction_before=own_before, reduction_after=own_after,
