@@ -295,6 +295,39 @@ def test_a_replica_is_the_suite_on_seeds_nothing_was_tuned_on(capsys, tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_a_case_whose_diagnosis_raises_is_a_failure_not_the_suites_end(tmp_path, monkeypatch):
+    """One case's exception is written beside it and scored as a failure (a false alarm on a
+    null, a miss on an effect case); the suite goes on, and the case is diagnosed again next
+    time."""
+    from clutch_gym.diagnose import evaluate as EV
+
+    cases = [EV.Case("00_null_none", "null", (), 7),
+             EV.Case("01_single_mass_grade=0.6", "single", (("mass_grade", 0.6),), 8)]
+    for c in cases:
+        rec = tmp_path / "cases" / c.case_id / "recordings"
+        rec.mkdir(parents=True)
+        effects = [{"name": n, "family": "road_load_error", "in_library": True, "size": v,
+                    "effect_to_noise": 40.0} for n, v in c.effects]
+        (rec / "answer_key.json").write_text(json.dumps(
+            {"seed": c.seed, "effects": effects, "total_effect_to_noise": 40.0 * len(effects)}))
+
+    def boom(*a, **k):
+        raise RuntimeError("fit went astray")
+
+    monkeypatch.setattr("clutch_gym.diagnose.diagnose", boom)
+    rows = [EV.run_case(c, tmp_path) for c in cases]
+    assert [r["verdict"] for r in rows] == ["error", "error"]
+    assert "fit went astray" in (tmp_path / "cases" / cases[0].case_id
+                                 / "diagnosis_error.txt").read_text()
+    s = summarise(rows)
+    assert s["errors"] == [c.case_id for c in cases]
+    assert s["false_alarm_rate"] == 1.0 and s["detection_rate"] == 0.0
+    assert s["family_first_rate"] == 0.0
+    assert s["targets"]["no case raised"] is False
+    EV.write_outputs(tmp_path, rows, s)     # the files are written with the error rows
+    assert "| 00_null_none | - | 0.0 | error |" in (tmp_path / "suite_scores.md").read_text()
+
+
 def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():
     from clutch_gym.diagnose.evaluate import Case, score_case
 

@@ -42,6 +42,9 @@ two_effect_both_found_rate             both families accepted, two-effect cases
 collinear_reported_rate                near-collinear pairs: both families accepted or
                                        reported as indistinguishable
 runtime_median_s                       diagnosis wall time per case (10 recordings)
+errors                                 cases whose diagnosis raised (verdict "error", a
+                                       failure in every rate: a miss, on a null a false
+                                       alarm; traceback in the case's diagnosis_error.txt)
 =====================================  ====================================================
 
 The 30 % target is judged on the free-run NRMSE, the footing ``effect_to_noise`` is measured
@@ -336,9 +339,36 @@ def run_case(case: Case, root: Path) -> dict:
     if result_path.exists():
         result = json.loads(result_path.read_text())
     else:
-        diagnose(rec_dir, out, progress=False, plots=False)
+        t0 = time.perf_counter()
+        try:
+            diagnose(rec_dir, out, progress=False, plots=False)
+        except Exception:  # one case's failure is scored as a failure, not the suite's end
+            import traceback
+
+            _atomic(case_dir / "diagnosis_error.txt", traceback.format_exc())
+            return error_row(case, key, time.perf_counter() - t0)
         result = json.loads(result_path.read_text())
     return score_case(case, key, result)
+
+
+def error_row(case: Case, key: dict, runtime_s: float) -> dict:
+    """The row of a case whose diagnosis raised (its traceback in the case folder's
+    ``diagnosis_error.txt``): verdict "error", which every rate counts as a failure (a miss,
+    and on a null case a false alarm); the next run of the suite diagnoses it again."""
+    fams = [e["family"] for e in key["effects"] if e["in_library"]]
+    row = {k: "" for k in CASE_COLUMNS}
+    row.update(case_id=case.case_id, kind=case.kind,
+               effects=";".join(f"{e}={s:g}" for e, s in case.effects),
+               truth_families=";".join(fams),
+               in_library=all(e["in_library"] for e in key["effects"]),
+               effect_to_noise=float(key.get("total_effect_to_noise", max(
+                   [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
+               verdict="error", ecu_gain_error=float("nan"), parameter_errors="{}",
+               runtime_s=float(runtime_s))
+    for k in ("heldout_before", "heldout_after", "train_before", "train_after",
+              "heldout_free_before", "heldout_free_after"):
+        row[k] = None
+    return row
 
 
 def _median(values) -> float | None:
@@ -390,7 +420,7 @@ def summarise(rows: list[dict]) -> dict:
         "detection_cases": len(effect_rows),
         # a null case carries only per-run tolerances and the campaign ECU bias: saying
         # "unexplained" or naming any other physics is a false alarm; naming the bias is right
-        "false_alarm_rate": _rate(r["verdict"] == "unexplained"
+        "false_alarm_rate": _rate(r["verdict"] in ("unexplained", "error")
                                   or bool(r.get("accepted_beyond_bias", r["accepted"]))
                                   for r in kind("null")),
         "null_no_significant_mismatch_rate": _rate(r["verdict"] == "no_significant_mismatch"
@@ -421,6 +451,8 @@ def summarise(rows: list[dict]) -> dict:
         "collinear_reported_rate": _rate(collinear_ok(r) for r in kind("collinear")),
         "runtime_median_s": float(np.median([r["runtime_s"] for r in rows])) if rows else None,
         "runtime_max_s": float(np.max([r["runtime_s"] for r in rows])) if rows else None,
+        # cases whose diagnosis raised (traceback: cases/<id>/diagnosis_error.txt)
+        "errors": [r["case_id"] for r in rows if r["verdict"] == "error"],
     }
     scores["targets"] = {
         "detection_rate >= 0.95": _met(scores["detection_rate"], 0.95, True),
@@ -432,6 +464,7 @@ def summarise(rows: list[dict]) -> dict:
         "heldout_free_nrmse_reduction_median >= 0.30": _met(
             scores["heldout_free_nrmse_reduction_median"], 0.30, True),
         "no held-out degradation > 2 %": not degraded,
+        "no case raised": not scores["errors"],
     }
     return scores
 
@@ -550,5 +583,8 @@ def _cli(args: argparse.Namespace) -> int:
         return 2
     for k, v in scores["targets"].items():
         print(f"{k:45s} {v}")
+    if scores["errors"]:
+        print(f"diagnosis raised on {', '.join(scores['errors'])} (cases/<id>/"
+              f"diagnosis_error.txt); they are diagnosed again on the next run")
     print(f"wrote {args.out}/suite_scores.json, suite_scores.md, suite_cases.csv")
     return 0
