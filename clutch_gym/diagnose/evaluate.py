@@ -273,6 +273,18 @@ def _ecu_gain_error(key: dict, result: dict) -> float:
     return float("nan")
 
 
+def _truth_columns(case: Case, key: dict) -> dict:
+    """The row's columns that come from the case and its answer key alone."""
+    return {
+        "case_id": case.case_id, "kind": case.kind,
+        "effects": ";".join(f"{e}={s:g}" for e, s in case.effects),
+        "truth_families": ";".join(e["family"] for e in key["effects"] if e["in_library"]),
+        "in_library": all(e["in_library"] for e in key["effects"]),
+        "effect_to_noise": float(key.get("total_effect_to_noise", max(
+            [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
+    }
+
+
 def score_case(case: Case, key: dict, result: dict) -> dict:
     """One row of ``suite_cases.csv`` from a case, its answer key and the tool's output."""
     fams = [e["family"] for e in key["effects"] if e["in_library"]]
@@ -286,12 +298,7 @@ def score_case(case: Case, key: dict, result: dict) -> dict:
     bias_named = [f for f in (a["family"] for a in result["accepted"])
                   if f != "engine_torque_error" or "engine_torque_error" in fams]
     return {
-        "case_id": case.case_id, "kind": case.kind,
-        "effects": ";".join(f"{e}={s:g}" for e, s in case.effects),
-        "truth_families": ";".join(fams),
-        "in_library": all(e["in_library"] for e in key["effects"]),
-        "effect_to_noise": float(key.get("total_effect_to_noise", max(
-            [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
+        **_truth_columns(case, key),
         "verdict": result["verdict"],
         "accepted": ";".join(a["module"] for a in result["accepted"]),
         # accepted modules other than the campaign's ECU bias (a false alarm on a null case)
@@ -355,16 +362,9 @@ def error_row(case: Case, key: dict, runtime_s: float) -> dict:
     """The row of a case whose diagnosis raised (its traceback in the case folder's
     ``diagnosis_error.txt``): verdict "error", which every rate counts as a failure (a miss,
     and on a null case a false alarm); the next run of the suite diagnoses it again."""
-    fams = [e["family"] for e in key["effects"] if e["in_library"]]
     row = {k: "" for k in CASE_COLUMNS}
-    row.update(case_id=case.case_id, kind=case.kind,
-               effects=";".join(f"{e}={s:g}" for e, s in case.effects),
-               truth_families=";".join(fams),
-               in_library=all(e["in_library"] for e in key["effects"]),
-               effect_to_noise=float(key.get("total_effect_to_noise", max(
-                   [e["effect_to_noise"] for e in key["effects"]], default=0.0))),
-               verdict="error", ecu_gain_error=float("nan"), parameter_errors="{}",
-               runtime_s=float(runtime_s))
+    row.update(_truth_columns(case, key), verdict="error", ecu_gain_error=float("nan"),
+               parameter_errors="{}", runtime_s=float(runtime_s))
     for k in ("heldout_before", "heldout_after", "train_before", "train_after",
               "heldout_free_before", "heldout_free_after"):
         row[k] = None
