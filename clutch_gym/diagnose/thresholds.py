@@ -69,6 +69,12 @@ shift and ECU gain were withheld for a ringing the closed-loop controller excite
 shaft. In the stored outputs of both suites no stand-in was ever withheld for a judder, so
 the change reaches only campaigns whose modules change; the new ``fade_shift`` module
 (friction_fade) was added with it, and both suites were re-scored.
+
+Eighth change, 2026-12-22 (session 22), of computation, no value: a candidate whose fit,
+written with the modules taken before it, is not a physical parameter file (a gearbox drag
+below zero) is refused (``pipeline._unphysical``). Found on the synth replica (case 35), where
+writing such a fit crashed the run; in every finished case of both suites and replicas no
+accepted module was affected (any such one would have crashed).
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
@@ -146,5 +152,5 @@ STAND_IN_SHARE = 0.6
 #: JUDDER_STAND_IN_HALF_WIDTH_HZ that a gain spread evenly over 0.5 Hz .. Nyquist would (that
 #: band's width over the whole): a quasi-static correction (a fade, a torque gain) that
 #: lowers the residual below the judder's frequency is not fitting the ringing (seventh
-#: change, below)
+#: change, module docstring)
 JUDDER_STAND_IN_HALF_WIDTH_HZ = 1.5

@@ -321,7 +321,6 @@ class RealCar:
     def __init__(self, effects=DEFAULT_EFFECTS, seed: int = 0,
                  params: ClutchParams | None = None):
         self.effects = CarEffects.from_list(effects)
-        self.effects_list = [dict(e) for e in effects]     # as given (sim2real.effect_costs)
         self.params = load_params(params)       # the car's nominal data sheet (vehicle.toml)
         self.pv0 = pack(self.params)
         self.seed = int(seed)

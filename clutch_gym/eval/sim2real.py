@@ -337,7 +337,8 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
     try:
         timings = {}
         nominal = ClutchParams()
-        car = RC.RealCar(RC.DEFAULT_EFFECTS if effects is None else effects, seed=seed)
+        effects = RC.DEFAULT_EFFECTS if effects is None else effects
+        car = RC.RealCar(effects, seed=seed)
         plan = _runs_plan(temperatures, seed)
         rec_nom = tmp / "recordings" / "nominal"
         rec_out = tmp / "recordings" / "nominal_outside_range"
@@ -415,7 +416,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                             "runs": rows_ora}
             timings["oracle_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
-            costs = effect_costs(ctl_nom, car.effects_list, plan, nominal, seed, progress)
+            costs = effect_costs(ctl_nom, effects, plan, nominal, seed, progress)
             timings["effect_costs_s"] = time.perf_counter() - t0
 
         data = {
