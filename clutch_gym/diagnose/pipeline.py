@@ -716,7 +716,20 @@ def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,
     folder (``clutch_gym.recordings``). ``long_budget``: samples of long recordings' events
     kept (``segments.py``). Raises ``RecordingError`` for unusable recordings and
     ``output.OutputError`` for an unusable ``out_dir``, both before any work.
+
+    BLAS runs on one thread while it works (restored after): the fits' products are of
+    vectors and tall, thin matrices, which a second thread does not speed up, while on a busy
+    machine (two cases diagnosed in parallel on two cores) OpenBLAS's threads wait on each
+    other: a vector norm there took 1 ms instead of 32 us. One thread also makes the result
+    the same whatever the machine's core count (a threaded reduction sums in another order).
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget)
+
+
+def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget) -> dict:
     from tqdm import tqdm
 
     t_start = time.perf_counter()
