@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from clutch_gym.diagnose import diagnose
+from clutch_gym.diagnose.characterise import characterise
 from clutch_gym.diagnose.data import prepare
 from clutch_gym.diagnose.synth import synthesize
 from clutch_gym.recordings import read_folder
@@ -124,7 +125,7 @@ def main(argv=None) -> None:
         durations = [r.duration_s for r in recordings]
         recs = [prepare(r) for r in recordings]
         diagnose(rec_dir, Path(tmp) / "warm", progress=False, plots=False)  # compile
-        times, replays = [], []
+        times, replays, char_replays = [], [], []
         for rep in range(args.reps):
             t0 = time.perf_counter()
             for _ in range(20):
@@ -135,6 +136,13 @@ def main(argv=None) -> None:
             result = diagnose(rec_dir, Path(tmp) / f"out{rep}", progress=False, plots=True)
             times.append(time.perf_counter() - t0)
             replays.append(times[-1] / replay_s)
+            # the out-of-library characterisation alone, on the nominal model's residuals
+            # (it runs once per "unexplained" verdict, twice when a stand-in is withdrawn)
+            outs = [d.run(d.pv, d.cv) for d in recs]
+            res = [d.residuals(o) for d, o in zip(recs, outs, strict=True)]
+            t0 = time.perf_counter()
+            characterise(recs, outs, res)
+            char_replays.append((time.perf_counter() - t0) / replay_s)
     print(f"{len(recordings)} recordings, {np.mean(durations):.1f} s each on average "
           f"({sum(r.n for r in recordings)} samples); {args.generator}, effect {args.effect}; "
           f"verdict {result['verdict']}, accepted "
@@ -143,6 +151,8 @@ def main(argv=None) -> None:
           f"{max(times):.1f}] over {args.reps} runs (target <= 60 s on 2 cores)")
     print(f"in nominal replays of all recordings (reference measured in the same run): "
           f"median {np.median(replays):.0f} [{min(replays):.0f} - {max(replays):.0f}]")
+    print(f"characterisation of the nominal residuals (out-of-library candidates): median "
+          f"{np.median(char_replays):.1f} replays (a few, against the diagnosis' hundreds)")
 
 
 if __name__ == "__main__":

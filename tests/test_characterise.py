@@ -9,7 +9,6 @@ injected, so each kind's detection and its false-positive rate are checked direc
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
@@ -252,16 +251,6 @@ def test_generator_effects_end_to_end(tmp_path, effect, kind):
     """Out-of-library effects of the project's generator, on the nominal model's residuals."""
     recs, outs, res = _case(tmp_path / effect, effects=((effect, 0.6),))
     _first(characterise(recs, outs, res), kind)
-
-
-def test_runtime_ten_recordings(case):
-    recs, outs, res = case
-    many = (recs * 4)[:10]
-    outs10, res10 = (outs * 4)[:10], (res * 4)[:10]
-    characterise(many, outs10, res10)
-    t0 = time.perf_counter()
-    characterise(many, outs10, res10)
-    assert time.perf_counter() - t0 < 1.0
 
 
 def test_full_load_table_matches_the_engine_model(case):
