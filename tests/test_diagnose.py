@@ -1,12 +1,11 @@
-"""The diagnosis tool: module recovery, null case, concealed effects end to end, bad input,
-the fitted parameter file in an environment, and the scorer."""
+"""The diagnosis tool: module recovery, null case, bad input and the scorer (the concealed
+effects end to end: test_diagnose_end_to_end_*.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 
-import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -103,74 +102,6 @@ def test_null_case_is_no_significant_mismatch(tmp_path):
     # nothing accepted: the parameter file is the vehicle's own
     fitted = ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml")
     assert fitted == ClutchParams()
-
-
-IN_LIBRARY_CASES = [
-    ("fade_exponential", "friction_fade"),
-    ("slip_stribeck", "friction_slip_slope"),
-    ("kiss_drift_quadratic", "kiss_point_drift"),
-    ("cushion_softening_nonlinear", "cushion_stiffness"),
-    ("shaft_compliance", "driveline_compliance"),
-    ("actuator_deadtime_2nd_order", "actuator_dynamics"),
-    ("engine_torque_bias_delay", "engine_torque_error"),
-    ("mass_grade", "road_load_error"),
-    ("speed_sensor_gain", "sensor_error"),
-]
-
-
-@pytest.fixture(scope="module")
-def cli_cases(tmp_path_factory):
-    """Each concealed effect generated and diagnosed through the ``clutch-gym`` command."""
-    root = tmp_path_factory.mktemp("cli")
-    outputs = {}
-    for i, (effect, _) in enumerate(IN_LIBRARY_CASES):
-        rec, out = root / effect / "rec", root / effect / "out"
-        assert cli_main(["synth-recordings", "--effect", f"{effect}=0.6", "--seed",
-                         str(301 + i), "--out", str(rec)]) == 0
-        args = ["diagnose", str(rec), "--out", str(out), "--quiet"]
-        if effect != "fade_exponential":
-            args.append("--no-plots")
-        assert cli_main(args) == 0
-        outputs[effect] = out
-    return outputs
-
-
-@pytest.mark.parametrize("effect,family", IN_LIBRARY_CASES)
-def test_concealed_effect_is_named_end_to_end(cli_cases, effect, family):
-    result = json.loads((cli_cases[effect] / "diagnosis.json").read_text())
-    assert result["verdict"] != "no_significant_mismatch"
-    assert result["accepted"], result["ranked"][:3]
-    first = result["accepted"][0]
-    # named first, or -- for the temperature-driven families, which these test drives leave
-    # near-collinear (facing and cushion temperatures move together) -- reported as
-    # indistinguishable from the first, with an experiment that would separate them
-    alternatives = {Lib.BY_NAME[m].family for m in first["indistinguishable_from"]}
-    assert first["family"] == family or (family in alternatives and first["experiment"])
-    assert family in [r["family"] for r in result["ranked"][:3]]
-    n = result["nrmse"]
-    assert n["heldout_after"] < 0.8 * n["heldout_before"]
-    assert n["heldout_free_after"] < n["heldout_free_before"]
-    for p in result["accepted"][0]["params"].values():
-        assert p["ci95"][0] <= p["value"] <= p["ci95"][1]
-
-
-def test_report_and_fitted_parameters_load_into_an_environment(cli_cases):
-    out = cli_cases["fade_exponential"]
-    report = (out / "report.md").read_text()
-    assert "fade_hinge" in report and "![residuals.png](residuals.png)" in report
-    for fig in ("residuals.png", "fit_before_after.png", "mismatch_map.png"):
-        assert (out / fig).stat().st_size > 10_000
-    fitted = ClutchParams.from_toml(out / "fitted_params.toml")
-    nominal = ClutchParams()
-    # the accepted fade is folded into the fade table: hotter facings lose more friction
-    hot = np.interp(330.0, fitted.friction.fade_temperature_C, fitted.friction.fade_factor)
-    hot0 = np.interp(330.0, nominal.friction.fade_temperature_C, nominal.friction.fade_factor)
-    assert hot < 0.95 * hot0
-    env = gym.make("clutch_gym:ClutchGym/LaunchUpshift-v0", params=str(out / "fitted_params.toml"))
-    obs, _ = env.reset(seed=0)
-    obs, *_ = env.step(env.action_space.sample())
-    assert np.all(np.isfinite(obs))
-    assert env.unwrapped.params == fitted
 
 
 def test_bad_recording_gives_an_error_naming_file_column_and_row(null_recordings, tmp_path,
