@@ -7,6 +7,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
+
 from clutch_gym.cli import main as cli_main
 from clutch_gym.diagnose import library as Lib
 
@@ -57,3 +59,19 @@ def check_named(out: Path, family: str) -> None:
     assert n["heldout_free_after"] < n["heldout_free_before"]
     for p in result["accepted"][0]["params"].values():
         assert p["ci95"][0] <= p["value"] <= p["ci95"][1]
+
+
+def end_to_end_tests(effects):
+    """A test file's module fixture (``cli_cases``: its effects diagnosed once) and its
+    parametrised test that each is named; bind both at the file's top level."""
+
+    @pytest.fixture(scope="module")
+    def cli_cases(tmp_path_factory):
+        """The file's effects generated and diagnosed through the command, once."""
+        return diagnose_cases(tmp_path_factory.mktemp("cli"), effects)
+
+    @pytest.mark.parametrize("effect", effects)
+    def test_concealed_effect_is_named_end_to_end(cli_cases, effect):
+        check_named(cli_cases[effect], CASES[effect][0])
+
+    return cli_cases, test_concealed_effect_is_named_end_to_end

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pytest
-from end_to_end import CASES, check_named, diagnose_cases
+from end_to_end import end_to_end_tests
 
 import clutch_gym  # noqa: F401
 from clutch_gym.params import ClutchParams
@@ -15,14 +14,7 @@ EFFECTS = ("fade_exponential", "slip_stribeck", "kiss_drift_quadratic",
            "cushion_softening_nonlinear")
 
 
-@pytest.fixture(scope="module")
-def cli_cases(tmp_path_factory):
-    return diagnose_cases(tmp_path_factory.mktemp("cli"), EFFECTS)
-
-
-@pytest.mark.parametrize("effect", EFFECTS)
-def test_concealed_effect_is_named_end_to_end(cli_cases, effect):
-    check_named(cli_cases[effect], CASES[effect][0])
+cli_cases, test_concealed_effect_is_named_end_to_end = end_to_end_tests(EFFECTS)
 
 
 def test_report_and_fitted_parameters_load_into_an_environment(cli_cases):

@@ -3,21 +3,13 @@ speed sensor), each named end to end through the command."""
 
 from __future__ import annotations
 
-import pytest
-from end_to_end import CASES, check_named, diagnose_cases
+from end_to_end import CASES, end_to_end_tests
 
 EFFECTS = ("shaft_compliance", "actuator_deadtime_2nd_order", "engine_torque_bias_delay",
            "mass_grade", "speed_sensor_gain")
 
 
-@pytest.fixture(scope="module")
-def cli_cases(tmp_path_factory):
-    return diagnose_cases(tmp_path_factory.mktemp("cli"), EFFECTS)
-
-
-@pytest.mark.parametrize("effect", EFFECTS)
-def test_concealed_effect_is_named_end_to_end(cli_cases, effect):
-    check_named(cli_cases[effect], CASES[effect][0])
+cli_cases, test_concealed_effect_is_named_end_to_end = end_to_end_tests(EFFECTS)
 
 
 def test_every_case_is_in_one_of_the_two_files():
