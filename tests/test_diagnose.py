@@ -650,3 +650,41 @@ def test_a_fit_outside_the_files_physical_domain_is_refused_not_written():
     taken[0]["fit"].values = np.array([-2.0 * drag])
     assert "gearbox_damping_Nms_rad" in _unphysical(recs, taken, BY_NAME["friction_level"],
                                                     np.array([1.0]))
+
+
+def _finding(name, campaign_shift=False):
+    import types
+
+    return {"module": name, "accepted": True, "minor": False, "reasons": [],
+            "signature": {"campaign_shift": campaign_shift},
+            "fit": types.SimpleNamespace(module=name, values={"p": 1.0})}
+
+
+def test_a_finding_on_a_residual_below_practical_significance_is_minor(monkeypatch):
+    """Item 2 of issue 9: below the practical floor the findings are minor (not written to the
+    parameter file), except a campaign shift of the per-run nuisances, which the residual
+    cannot show; a negligible-parameter finding that removes a practical residual is kept."""
+    from clutch_gym.diagnose import pipeline
+
+    monkeypatch.setattr(pipeline.PR, "sentence", lambda size: "size")
+    lag, mass, delay = _finding("actuator_lag"), _finding("vehicle_mass", True), _finding("d")
+    minor, accepted, final = pipeline._practical_findings(
+        [delay], [lag, mass], [], matters0=False, matters1=False, size0={}, size1={})
+    assert [a["module"] for a in minor] == ["d", "actuator_lag"]
+    assert accepted == [mass] and final == [("vehicle_mass", {"p": 1.0})]
+    assert lag["minor"] and not lag["accepted"] and "below practical" in lag["why_minor"]
+
+    # the nominal residual matters, only negligible-parameter findings were taken and they
+    # take it below the floor: they are what it needed
+    lag = {**_finding("engine_torque_lag"), "accepted": False, "minor": True}
+    minor, accepted, final = pipeline._practical_findings(
+        [lag], [], [], matters0=True, matters1=False, size0={}, size1={})
+    assert minor == [] and accepted == [lag] and lag["accepted"] and "takes" in lag["why_accepted"]
+    assert final == [("engine_torque_lag", {"p": 1.0})]
+
+    # ... but not when a residual of practical size is left, nor beside an accepted module
+    for matters1, taken in ((True, []), (False, [_finding("fade_hinge")])):
+        small = {**_finding("kiss_point_offset"), "accepted": False, "minor": True}
+        minor, accepted, _ = pipeline._practical_findings(
+            [small], taken, [], matters0=True, matters1=matters1, size0={}, size1={})
+        assert minor == [small] and accepted == taken

@@ -75,6 +75,18 @@ written with the modules taken before it, is not a physical parameter file (a ge
 below zero) is refused (``pipeline._unphysical``). Found on the synth replica (case 35), where
 writing such a fit crashed the run; in every finished case of both suites and replicas no
 accepted module was affected (any such one would have crashed).
+
+Ninth change, 2026-12-23 (session 23), of computation, no value: whether a finding is minor
+is judged by the practical size of the residual (``pipeline._practical_findings``), as item 2
+of issue 9 asks, not only by its parameters' distance from nominal: (1) a nominal residual
+below practical significance makes every module taken a minor finding and the verdict
+``no_significant_mismatch`` (except a campaign-wide mass or grade error accepted on the
+nuisances' common shift, which the residual cannot show); (2) minor findings that take a
+practically significant residual below the floor, with nothing else accepted, are accepted.
+Read from the proving-ground replica 1 (null pg09 accepted a 2.5 % actuator-lag change on a
+0.17 rad/s residual; pg34's 20 ms engine lag, 21.6x noise, fitted as an 11 ms lag within its
+negligible distance and so reported as nothing), the tuning replica; replica 2 was scored
+only after this change was committed.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
