@@ -340,48 +340,6 @@ def _final_model(recs, minor, accepted, e0_all):
     return taken, final, evaluation, structure, mmap, PR.size(recs, evaluation, structure)
 
 
-_NEGLIGIBLE = ("every parameter within its negligible distance of the nominal value "
-               "(Parameter.negligible)")
-
-
-def _practical_findings(minor: list, accepted: list, final: list, matters0: bool,
-                        matters1: bool, size0: dict, size1: dict):
-    """Whether a finding is minor, judged by the physical size of the residual it explains
-    (:mod:`practical`), not only by its parameters' distance from nominal; returns (minor,
-    accepted, the accepted modules' fits for the parameter file).
-
-    - The nominal model's residual is below practical significance: every module taken is a
-      minor finding (the verdict is then ``no_significant_mismatch``), except one accepted on
-      the common shift of the per-run nuisance estimates (a campaign-wide mass or grade
-      error), whose size the nuisances absorb from the residual and the shift test judges.
-    - Nothing was accepted, the nominal residual mattered and the minor findings take it below
-      practical significance: they are what the residual needed, and are accepted (a lag or
-      gain close to its nominal value can still move the engine speed by more than the
-      practical floor).
-
-    The model evaluated is unchanged (the same modules in the same order); only what is named
-    and written to ``fitted_params.toml`` changes.
-    """
-    if not matters0:
-        demoted = [a for a in accepted if not a["signature"].get("campaign_shift")]
-        if demoted:
-            why = ("the residual before any module was below practical significance ("
-                   + PR.sentence(size0) + ")")
-            for a in demoted:
-                a["accepted"], a["minor"], a["why_minor"] = False, True, why
-                a.setdefault("reasons", []).append(f"minor: {why}")
-            accepted = [a for a in accepted if a not in demoted]
-            minor = minor + demoted
-    elif minor and not accepted and not matters1:
-        why = ("its parameters are within their negligible distance of nominal, but it takes "
-               "the residual from practical significance (" + PR.sentence(size0)
-               + ") to below it (" + PR.sentence(size1) + ")")
-        for a in minor:
-            a["accepted"], a["minor"], a["why_accepted"] = True, False, why
-        accepted, minor = minor, []
-    return minor, accepted, [(a["fit"].module, a["fit"].values) for a in accepted]
-
-
 def _refit(recs, taken, *starts: F.Evaluation) -> F.Evaluation:
     """``taken`` on ``recs`` with the nuisances fitted from each start's; the lowest cost."""
     fits = [F.evaluate(recs, taken, start=e.nuisance) for e in starts]
@@ -878,20 +836,16 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     matters1, why1 = PR.matters(size1)
     size0 = PR.size(recs, e0_all, structure0)
     matters0, why0 = PR.matters(size0)
-    minor, accepted, final = _practical_findings(minor, accepted, final, matters0, matters1,
-                                                 size0, size1)
 
     practical_note = None
     if not accepted:
         if not structure0["significant"] and not minor:
             verdict = "no_significant_mismatch"
-        elif not structure1["significant"] or not matters1 or not matters0:
+        elif not structure1["significant"] or not matters1:
             verdict = "no_significant_mismatch"
             practical_note = (
-                ("what remains is below practical significance (" + PR.sentence(size1)
-                 if not matters1 or not structure1["significant"] else
-                 "the residual before any module was below practical significance ("
-                 + PR.sentence(size0)) + "); "
+                "what remains is below practical significance ("
+                + PR.sentence(size1) + "); "
                 + ("small findings are listed under 'minor'" if minor else
                    "no module was needed"))
         else:
@@ -974,8 +928,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                       "indistinguishable_from": a.get("indistinguishable_from", []),
                       "experiment": a.get("experiment"),
                       **({"stand_in_checked": a["stand_in_checked"]}
-                         if a.get("stand_in_checked") else {}),
-                      **({"why_accepted": a["why_accepted"]} if a.get("why_accepted") else {})}
+                         if a.get("stand_in_checked") else {})}
                      for a in accepted],
         "groups": groups,
         "encompassing": encompassing,
@@ -987,7 +940,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         "minor": [{"family": a["family"], "module": a["module"],
                    "statement": a["fit"].module.statement(a["fit"].values),
                    "params": a["params"], "score": a["score"],
-                   "why_minor": a.get("why_minor", _NEGLIGIBLE)} for a in minor],
+                   "why_minor": "every parameter within its negligible distance of the "
+                                "nominal value (Parameter.negligible)"} for a in minor],
         "practical": {"before": size0, "after": size1,
                       "before_sentence": PR.sentence(size0),
                       "after_sentence": PR.sentence(size1),

@@ -76,17 +76,14 @@ below zero) is refused (``pipeline._unphysical``). Found on the synth replica (c
 writing such a fit crashed the run; in every finished case of both suites and replicas no
 accepted module was affected (any such one would have crashed).
 
-Ninth change, 2026-12-23 (session 23), of computation, no value: whether a finding is minor
-is judged by the practical size of the residual (``pipeline._practical_findings``), as item 2
-of issue 9 asks, not only by its parameters' distance from nominal: (1) a nominal residual
-below practical significance makes every module taken a minor finding and the verdict
-``no_significant_mismatch`` (except a campaign-wide mass or grade error accepted on the
-nuisances' common shift, which the residual cannot show); (2) minor findings that take a
-practically significant residual below the floor, with nothing else accepted, are accepted.
-Read from the proving-ground replica 1 (null pg09 accepted a 2.5 % actuator-lag change on a
-0.17 rad/s residual; pg34's 20 ms engine lag, 21.6x noise, fitted as an 11 ms lag within its
-negligible distance and so reported as nothing), the tuning replica; replica 2 was scored
-only after this change was committed.
+Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
+the nominal residual (every module minor when the nominal residual is below the practical
+floor; negligible-parameter findings accepted when they take a practical residual below it).
+It fixed the proving-ground replica's null pg09 and its missed 20 ms engine lag (pg34), but
+on both suites it lost real effects whose nominal residual the per-run nuisances bring below
+the floor (a fade of 17.8x noise, an actuator lag, a tooth-count error) and made a null
+accept a kiss-point offset: the nominal residual after the nuisance fit is no gauge of an
+effect's size.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
