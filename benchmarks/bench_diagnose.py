@@ -152,7 +152,7 @@ def main(argv=None) -> None:
     print(f"in nominal replays of all recordings (reference measured in the same run): "
           f"median {np.median(replays):.0f} [{min(replays):.0f} - {max(replays):.0f}]")
     print(f"characterisation of the nominal residuals (out-of-library candidates): median "
-          f"{np.median(char_replays):.1f} replays (a few, against the diagnosis' hundreds)")
+          f"{np.median(char_replays):.1f} replays (the whole diagnosis: the line above)")
 
 
 if __name__ == "__main__":
