@@ -473,30 +473,46 @@ def test_a_signature_the_noise_hides_is_judged_in_the_modules_own_modes():
     assert not _unresolved([binned(3.8, 3.3), band], where)
 
 
-def test_the_signature_derivative_is_the_savitzky_golay_filter_run_window_by_window():
-    """``signature._deriv`` computes in one pass what savgol_filter does per replay window
-    (interior and the windows' polynomial ends), 0 in windows too short to filter."""
+def test_the_window_derivative_is_the_savitzky_golay_filter_run_window_by_window():
+    """``data.window_derivative`` computes in one pass what savgol_filter does per replay
+    window (interior and the windows' polynomial ends), 0 in windows too short to filter;
+    the signature check keeps the samples two from a window's ends, the practical size all."""
     import types
 
     import scipy.signal
 
-    from clutch_gym.diagnose.signature import _SG, _deriv
+    from clutch_gym.diagnose.data import WINDOW_DERIVATIVE_SAMPLES as SG
+    from clutch_gym.diagnose.data import window_derivative
+    from clutch_gym.diagnose.practical import _derivative_in_windows
+    from clutch_gym.diagnose.signature import _deriv
 
     rng = np.random.default_rng(3)
-    lengths = [4, _SG, 37, _SG - 1, 120, 12]
+    lengths = [4, SG, 37, SG - 1, 120, 12]
     window_id = np.concatenate([np.full(n, i) for i, n in enumerate(lengths)])
     d = types.SimpleNamespace(t=np.arange(window_id.size) * 0.005, window_id=window_id)
     y = np.cumsum(rng.normal(size=window_id.size))
     expected = np.zeros_like(y)
+    filtered = np.zeros(y.size, bool)
+    interior = np.zeros(y.size, bool)
     a = 0
     for n in lengths:
-        if n >= _SG:
-            expected[a:a + n] = scipy.signal.savgol_filter(y[a:a + n], _SG, 2, deriv=1,
+        if n >= SG:
+            expected[a:a + n] = scipy.signal.savgol_filter(y[a:a + n], SG, 2, deriv=1,
                                                            delta=0.005)
+            filtered[a:a + n] = True
+            interior[a + 2:a + n - 2] = True
         a += n
+    got, in_window = window_derivative(d, y)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(in_window, filtered)
     got, valid = _deriv(d, y)
     np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
-    assert not valid[:4].any() and valid[4 + 2:4 + _SG - 2].all()
+    np.testing.assert_array_equal(valid, interior)
+    got, valid, gain = _derivative_in_windows(d, y)
+    np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(valid, filtered)
+    assert gain == pytest.approx(np.sqrt(np.sum(scipy.signal.savgol_coeffs(
+        SG, 2, deriv=1, delta=0.005) ** 2)))
 
 
 def test_a_rival_that_encompasses_the_best_module_is_taken(monkeypatch):

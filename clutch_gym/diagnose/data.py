@@ -212,6 +212,54 @@ class Prepared:
                          for ch in self.channels])
 
 
+#: Savitzky-Golay derivative of a residual inside each replay window: samples (0.1 s at
+#: 100 Hz) and polynomial order
+WINDOW_DERIVATIVE_SAMPLES = 11
+WINDOW_DERIVATIVE_ORDER = 2
+
+
+def _savgol_operators() -> tuple[np.ndarray, np.ndarray]:
+    """The linear maps of ``savgol_filter(y, WINDOW_DERIVATIVE_SAMPLES, ORDER, deriv=1)``: the
+    interior's correlation kernel, and the (n x n) map of a signal's first/last n samples onto
+    the output there (mode "interp": a polynomial fitted to the ends)."""
+    import scipy.signal
+
+    n, order = WINDOW_DERIVATIVE_SAMPLES, WINDOW_DERIVATIVE_ORDER
+    kernel = scipy.signal.savgol_coeffs(n, order, deriv=1, delta=1.0, use="dot")
+    ends = scipy.signal.savgol_filter(np.eye(n), n, order, deriv=1, delta=1.0, axis=0)
+    return kernel, ends
+
+
+_SG_KERNEL, _SG_ENDS = _savgol_operators()
+
+
+def window_derivative(d, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """dy/dt by a Savitzky-Golay filter run inside each replay window of ``d`` (its ``t`` and
+    ``window_id``, windows contiguous); (values, in a window long enough to filter). Values
+    are 0 in shorter windows.
+
+    The same numbers as ``savgol_filter`` run window by window (a test holds them equal),
+    computed as one correlation over the whole recording with each window's ends replaced by
+    their polynomial fit: the filter is linear, and run per window its edge fits cost more
+    than the rest of a signature check."""
+    n = WINDOW_DERIVATIVE_SAMPLES
+    half = n // 2
+    dt = float(np.median(np.diff(d.t)))
+    out = np.zeros(y.size)
+    if y.size >= n:
+        out[half:-half] = np.correlate(y, _SG_KERNEL, mode="valid")
+    starts = np.flatnonzero(np.r_[True, np.diff(d.window_id) != 0])
+    ends = np.r_[starts[1:], y.size]
+    filtered = np.zeros(y.size, bool)
+    for a, b in zip(starts, ends, strict=True):
+        if b - a >= n:
+            out[a:a + half] = _SG_ENDS[:half] @ y[a:a + n]
+            out[b - half:b] = _SG_ENDS[-half:] @ y[b - n:b]
+            filtered[a:b] = True
+    out[~filtered] = 0.0
+    return out / dt, filtered
+
+
 def _window_means(r: np.ndarray, window_id: np.ndarray, use: np.ndarray) -> np.ndarray:
     sums = np.bincount(window_id, weights=np.where(use, r, 0.0))
     counts = np.bincount(window_id, weights=use.astype(float))

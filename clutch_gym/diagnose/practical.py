@@ -33,25 +33,23 @@ from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, to
 
 from . import replay as R
 from . import thresholds as T
-from .data import LOCKED, SLIPPING, Prepared
-
-#: Savitzky-Golay derivative: samples (0.1 s at 100 Hz) and polynomial order
-_SG_SAMPLES = 11
-_SG_ORDER = 2
+from .data import (
+    LOCKED,
+    SLIPPING,
+    WINDOW_DERIVATIVE_ORDER,
+    WINDOW_DERIVATIVE_SAMPLES,
+    Prepared,
+    window_derivative,
+)
 
 
 def _derivative_in_windows(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """(dy/dt, valid mask, noise gain) by a Savitzky-Golay filter run inside each window."""
+    """(dy/dt, valid mask, noise gain) by the Savitzky-Golay filter run inside each window
+    (``data.window_derivative``)."""
+    out, valid = window_derivative(d, y)
     dt = float(np.median(np.diff(d.t)))
-    out = np.zeros_like(y)
-    valid = np.zeros(y.size, bool)
-    for w in np.unique(d.window_id):
-        idx = np.flatnonzero(d.window_id == w)
-        if idx.size < _SG_SAMPLES:
-            continue
-        out[idx] = scipy.signal.savgol_filter(y[idx], _SG_SAMPLES, _SG_ORDER, deriv=1, delta=dt)
-        valid[idx] = True
-    coeffs = scipy.signal.savgol_coeffs(_SG_SAMPLES, _SG_ORDER, deriv=1, delta=dt)
+    coeffs = scipy.signal.savgol_coeffs(WINDOW_DERIVATIVE_SAMPLES, WINDOW_DERIVATIVE_ORDER,
+                                        deriv=1, delta=dt)
     return out, valid, float(np.sqrt(np.sum(coeffs ** 2)))
 
 

@@ -62,51 +62,23 @@ import scipy.stats
 
 from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, total_ratio
 
+from . import data as D
 from . import nuisance as NU
 from . import replay as R
 from . import thresholds as T
 from .data import LOCKED, MODES, Prepared, effective_samples
 
 BINS = 6
-_SG = 11
-
-
-def _savgol_operators() -> tuple[np.ndarray, np.ndarray]:
-    """The linear maps of ``scipy.signal.savgol_filter(y, _SG, 2, deriv=1, delta=1)``: the
-    interior's correlation kernel, and the (_SG x _SG) map of the first/last _SG samples onto
-    the output there (mode "interp": a polynomial fitted to the window's ends)."""
-    kernel = scipy.signal.savgol_coeffs(_SG, 2, deriv=1, delta=1.0, use="dot")
-    ends = scipy.signal.savgol_filter(np.eye(_SG), _SG, 2, deriv=1, delta=1.0, axis=0)
-    return kernel, ends
-
-
-_SG_KERNEL, _SG_ENDS = _savgol_operators()
+_SG = D.WINDOW_DERIVATIVE_SAMPLES
 
 
 def _deriv(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """dy/dt by a Savitzky-Golay filter inside each replay window; (values, valid).
-
-    The same numbers as ``savgol_filter`` run window by window (a test holds them equal),
-    computed as one correlation over the whole recording with each window's ends replaced by
-    their polynomial fit: the filter is linear, and run per window its edge fits cost more than
-    the rest of the signature check."""
-    dt = float(np.median(np.diff(d.t)))
-    half = _SG // 2
-    out = np.zeros_like(y, dtype=float)
-    valid = np.zeros(y.size, bool)
-    if y.size >= _SG:
-        out[half:-half] = np.correlate(y, _SG_KERNEL, mode="valid")
-    starts = np.flatnonzero(np.r_[True, np.diff(d.window_id) != 0])
-    ends = np.r_[starts[1:], y.size]
-    keep = np.zeros(y.size, bool)
-    for a, b in zip(starts, ends, strict=True):
-        if b - a >= _SG:
-            out[a:a + half] = _SG_ENDS[:half] @ y[a:a + _SG]
-            out[b - half:b] = _SG_ENDS[-half:] @ y[b - _SG:b]
-            keep[a:b] = True
-            valid[a + 2:b - 2] = True
-    out[~keep] = 0.0
-    return out / dt, valid
+    """dy/dt inside each replay window (``data.window_derivative``); (values, valid: filtered
+    and at least two samples from the window's ends)."""
+    out, filtered = D.window_derivative(d, y)
+    inside = np.zeros(y.size, bool)
+    inside[2:-2] = d.window_id[:-4] == d.window_id[4:]
+    return out, filtered & inside
 
 
 def _variable(d: Prepared, out: np.ndarray, name: str) -> np.ndarray:
