@@ -430,6 +430,59 @@ def _shift_case(rng, shift_sigma, runs=10, spread_sigma=1.0):
     return campaign_shift("grade_rad", recs, before, after)
 
 
+def test_the_temperature_logs_lag_and_noise_are_taken_from_the_campaign():
+    """One TCU writes every run: its estimate's first-order lag and noise are recovered from
+    the logs against the model temperature, with each run's initial temperature and heat
+    share unknown (an offset and a scale of its heating), and at the true temperature the
+    calibrated residuals are standard normal."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import replay as R
+
+    rng = np.random.default_rng(5)
+    lag, sigma, period = 1.4, 1.5, 0.01
+    recs, outs, truths = [], [], []
+    for run in range(10):
+        t = np.arange(0.0, 8.0, period) + rng.uniform(-1e-3, 1e-3, 800)
+        t[0] = 0.0
+        start, stop = rng.uniform(0.3, 1.5), rng.uniform(2.5, 3.5)
+        heating = 40.0 * np.clip((t - start) / (stop - start), 0, 1) ** 1.5 * (1 + 0.3 * run)
+        truth = 100.0 + 20.0 * run + heating - 0.5 * t
+        logged = NU.first_order_lag(t, truth, lag)
+        # sampled once a second (phase per run) with noise, held, 0.1 C resolution
+        every = 100
+        upd = np.arange(int(rng.integers(0, every)), t.size, every)
+        held = np.round(logged[upd] + rng.normal(0.0, sigma, upd.size), 1)
+        raw = held[np.clip(np.searchsorted(upd, np.arange(t.size), side="right") - 1, 0, None)]
+        raw[:upd[0]] = held[0]
+        # the model knows neither the run's initial temperature nor its heat share
+        model = truth[0] + 7.0 + (truth - truth[0]) * 0.8
+        out = np.zeros((t.size, R.N_OUT))
+        out[:, R.O_THETA_CM] = model
+        recs.append(SimpleNamespace(t=t, theta_log=NU.TemperatureLog(t, raw)))
+        outs.append(out)
+        truths.append(truth)
+    found = NU.calibrate_logs(recs, outs)
+    assert abs(found["lag_s"] - lag) <= max(found["lag_uncertainty_s"], 0.15), found
+    assert found["lag_uncertainty_s"] < 0.5
+    assert abs(found["sigma_C"] - sigma) < 0.35 * sigma, found
+    # at the true temperature the calibrated log residuals are standard normal
+    calibrated = np.concatenate([d.theta_log.residuals(d.t, tr) for d, tr in
+                                 zip(recs, truths, strict=True)])
+    assert 0.7 < calibrated.std() < 1.3, calibrated.std()
+    # the lag matters: read against the unlagged truth, the heating updates are far off
+    heating = np.concatenate([np.gradient(d.theta_log.lagged(d.t, tr), d.t)
+                              [d.theta_log.index] > 5.0 for d, tr in
+                              zip(recs, truths, strict=True)])
+    assert heating.sum() > 10
+    for d in recs:
+        d.theta_log.lag_s = 0.0
+    unlagged = np.concatenate([d.theta_log.residuals(d.t, tr) for d, tr in
+                               zip(recs, truths, strict=True)])
+    assert np.abs(unlagged[heating]).mean() > 3.0 * np.abs(calibrated[heating]).mean()
+    assert found["recordings"] == 10 and "lag" in found["meaning"]
+
+
 def test_campaign_shift_of_per_run_nuisances():
     """A campaign-wide grade error shows as a common shift of the per-run estimates (t test
     on their own spread); per-run spread alone, a shift below half a prior sigma, or too

@@ -32,15 +32,29 @@ flywheel and pressure plate, which differ run to run, +-25 %.
 facing temperature follows the heat balance from the fitted initial temperature, heated by the
 replay's own slip power (:mod:`clutch_gym.diagnose.replay`). A logged TCU estimate is a slow,
 noisy, lagging measurement of it: each of its updates contributes a residual
-``(logged - model) / sqrt(sigma_log^2 + (LAG_S * d theta/dt)^2)``, where ``sigma_log`` is the
-channel's own noise (from its update-to-update second differences) and the rate term carries
-the unknown lag of the estimate (up to :data:`LAG_S`) into the fit as uncertainty. A few kelvin
-in the steep part of the fade are then a temperature the data allow, not a friction mismatch.
+``(logged - lag_tau(model)) / sqrt(sigma^2 + (d_tau * d lag_tau(model)/dt)^2)``, where
+``lag_tau`` is the log's first-order lag, ``sigma`` its noise and ``d_tau`` what is not known
+of its lag, carried into the fit as uncertainty. A few kelvin in the steep part of the fade
+are then a temperature the data allow, not a friction mismatch.
+
+**The log's lag and noise are the campaign's, taken from the data** (:func:`calibrate_logs`,
+run once on the nominal replay before any fit): one TCU and one logger write every run, so
+one first-order lag ``tau`` and one noise sigma describe them all. ``tau`` is the lag (on a
+grid to :data:`LAG_S`) with which the nominal model temperature, lag-filtered, best explains
+every run's updates when each run may still shift and scale its heating (its unknown initial
+temperature and heat share); sigma is the robust spread of what is left, pooled over the
+runs. The log is then compared with the *lagged* model temperature, and only the lag's own
+uncertainty (its profile-likelihood 95 % half-width, at least :data:`MIN_LAG_UNCERTAINTY_S`)
+enters the rate term. Before, the rate term carried a 2 s lag uncertainty: while the
+facings heated at 20-60 K/s the log weighed almost nothing, and the initial-temperature and
+heat-share nuisances drifted 15-20 K from the truth (to their bounds) to absorb friction
+mismatch, a real fade included (proving-ground replica 1, nulls and a 5.6 % fade alike).
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.signal
 
 from clutch_gym import layout as L
 
@@ -57,9 +71,13 @@ DEFAULT_GRADE_RAD = 0.005
 DEFAULT_THETA_CM0_C = 15.0
 UNKNOWN_THETA_CM0_C = 100.0
 DEFAULT_HEAT_SHARE = 0.25
-#: Largest lag of a logged temperature estimate the fit allows for, s (TCU thermal models
-#: and CAN update intervals: 0.5-2.6 s, mismatch note §3.5)
-LAG_S = 2.0
+#: Largest lag of a logged temperature estimate the calibration considers, s (TCU thermal
+#: models and CAN update intervals: 0.5-2.6 s, mismatch note §3.5)
+LAG_S = 3.0
+#: Step of the lag grid, s, and the smallest lag uncertainty carried into the fit (half a
+#: typical 1 Hz update interval: where in its hold a sample was taken is not logged)
+LAG_STEP_S = 0.05
+MIN_LAG_UNCERTAINTY_S = 0.25
 #: Smallest noise sigma assumed for a logged temperature estimate, C (its resolution)
 MIN_TEMPERATURE_SIGMA_C = 0.5
 #: Bound of the optimiser in prior sigmas (a nuisance never leaves +-3 sigma: a larger
@@ -92,8 +110,9 @@ def apply(pv: np.ndarray, cv: np.ndarray, values: np.ndarray) -> None:
 
 
 class TemperatureLog:
-    """The logged facing-temperature estimate as a measurement: its update instants, values
-    and noise sigma (see the module docstring)."""
+    """The logged facing-temperature estimate as a measurement: its update instants, values,
+    noise sigma and lag (see the module docstring; :func:`calibrate_logs` sets the last two
+    for the campaign)."""
 
     def __init__(self, t: np.ndarray, raw: np.ndarray):
         raw = np.asarray(raw, float)
@@ -112,12 +131,90 @@ class TemperatureLog:
         else:
             sigma = 0.0
         self.sigma = float(max(sigma, MIN_TEMPERATURE_SIGMA_C))
+        # uncalibrated: no lag modelled, all of LAG_S carried as uncertainty
+        self.lag_s = 0.0
+        self.lag_uncertainty_s = LAG_S
+
+    def lagged(self, t: np.ndarray, theta_model: np.ndarray, lag_s: float | None = None):
+        """The model temperature through the log's first-order lag (from rest at its first
+        value)."""
+        lag_s = self.lag_s if lag_s is None else lag_s
+        if lag_s <= 0.0:
+            return theta_model
+        return first_order_lag(t, theta_model, lag_s)
 
     def residuals(self, t: np.ndarray, theta_model: np.ndarray) -> np.ndarray:
-        """Standardised residuals of the log's updates against the model's facing temperature."""
-        rate = np.gradient(theta_model, t)[self.index]
-        scale = np.sqrt(self.sigma ** 2 + (LAG_S * rate) ** 2)
-        return (self.value - theta_model[self.index]) / scale
+        """Standardised residuals of the log's updates against the model's facing temperature
+        as the log would show it (lagged)."""
+        seen = self.lagged(t, theta_model)
+        rate = np.gradient(seen, t)[self.index]
+        scale = np.sqrt(self.sigma ** 2 + (self.lag_uncertainty_s * rate) ** 2)
+        return (self.value - seen[self.index]) / scale
+
+
+def first_order_lag(t: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
+    """``y`` through a first-order lag of time constant ``tau_s``, starting at rest at
+    ``y[0]`` (exact discretisation at the median sample period)."""
+    period = float(np.median(np.diff(t)))
+    keep = np.exp(-period / tau_s)
+    out, _ = scipy.signal.lfilter([1.0 - keep], [1.0, -keep], y, zi=[keep * y[0]])
+    return out
+
+
+def _heating_fit(value: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Residuals of the log's updates after the run's own offset and heating scale
+    (value ~ a + b (seen - seen[0])): what neither the initial temperature nor the heat
+    share can take."""
+    rise = seen - seen[0]
+    basis = np.stack([np.ones_like(rise), rise], axis=1) if np.ptp(rise) > 1e-6 else \
+        np.ones((rise.size, 1))
+    coef, *_ = np.linalg.lstsq(basis, value, rcond=None)
+    return value - basis @ coef
+
+
+def calibrate_logs(recs, outputs) -> dict | None:
+    """Estimate the campaign's facing-temperature log lag and noise from the nominal replay
+    ``outputs`` (one per recording in ``recs``) and set them on every recording's log.
+
+    Returns what was found (for ``diagnosis.json``'s input alignment), or None when no
+    recording logs the temperature.
+    """
+    logged = [(d, o) for d, o in zip(recs, outputs, strict=True) if d.theta_log is not None]
+    if not logged:
+        return None
+    lags = np.arange(0.0, LAG_S + 1e-9, LAG_STEP_S)
+    sse, pooled, n_free = [], [], 0
+    for lag in lags:
+        res = []
+        for d, o in logged:
+            log = d.theta_log
+            seen = log.lagged(d.t, o[:, R.O_THETA_CM], lag)[log.index]
+            res.append(_heating_fit(log.value, seen))
+        r = np.concatenate(res)
+        sse.append(float(r @ r))
+        pooled.append(r)
+    n_free = sum(min(2, d.theta_log.index.size) for d, _ in logged)
+    sse = np.array(sse)
+    best = int(np.argmin(sse))
+    r = pooled[best]
+    dof = max(r.size - n_free - 1, 1)
+    # robust spread (a few updates in a fast transient do not set the campaign's noise),
+    # never below the least-squares spread's dof-corrected scale of the MAD
+    mad = float(np.median(np.abs(r - np.median(r)))) / 0.6744897501960817
+    sigma = max(mad * np.sqrt(r.size / dof), MIN_TEMPERATURE_SIGMA_C)
+    # profile likelihood: the lags whose SSE is within chi2(1, 95 %) sigma^2 of the best
+    inside = lags[sse <= sse[best] + 3.841458820694124 * sigma ** 2]
+    half = 0.5 * float(inside.max() - inside.min()) + 0.5 * LAG_STEP_S
+    uncertainty = max(half, MIN_LAG_UNCERTAINTY_S)
+    for d, _ in logged:
+        d.theta_log.lag_s = float(lags[best])
+        d.theta_log.lag_uncertainty_s = uncertainty
+        d.theta_log.sigma = float(sigma)
+    return {"lag_s": float(lags[best]), "lag_uncertainty_s": uncertainty,
+            "sigma_C": float(sigma), "updates": int(r.size), "recordings": len(logged),
+            "meaning": f"the logged facing temperature is read as the model's through a "
+                       f"{lags[best]:.2f} s first-order lag (+- {uncertainty:.2f} s) with "
+                       f"{sigma:.1f} C noise"}
 
 
 def describe(d, values: np.ndarray, half: np.ndarray) -> dict:

@@ -230,6 +230,12 @@ def align_inputs(recs: list[Prepared]) -> dict:
                         f"{'earlier' if best > 0 else 'later'} than logged (the log is "
                         f"{'late' if best > 0 else 'early'} against the speeds)")
             if best else "used as logged"}
+    # the facing-temperature log's lag and noise (one TCU for the campaign), on the nominal
+    # replay with the inputs aligned
+    outs, _ = F.run_model(recs, [])
+    logs = NU.calibrate_logs(recs, outs)
+    if logs is not None:
+        result["theta_cm_C"] = logs
     for d in recs:
         label_modes(d)
     return result

@@ -189,6 +189,11 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
                 f"| {name} | {v['mass_kg']['value']:.0f} ({v['mass_kg']['ci95'][0]:.0f}.."
                 f"{v['mass_kg']['ci95'][1]:.0f}) | {v['road_grade_rad']['value']:+.4f} | "
                 f"{v['theta_cm0_C']['value']:.0f} |")
+        log = (result.get("input_alignment") or {}).get("theta_cm_C")
+        if log:
+            lines += ["", f"The facing temperature is a state of the heat balance; "
+                          f"{log['meaning']} (from {log['updates']} updates of "
+                          f"{log['recordings']} recordings)."]
     n = result["nrmse"]
     lines += ["", "## Fit", "", "| NRMSE | before | after |", "|---|---|---|",
               f"| training | {_fmt(n['train_before'])} | {_fmt(n['train_after'])} |",
