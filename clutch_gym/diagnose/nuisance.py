@@ -183,7 +183,7 @@ def calibrate_logs(recs, outputs) -> dict | None:
     if not logged:
         return None
     lags = np.arange(0.0, LAG_S + 1e-9, LAG_STEP_S)
-    sse, pooled, n_free = [], [], 0
+    sse, pooled = [], []
     for lag in lags:
         res = []
         for d, o in logged:
@@ -199,7 +199,7 @@ def calibrate_logs(recs, outputs) -> dict | None:
     r = pooled[best]
     dof = max(r.size - n_free - 1, 1)
     # robust spread (a few updates in a fast transient do not set the campaign's noise),
-    # never below the least-squares spread's dof-corrected scale of the MAD
+    # scaled up for the offsets and heating scales the per-run fits took
     mad = float(np.median(np.abs(r - np.median(r)))) / 0.6744897501960817
     sigma = max(mad * np.sqrt(r.size / dof), MIN_TEMPERATURE_SIGMA_C)
     # profile likelihood: the lags whose SSE is within chi2(1, 95 %) sigma^2 of the best
