@@ -481,6 +481,14 @@ def test_the_temperature_logs_lag_and_noise_are_taken_from_the_campaign():
                                zip(recs, truths, strict=True)])
     assert np.abs(unlagged[heating]).mean() > 3.0 * np.abs(calibrated[heating]).mean()
     assert found["recordings"] == 10 and "lag" in found["meaning"]
+    # the log's lag is the actuator's exact first-order step, run over the signal
+    from clutch_gym.physics.actuator import lag_step
+
+    t, y = recs[0].t, truths[0]
+    stepped = [y[0]]
+    for k in range(1, y.size):
+        stepped.append(lag_step(stepped[-1], y[k], float(np.median(np.diff(t))), lag))
+    np.testing.assert_allclose(NU.first_order_lag(t, y, lag), stepped, rtol=0, atol=1e-9)
 
 
 def test_campaign_shift_of_per_run_nuisances():

@@ -40,7 +40,7 @@ are then a temperature the data allow, not a friction mismatch.
 **The log's lag and noise are the campaign's, taken from the data** (:func:`calibrate_logs`,
 run once on the nominal replay before any fit): one TCU and one logger write every run, so
 one first-order lag ``tau`` and one noise sigma describe them all. ``tau`` is the lag (on a
-grid to :data:`LAG_S`) with which the nominal model temperature, lag-filtered, best explains
+grid to :data:`MAX_LAG_S`) with which the nominal model temperature, lag-filtered, best explains
 every run's updates when each run may still shift and scale its heating (its unknown initial
 temperature and heat share); sigma is the robust spread of what is left, pooled over the
 runs. The log is then compared with the *lagged* model temperature, and only the lag's own
@@ -73,7 +73,10 @@ UNKNOWN_THETA_CM0_C = 100.0
 DEFAULT_HEAT_SHARE = 0.25
 #: Largest lag of a logged temperature estimate the calibration considers, s (TCU thermal
 #: models and CAN update intervals: 0.5-2.6 s, mismatch note §3.5)
-LAG_S = 3.0
+MAX_LAG_S = 3.0
+#: Lag uncertainty of a log no calibration has seen (a recording prepared outside
+#: ``pipeline.align_inputs``), s: the unknown lag carried whole, as before calibration existed
+UNCALIBRATED_LAG_S = 2.0
 #: Step of the lag grid, s, and the smallest lag uncertainty carried into the fit (half a
 #: typical 1 Hz update interval: where in its hold a sample was taken is not logged)
 LAG_STEP_S = 0.05
@@ -131,9 +134,9 @@ class TemperatureLog:
         else:
             sigma = 0.0
         self.sigma = float(max(sigma, MIN_TEMPERATURE_SIGMA_C))
-        # uncalibrated: no lag modelled, all of LAG_S carried as uncertainty
+        # uncalibrated: no lag modelled, an unknown one carried as uncertainty
         self.lag_s = 0.0
-        self.lag_uncertainty_s = LAG_S
+        self.lag_uncertainty_s = UNCALIBRATED_LAG_S
 
     def lagged(self, t: np.ndarray, theta_model: np.ndarray, lag_s: float | None = None):
         """The model temperature through the log's first-order lag (from rest at its first
@@ -154,7 +157,9 @@ class TemperatureLog:
 
 def first_order_lag(t: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     """``y`` through a first-order lag of time constant ``tau_s``, starting at rest at
-    ``y[0]`` (exact discretisation at the median sample period)."""
+    ``y[0]``: :func:`clutch_gym.physics.actuator.lag_step` (the exact step, towards each
+    sample's value) run over the whole signal at its median sample period, as one linear
+    filter."""
     period = float(np.median(np.diff(t)))
     keep = np.exp(-period / tau_s)
     out, _ = scipy.signal.lfilter([1.0 - keep], [1.0, -keep], y, zi=[keep * y[0]])
@@ -172,6 +177,15 @@ def _heating_fit(value: np.ndarray, seen: np.ndarray) -> np.ndarray:
     return value - basis @ coef
 
 
+def _campaign_residuals(logged, lag_s: float) -> np.ndarray:
+    """Every logged update's residual against the model temperature through ``lag_s``, after
+    each run's own offset and heating scale (:func:`_heating_fit`)."""
+    return np.concatenate([
+        _heating_fit(d.theta_log.value,
+                     d.theta_log.lagged(d.t, o[:, R.O_THETA_CM], lag_s)[d.theta_log.index])
+        for d, o in logged])
+
+
 def calibrate_logs(recs, outputs) -> dict | None:
     """Estimate the campaign's facing-temperature log lag and noise from the nominal replay
     ``outputs`` (one per recording in ``recs``) and set them on every recording's log.
@@ -182,21 +196,11 @@ def calibrate_logs(recs, outputs) -> dict | None:
     logged = [(d, o) for d, o in zip(recs, outputs, strict=True) if d.theta_log is not None]
     if not logged:
         return None
-    lags = np.arange(0.0, LAG_S + 1e-9, LAG_STEP_S)
-    sse, pooled = [], []
-    for lag in lags:
-        res = []
-        for d, o in logged:
-            log = d.theta_log
-            seen = log.lagged(d.t, o[:, R.O_THETA_CM], lag)[log.index]
-            res.append(_heating_fit(log.value, seen))
-        r = np.concatenate(res)
-        sse.append(float(r @ r))
-        pooled.append(r)
-    n_free = sum(min(2, d.theta_log.index.size) for d, _ in logged)
-    sse = np.array(sse)
+    lags = np.arange(0.0, MAX_LAG_S + 1e-9, LAG_STEP_S)
+    sse = np.array([float(r @ r) for r in (_campaign_residuals(logged, lag) for lag in lags)])
     best = int(np.argmin(sse))
-    r = pooled[best]
+    r = _campaign_residuals(logged, lags[best])
+    n_free = sum(min(2, d.theta_log.index.size) for d, _ in logged)
     dof = max(r.size - n_free - 1, 1)
     # robust spread (a few updates in a fast transient do not set the campaign's noise),
     # scaled up for the offsets and heating scales the per-run fits took

@@ -70,6 +70,7 @@ from .data import LOCKED, MODES, Prepared, effective_samples
 
 BINS = 6
 _SG = D.WINDOW_DERIVATIVE_SAMPLES
+_SG_ORDER = D.WINDOW_DERIVATIVE_ORDER
 
 
 def _deriv(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -100,9 +101,9 @@ def _variable(d: Prepared, out: np.ndarray, name: str) -> np.ndarray:
     if name == "x_ref_rate":
         return np.gradient(d.x_ref, d.t) if not np.isnan(d.x_ref[0]) else np.zeros(d.n)
     if name == "accel_c":
-        return scipy.signal.savgol_filter(d.channels[1].measured, _SG, 2, deriv=1, delta=dt)
+        return scipy.signal.savgol_filter(d.channels[1].measured, _SG, _SG_ORDER, deriv=1, delta=dt)
     if name == "accel_e":
-        return scipy.signal.savgol_filter(d.channels[0].measured, _SG, 2, deriv=1, delta=dt)
+        return scipy.signal.savgol_filter(d.channels[0].measured, _SG, _SG_ORDER, deriv=1, delta=dt)
     if name == "omega_c":
         return out[:, R.O_WC]
     raise ValueError(f"unknown signature variable {name!r}")
