@@ -727,3 +727,48 @@ def test_a_fit_outside_the_files_physical_domain_is_refused_not_written():
     taken[0]["fit"].values = np.array([-2.0 * drag])
     assert "gearbox_damping_Nms_rad" in _unphysical(recs, taken, BY_NAME["friction_level"],
                                                     np.array([1.0]))
+
+
+def test_an_actuator_time_constant_is_negligible_near_the_files_not_near_a_constant():
+    """The actuator modules replace the file's time constant: a fit within 5 ms of it changes
+    the bearing as a 5 ms dead time does (minor); 8 ms from it, or 3 ms from a file whose
+    actuator is slower, is a finding. Judged against every recording's file value."""
+    from clutch_gym.diagnose.library import BY_NAME
+    from clutch_gym.params import pack
+
+    pv = pack(ClutchParams())
+    slow = pv.copy()
+    slow[Lib.L.ACTUATOR_TIME_CONSTANT_S] = 0.2
+    lag, lag_dead = BY_NAME["actuator_lag"], BY_NAME["actuator_lag_dead_time"]
+    tau = float(pv[Lib.L.ACTUATOR_TIME_CONSTANT_S])
+    assert lag.negligible(np.array([tau + 0.003]), [pv, pv])
+    assert not lag.negligible(np.array([tau + 0.008]), [pv])
+    assert not lag.negligible(np.array([tau + 0.003]), [slow])
+    assert not lag.negligible(np.array([tau + 0.003]), [pv, slow])
+    # with no file value to judge against, the time constant is not judged (no recordings)
+    assert not lag.negligible(np.array([tau]))
+    # the dead-time variant: negligible only if the lag, the dead time and the play all are
+    assert lag_dead.negligible(np.array([tau - 0.004, 0.002, 0.01]), [pv])
+    assert not lag_dead.negligible(np.array([tau - 0.008, 0.002, 0.01]), [pv])
+    assert not lag_dead.negligible(np.array([tau, 0.009, 0.01]), [pv])
+    # parsimony still reduces the dead-time variant to the lag alone on the extras only
+    assert lag_dead.reduces_to(lag, np.array([tau - 0.03, 0.002, 0.01]))
+    assert not lag_dead.reduces_to(lag, np.array([tau, 0.02, 0.01]))
+
+
+def test_a_campaign_shift_module_may_leave_the_held_out_residual_where_it_was():
+    """On held-out runs the per-run nuisances absorb a campaign-wide mass as on the training
+    runs: a residual that does not fall (here 3e-6 above) is no reason to refuse it when its
+    gain with the nuisance priors is there, a 3 % rise is; any other module may not raise the
+    held-out NRMSE at all, and every module needs the held-out gain."""
+    from clutch_gym.diagnose import thresholds as T
+    from clutch_gym.diagnose.pipeline import _heldout_reasons
+
+    before = 0.0072759936
+    assert _heldout_reasons(10.7, before * (1 + 3e-6), before, campaign_shift=True) == []
+    rise = _heldout_reasons(10.7, before * 1.03, before, campaign_shift=True)
+    assert len(rise) == 1 and rise[0].startswith("held-out NRMSE")
+    assert len(_heldout_reasons(10.7, before * (1 + 3e-6), before, campaign_shift=False)) == 1
+    assert _heldout_reasons(50.0, before * 0.9, before, campaign_shift=False) == []
+    weak = _heldout_reasons(T.HELDOUT_MIN_GAIN - 1, before, before, campaign_shift=True)
+    assert len(weak) == 1 and weak[0].startswith("held-out log-likelihood gain")

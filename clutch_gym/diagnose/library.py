@@ -80,6 +80,24 @@ class Parameter:
     neutral: float = 0.0     # the value that leaves the simulator unchanged
     negligible: float = float("nan")   # |value - neutral| below this is of no practical
     #                                    consequence (NaN: no such judgement)
+    #: where the neutral value is the parameter file's (a time constant the module replaces):
+    #: its index in the packed parameter row (``neutral`` is then NaN); -1: ``neutral`` holds
+    neutral_from: int = -1
+
+    def neutrals(self, pvs=()) -> list[float]:
+        """The neutral value(s): ``neutral``, or each recording's file value (``pvs``: the
+        recordings' packed base rows) for a parameter whose neutral is the file's."""
+        if self.neutral_from < 0:
+            return [self.neutral]
+        return [float(pv[self.neutral_from]) for pv in pvs] or [float("nan")]
+
+    def within_negligible(self, value: float, pvs=()) -> bool | None:
+        """|value - neutral| < negligible for every neutral value; None where there is no
+        such judgement (no negligible distance, or no neutral value)."""
+        neutrals = self.neutrals(pvs)
+        if not np.isfinite(self.negligible) or not np.all(np.isfinite(neutrals)):
+            return None
+        return all(abs(value - n) < self.negligible for n in neutrals)
 
 
 @dataclass(frozen=True)
@@ -113,12 +131,13 @@ class Module:
     def neutral(self) -> np.ndarray:
         return np.array([p.neutral for p in self.parameters])
 
-    def negligible(self, values) -> bool:
+    def negligible(self, values, pvs=()) -> bool:
         """True when every judged parameter is within its negligible distance of neutral
-        (a fit that changes nothing a calibration engineer would act on)."""
-        judged = [abs(v - p.neutral) < p.negligible for p, v in zip(self.parameters, values,
-                                                                     strict=True)
-                  if np.isfinite(p.negligible) and np.isfinite(p.neutral)]
+        (a fit that changes nothing a calibration engineer would act on). ``pvs``: the
+        recordings' packed base rows, for parameters whose neutral value is the file's."""
+        judged = [p.within_negligible(v, pvs) for p, v in zip(self.parameters, values,
+                                                              strict=True)]
+        judged = [j for j in judged if j is not None]
         return bool(judged) and all(judged)
 
     def reduces_to(self, simpler: Module, values) -> bool:
@@ -133,8 +152,7 @@ class Module:
             return False
         extra = [(p, v) for p, v in zip(self.parameters, values, strict=True)
                  if p.name not in names]
-        return all(np.isfinite(p.negligible) and abs(v - p.neutral) < p.negligible
-                   for p, v in extra)
+        return all(p.within_negligible(v) is True for p, v in extra)
 
 
 def _set(changes: dict, section: str, field: str, value) -> None:
@@ -327,6 +345,15 @@ def _engine_lag_to_params(changes, base, v):
                     f"reports what it delivers)"]
 
 
+#: The actuator's time constant replaces the parameter file's, so that is its neutral value.
+#: Negligible: 5 ms, the dead time's and the linkage lag's distance. For commands slower than
+#: the lag (the launch and shift ramps) a first-order lag is a delay of its time constant
+#: (x ~ x_ref(t - tau)), so a 5 ms change moves the bearing as a 5 ms dead time does.
+_ACTUATOR_TIME_CONSTANT = Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan,
+                                    negligible=0.005,
+                                    neutral_from=L.ACTUATOR_TIME_CONSTANT_S)
+
+
 def _actuator_apply(pv, cv, v):
     pv[L.ACTUATOR_TIME_CONSTANT_S] = v[0]
     if len(v) > 1:
@@ -486,14 +513,14 @@ MODULES: tuple[Module, ...] = (
     Module("actuator_lag", "actuator_dynamics",
            "the bearing actuator responds with another time constant",
            "while the command moves; x_to lags or leads the first-order model", ALL_MODES,
-           (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),),
+           (_ACTUATOR_TIME_CONSTANT,),
            _actuator_apply, _actuator_to_params,
            lambda v: f"the actuator's time constant is {v[0] * 1e3:.0f} ms", needs="x_to_ref",
            group="actuator"),
     Module("actuator_lag_dead_time", "actuator_dynamics",
            "the bearing actuator has a dead time and play besides its lag",
            "while the command moves; fixed delay, direction-dependent error", ALL_MODES,
-           (Parameter("time_constant_s", "s", 0.02, 0.5, (0.1,), neutral=np.nan),
+           (_ACTUATOR_TIME_CONSTANT,
             Parameter("dead_time_s", "s", 0.0, 0.15, (0.02, 0.08), neutral=0.0,
                       negligible=0.005),
             Parameter("play_mm", "mm", 0.0, 1.5, (0.05,), neutral=0.0, negligible=0.02)),

@@ -537,7 +537,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     row["sse_by_mode"] = _sse_by_mode(train, e_train, after)
     # a change too small to matter is not rejected: if it passes every test it is a real but
     # minor finding (listed under "minor", never written to the parameter file)
-    row["minor"] = module.negligible(fr.values)
+    row["minor"] = module.negligible(fr.values, [d.pv for d in train])
     if not row["signature"]["passed"]:
         best_test = max(row["signature"]["tests"], key=lambda t: t.get("removed_fraction", 0))
         row["reasons"].append(
@@ -565,15 +565,31 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
         row["heldout_gain"] = gain
         row["heldout_nrmse"] = F.nrmse(held, h_after)
         row["heldout_eval"] = h_after
-        if gain < T.HELDOUT_MIN_GAIN:
-            row["reasons"].append(f"held-out log-likelihood gain {gain:.1f} < "
-                                  f"{T.HELDOUT_MIN_GAIN}")
-        if row["heldout_nrmse"] > nrmse_held * (1.0 + T.MAX_HELDOUT_DEGRADATION):
-            row["reasons"].append(f"held-out NRMSE {row['heldout_nrmse']:.4g} worse than "
-                                  f"{nrmse_held:.4g}")
+        row["reasons"] += _heldout_reasons(gain, row["heldout_nrmse"], nrmse_held,
+                                           campaign_shift)
     row["passed"] = not row["reasons"]
     row["accepted"] = False         # set when the greedy selection takes it
     return row
+
+
+def _heldout_reasons(gain: float, nrmse_after: float, nrmse_before: float,
+                     campaign_shift: bool) -> list[str]:
+    """Why a candidate fails on the held-out recordings (empty: it passes): its likelihood
+    gain there (nuisance priors included) and its held-out NRMSE against the one before.
+
+    A module accepted on its campaign shift moves the held-out runs' nuisance estimates back
+    towards their stated values, as on the training runs, so the residual there may rise by
+    what the priors were paying for (the gain counts both), up to the issue's bound on a
+    held-out degradation (thresholds.py, ninth change); any other module may not raise it.
+    """
+    reasons = []
+    if gain < T.HELDOUT_MIN_GAIN:
+        reasons.append(f"held-out log-likelihood gain {gain:.1f} < {T.HELDOUT_MIN_GAIN}")
+    allowed = (T.MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT if campaign_shift
+               else T.MAX_HELDOUT_DEGRADATION)
+    if nrmse_after > nrmse_before * (1.0 + allowed):
+        reasons.append(f"held-out NRMSE {nrmse_after:.4g} worse than {nrmse_before:.4g}")
+    return reasons
 
 
 def _near_tie(best: dict, r: dict, change_best: np.ndarray, e_train: F.Evaluation):

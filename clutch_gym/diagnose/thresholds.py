@@ -76,6 +76,19 @@ below zero) is refused (``pipeline._unphysical``). Found on the synth replica (c
 writing such a fit crashed the run; in every finished case of both suites and replicas no
 accepted module was affected (any such one would have crashed).
 
+Ninth change, 2026-12-24 (session 25), two rules and one new value. (1) A module accepted on
+its campaign shift (the SSE test waived: the per-run nuisances absorb a campaign-wide mass or
+grade) is no longer refused for a held-out NRMSE that does not fall: on the held-out runs
+the nuisances absorb it too, and moving their estimates back towards the stated values may
+raise the residual by what their priors were paying for. Its held-out evidence is the
+likelihood gain with those priors (HELDOUT_MIN_GAIN, unchanged); its residual may rise up to
+MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT, the issue's bound. Read from the proving-ground
+replica 3 (a 66 kg payload refused for a held-out NRMSE 3e-6 relative above the one before).
+(2) The actuator's time constant is judged negligible within 5 ms of the parameter file's
+value (``library._ACTUATOR_TIME_CONSTANT``; before, its neutral value, the file's, could not
+be stated, so a 2 % change of a 100 ms lag was a finding on null cases). Both suites and
+both third replicas were re-scored; the fourth replicas were scored blind.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
@@ -115,6 +128,9 @@ MIN_BOOTSTRAP_FRACTION = 0.8
 HELDOUT_MIN_GAIN = 10.0
 #: Largest tolerated held-out NRMSE degradation from an accepted module (issue target: 2 %)
 MAX_HELDOUT_DEGRADATION = 0.0
+#: ... and from a module accepted on its campaign shift (ninth change): the issue's bound on a
+#: held-out degradation (its held-out evidence is the gain with the nuisances' priors)
+MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT = 0.02
 #: A parameter within this fraction of its range from a bound is "at the bound"
 BOUND_MARGIN = 0.01
 #: Most modules combined greedily
