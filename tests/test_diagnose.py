@@ -314,6 +314,24 @@ def test_a_torque_that_acts_later_than_logged_is_left_to_the_engine_modules(tmp_
     assert abs(relative_to_logged - (lag - logged_late)) < 0.5 * lag
 
 
+@pytest.mark.parametrize("seed", [503, 507])
+def test_the_speed_reading_and_the_torque_logs_delay_are_chosen_together(tmp_path, seed):
+    """The proving ground's tooth-timing sensors give the mean speed over the last period,
+    and its ECU torque is logged one or two samples late. Chosen before the torque was
+    aligned, the reading went to the instant value and the torque a sample short (seed 503:
+    two samples late, aligned as one; 507: one late, left as logged), the rest left to the
+    engine-delay and actuator modules. Chosen together, both come out as the key has them."""
+    from clutch_gym.diagnose.proving_ground import synthesize as pg_synthesize
+
+    key = pg_synthesize(tmp_path / "rec", seed=seed, n_launch=3, n_upshift=2)
+    recs = [prepare(r) for r in read_folder(tmp_path / "rec")[0]]
+    alignment = align_inputs(recs)
+    assert alignment["speed_sensors"]["reading"] == "mean over the sample period"
+    assert -alignment["T_e_Nm"]["samples"] == key["noise"]["torque_delay_samples"]
+    assert alignment["speed_sensors"]["sse_period_mean"] < alignment["speed_sensors"][
+        "sse_instant"]
+
+
 def test_per_run_mass_and_grade_are_recovered_within_their_intervals(tolerance_campaign):
     root, key = tolerance_campaign
     recs = [prepare(r) for r in read_folder(root)[0]]

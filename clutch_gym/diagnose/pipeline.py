@@ -160,6 +160,40 @@ def _windows_without_slip(d: Prepared) -> np.ndarray:
     return share[d.window_id] >= 0.8
 
 
+def _align_one(recs: list[Prepared], slot: int, period: float, masks) -> int:
+    """The whole-sample shift of one logged input (``slot``: the engine torque's or the
+    command's delay) that gives the nominal replay the smallest first-difference SSE; set in
+    every recording's ``cv`` and returned (> 0: the value logged that many samples later is
+    used now, the log is late)."""
+    command = slot == R.CV_ACT_DEAD_TIME
+    tried = {}
+    for shift in ALIGNMENT_SAMPLES if command else [k for k in ALIGNMENT_SAMPLES if k >= 0]:
+        for d in recs:
+            d.cv[slot] = -shift * period
+        _, res = F.run_model(recs, [])
+        # first differences of the residual: a timing error shows as spikes at every
+        # torque or command change, while gain, offset and slow model errors are smooth
+        # and nearly vanish, so they cannot pull the alignment
+        if command:    # the actuator alone: its own channel, everywhere
+            tried[shift] = sum(float((np.diff(r[2]) ** 2).sum()) for r in res
+                               if r.shape[0] > 2)
+        else:
+            tried[shift] = sum(float((np.diff(r, axis=1)[:, m[1:] & m[:-1]] ** 2).sum())
+                               for r, m in zip(res, masks, strict=True))
+    best = min(tried, key=lambda k: (tried[k], abs(k)))
+    for d in recs:
+        d.cv[slot] = -best * period
+    return best
+
+
+def _alignment_entry(label: str, best: int, period: float) -> dict:
+    return {"delay_s": float(-best * period), "samples": int(-best),
+            "meaning": (f"{label} is used {abs(best)} sample(s) "
+                        f"{'earlier' if best > 0 else 'later'} than logged (the log is "
+                        f"{'late' if best > 0 else 'early'} against the speeds)")
+            if best else "used as logged"}
+
+
 def align_inputs(recs: list[Prepared]) -> dict:
     """Align the engine torque (and the bearing command) to the speeds by whole samples.
 
@@ -171,6 +205,15 @@ def align_inputs(recs: list[Prepared]) -> dict:
     on the windows without slip, the command on the bearing position. Whole samples only:
     a sub-sample alignment fitted on a model that may be wrong elsewhere soaks up that
     error (tried: a fade mismatch pulled it by half a sample).
+
+    The speed sensors' reading (the value at the sample instant, or the mean over the period
+    before it, as a tooth-timing sensor gives) is chosen together with the torque's delay:
+    each reading with its own best torque alignment, the smaller SSE decides. Chosen first,
+    with the torque as logged, a late torque log makes the model's speeds lead the readings,
+    which the reading without its averaging lag partly hides: the instant reading won and
+    the torque was then aligned a sample short (tried: proving-ground nulls whose log was two
+    samples late, the 8-10 ms left over taken by an engine delay, a linkage lag or a dead
+    time; thresholds.py, tenth change).
 
     The torque is only ever moved earlier (a log that arrives late): a crank torque that
     acts *after* the ECU's estimate of it is engine physics (manifold filling, combustion
@@ -185,51 +228,26 @@ def align_inputs(recs: list[Prepared]) -> dict:
     masks = [_windows_without_slip(d) for d in recs]
     if sum(int(m.sum()) for m in masks) < 200:
         masks = [np.ones(d.n, bool) for d in recs]
-    # the speed sensors: read at the sample instant, or the mean over the period before it
-    # (a tooth-timing sensor); the whole campaign shares one chain, the smaller SSE decides
-    sse = {}
+    # the whole campaign shares one sensor chain and one logger
+    sse, shifts = {}, {}
     for w in (0.0, 1.0):
         for d in recs:
             d.cv[R.CV_SPEED_AVERAGE] = w
+        shifts[w] = _align_one(recs, R.CV_ENGINE_DELAY, period, masks)
         _, res = F.run_model(recs, [])
         sse[w] = sum(float((r ** 2).sum()) for r in res)
     best_w = min(sse, key=lambda w: (sse[w], w))
     for d in recs:
         d.cv[R.CV_SPEED_AVERAGE] = best_w
+        d.cv[R.CV_ENGINE_DELAY] = -shifts[best_w] * period
     sensors = {
         "reading": "mean over the sample period" if best_w else "at the sample instant",
         "sse_instant": sse[0.0], "sse_period_mean": sse[1.0]}
-    result = {"speed_sensors": sensors}
-    for label, slot in (("T_e_Nm", R.CV_ENGINE_DELAY), ("x_to_ref_mm", R.CV_ACT_DEAD_TIME)):
-        if label == "x_to_ref_mm" and not any(not np.isnan(d.x_ref[0])
-                                              and not np.isnan(d.x_meas[0]) for d in recs):
-            continue
-        tried = {}
-        # shift > 0: the value logged shift samples later is used now (the log is late)
-        shifts = ALIGNMENT_SAMPLES if label == "x_to_ref_mm" else [
-            k for k in ALIGNMENT_SAMPLES if k >= 0]
-        for shift in shifts:
-            for d in recs:
-                d.cv[slot] = -shift * period
-            _, res = F.run_model(recs, [])
-            # first differences of the residual: a timing error shows as spikes at every
-            # torque or command change, while gain, offset and slow model errors are smooth
-            # and nearly vanish, so they cannot pull the alignment
-            if label == "x_to_ref_mm":    # the actuator alone: its own channel, everywhere
-                tried[shift] = sum(float((np.diff(r[2]) ** 2).sum()) for r in res
-                                   if r.shape[0] > 2)
-            else:
-                tried[shift] = sum(float((np.diff(r, axis=1)[:, m[1:] & m[:-1]] ** 2).sum())
-                                   for r, m in zip(res, masks, strict=True))
-        best = min(tried, key=lambda k: (tried[k], abs(k)))
-        for d in recs:
-            d.cv[slot] = -best * period
-        result[label] = {
-            "delay_s": float(-best * period), "samples": int(-best),
-            "meaning": (f"{label} is used {abs(best)} sample(s) "
-                        f"{'earlier' if best > 0 else 'later'} than logged (the log is "
-                        f"{'late' if best > 0 else 'early'} against the speeds)")
-            if best else "used as logged"}
+    result = {"speed_sensors": sensors, "T_e_Nm": _alignment_entry("T_e_Nm", shifts[best_w],
+                                                                    period)}
+    if any(not np.isnan(d.x_ref[0]) and not np.isnan(d.x_meas[0]) for d in recs):
+        shift = _align_one(recs, R.CV_ACT_DEAD_TIME, period, masks)
+        result["x_to_ref_mm"] = _alignment_entry("x_to_ref_mm", shift, period)
     # the facing-temperature log's lag and noise (one TCU for the campaign), on the nominal
     # replay with the inputs aligned
     outs, _ = F.run_model(recs, [])

@@ -89,6 +89,14 @@ value (``library._ACTUATOR_TIME_CONSTANT``; before, its neutral value, the file'
 be stated, so a 2 % change of a 100 ms lag was a finding on null cases). Both suites and
 both third replicas were re-scored; the fourth replicas were scored blind.
 
+Tenth change, 2026-12-24 (session 25), of computation, no value: the speed sensors' reading
+(instant or period mean) is chosen together with the engine torque's alignment, each reading
+with its own best torque shift (``pipeline.align_inputs``). Chosen first, with the torque as
+logged, it was decided by the log's lateness. Read from the proving-ground replica 3's null
+false alarms (actuator linkage 8 ms, dead time 10 ms beside an engine "delay" of -8 ms, on
+campaigns whose log was two samples late and was aligned as one); scored on both suites,
+their third replicas and null batteries, and blind on the fourth replicas.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
