@@ -308,6 +308,8 @@ def test_a_torque_that_acts_later_than_logged_is_left_to_the_engine_modules(tmp_
     alignment = align_inputs(recs)
     assert alignment["T_e_Nm"]["samples"] <= 0
     fr = F.fit_module(recs, Lib.BY_NAME["engine_torque_lag"], [])
+    # a finding: a lag beyond the 5 ms every timing parameter is judged at
+    assert not Lib.BY_NAME["engine_torque_lag"].negligible(fr.values)
     relative_to_logged = fr.values[2] + alignment["T_e_Nm"]["delay_s"]
     logged_late = key["noise"]["torque_delay_samples"] * key["noise"]["sample_period_s"]
     # what the tool finds between the log and the crank: the lag less the log's lateness
@@ -790,3 +792,18 @@ def test_a_campaign_shift_module_may_leave_the_held_out_residual_where_it_was():
     assert _heldout_reasons(50.0, before * 0.9, before, campaign_shift=False) == []
     weak = _heldout_reasons(T.HELDOUT_MIN_GAIN - 1, before, before, campaign_shift=True)
     assert len(weak) == 1 and weak[0].startswith("held-out log-likelihood gain")
+
+
+def test_an_engine_timing_beyond_5_ms_is_a_finding_and_below_it_a_gain_error():
+    """Engine delays and lags are judged at 5 ms like the actuator's timings: a 10 ms lag at
+    nominal gain is a finding (a 20 ms lag fitted as 11 ms had been reported as nothing), a
+    3 ms one is not; parsimony reduces a delay to the plain gain/offset only below 5 ms."""
+    from clutch_gym.diagnose.library import BY_NAME
+
+    lag, delay, gain = (BY_NAME["engine_torque_lag"], BY_NAME["engine_torque_delay"],
+                        BY_NAME["engine_torque_gain_offset"])
+    assert not lag.negligible(np.array([1.0, 0.0, 0.010]))
+    assert lag.negligible(np.array([1.0, 0.0, 0.003]))
+    assert not delay.negligible(np.array([1.0, 0.0, -0.007]))
+    assert delay.reduces_to(gain, np.array([0.98, 0.5, 0.004]))
+    assert not delay.reduces_to(gain, np.array([0.98, 0.5, 0.008]))

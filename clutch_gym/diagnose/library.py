@@ -308,6 +308,11 @@ def _mass_to_params(changes, base, v):
     return []
 
 
+#: An engine delay or lag within this is negligible: 5 ms, the distance every other timing
+#: parameter is judged at (actuator dead time, linkage lag, actuator time constant). It was
+#: 12 ms, a value without a stated reason, under which a 20 ms crank-torque lag fitted as
+#: 11 ms was reported as nothing (thresholds.py, eleventh change)
+ENGINE_TIMING_NEGLIGIBLE_S = 0.005
 #: the gain and offset every engine-torque module shares (the nested variants of one group)
 _ENGINE_GAIN = Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01)
 _ENGINE_OFFSET = Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)
@@ -553,7 +558,7 @@ MODULES: tuple[Module, ...] = (
            ALL_MODES,
            (_ENGINE_GAIN, _ENGINE_OFFSET,
             Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
-                      negligible=0.012)),
+                      negligible=ENGINE_TIMING_NEGLIGIBLE_S)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
                      f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",
@@ -563,7 +568,8 @@ MODULES: tuple[Module, ...] = (
            "all modes; omega_e residual follows dT_e/dt, smoothed rather than shifted",
            ALL_MODES,
            (_ENGINE_GAIN, _ENGINE_OFFSET,
-            Parameter("lag_s", "s", 0.0, 0.4, (0.03, 0.12), neutral=0.0, negligible=0.012)),
+            Parameter("lag_s", "s", 0.0, 0.4, (0.03, 0.12), neutral=0.0,
+                      negligible=ENGINE_TIMING_NEGLIGIBLE_S)),
            _engine_lag_apply, _engine_lag_to_params,
            lambda v: f"the engine torque follows the ECU's report with a {v[2] * 1e3:.0f} ms "
                      f"lag, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",

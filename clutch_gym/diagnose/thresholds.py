@@ -97,6 +97,16 @@ false alarms (actuator linkage 8 ms, dead time 10 ms beside an engine "delay" of
 campaigns whose log was two samples late and was aligned as one); scored on both suites,
 their third replicas and null batteries, and blind on the fourth replicas.
 
+Eleventh change, 2026-12-24 (session 25), one value: an engine delay or lag is negligible
+within 5 ms (``library.ENGINE_TIMING_NEGLIGIBLE_S``, was 12 ms), the distance the other
+timing parameters are judged at. Read from the proving-ground suite and replica 1 (a 20 ms
+engine lag, fitted as 10-11 ms at 14-25x noise, reported as nothing). Made only after the
+tenth change: before it, the proving ground's nulls carried engine "delays" of -7 to -9 ms
+(the torque aligned a sample short), which the 12 ms hid; after it no null campaign of
+either generator has a passing engine timing finding between 5 and 12 ms. Scored on both
+suites, their first, third and fourth replicas and the null batteries; no replica is blind
+to it (replica 5 is).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
