@@ -797,13 +797,19 @@ def test_a_campaign_shift_module_may_leave_the_held_out_residual_where_it_was():
 def test_an_engine_timing_beyond_5_ms_is_a_finding_and_below_it_a_gain_error():
     """Engine delays and lags are judged at 5 ms like the actuator's timings: a 10 ms lag at
     nominal gain is a finding (a 20 ms lag fitted as 11 ms had been reported as nothing), a
-    3 ms one is not; parsimony reduces a delay to the plain gain/offset only below 5 ms."""
+    3 ms one is not; parsimony reduces a delay to the plain gain/offset only below 5 ms, or
+    below one sample where the torque acts before the ECU's estimate."""
     from clutch_gym.diagnose.library import BY_NAME
 
     lag, delay, gain = (BY_NAME["engine_torque_lag"], BY_NAME["engine_torque_delay"],
                         BY_NAME["engine_torque_gain_offset"])
     assert not lag.negligible(np.array([1.0, 0.0, 0.010]))
     assert lag.negligible(np.array([1.0, 0.0, 0.003]))
-    assert not delay.negligible(np.array([1.0, 0.0, -0.007]))
+    assert not delay.negligible(np.array([1.0, 0.0, 0.007]))
     assert delay.reduces_to(gain, np.array([0.98, 0.5, 0.004]))
     assert not delay.reduces_to(gain, np.array([0.98, 0.5, 0.008]))
+    # a torque acting before its logged estimate is the log's timing: within a sample (the
+    # input alignment's step) it is no finding, beyond one it is
+    assert delay.negligible(np.array([1.0, 0.0, -0.007]))
+    assert delay.reduces_to(gain, np.array([0.98, 0.5, -0.008]))
+    assert not delay.negligible(np.array([1.0, 0.0, -0.012]))

@@ -83,6 +83,8 @@ class Parameter:
     #: where the neutral value is the parameter file's (a time constant the module replaces):
     #: its index in the packed parameter row (``neutral`` is then NaN); -1: ``neutral`` holds
     neutral_from: int = -1
+    #: a wider negligible distance below the neutral value (NaN: ``negligible`` both ways)
+    negligible_below: float = float("nan")
 
     def neutrals(self, pvs=()) -> list[float]:
         """The neutral value(s): ``neutral``, or each recording's file value (``pvs``: the
@@ -92,12 +94,15 @@ class Parameter:
         return [float(pv[self.neutral_from]) for pv in pvs] or [float("nan")]
 
     def within_negligible(self, value: float, pvs=()) -> bool | None:
-        """|value - neutral| < negligible for every neutral value; None where there is no
-        such judgement (no negligible distance, or no neutral value)."""
+        """|value - neutral| < negligible (``negligible_below`` under the neutral value, where
+        set) for every neutral value; None where there is no such judgement (no negligible
+        distance, or no neutral value)."""
         neutrals = self.neutrals(pvs)
         if not np.isfinite(self.negligible) or not np.all(np.isfinite(neutrals)):
             return None
-        return all(abs(value - n) < self.negligible for n in neutrals)
+        below = self.negligible_below if np.isfinite(self.negligible_below) else self.negligible
+        return all((value - n < self.negligible) if value >= n else (n - value < below)
+                   for n in neutrals)
 
 
 @dataclass(frozen=True)
@@ -313,6 +318,12 @@ def _mass_to_params(changes, base, v):
 #: 12 ms, a value without a stated reason, under which a 20 ms crank-torque lag fitted as
 #: 11 ms was reported as nothing (thresholds.py, eleventh change)
 ENGINE_TIMING_NEGLIGIBLE_S = 0.005
+#: ... and a negative delay (the crank torque acting *before* the ECU's estimate of it) within
+#: one 10 ms sample: that is the log's timing, not engine physics, and the input alignment
+#: moves the log by whole samples only (a sub-sample offset, or the speed reading's own
+#: half-period lag, is left over), so within a sample it is no finding (a -6 ms "delay" had
+#: taken an open-clutch drag's place, thresholds.py, eleventh change)
+ENGINE_EARLY_NEGLIGIBLE_S = 0.010
 #: the gain and offset every engine-torque module shares (the nested variants of one group)
 _ENGINE_GAIN = Parameter("gain", "-", 0.6, 1.4, (1.0,), neutral=1.0, negligible=0.01)
 _ENGINE_OFFSET = Parameter("offset_Nm", "N m", -30.0, 30.0, (0.0,), neutral=0.0, negligible=1.0)
@@ -558,7 +569,8 @@ MODULES: tuple[Module, ...] = (
            ALL_MODES,
            (_ENGINE_GAIN, _ENGINE_OFFSET,
             Parameter("delay_s", "s", -0.05, 0.2, (0.0, 0.06), neutral=0.0,
-                      negligible=ENGINE_TIMING_NEGLIGIBLE_S)),
+                      negligible=ENGINE_TIMING_NEGLIGIBLE_S,
+                      negligible_below=ENGINE_EARLY_NEGLIGIBLE_S)),
            _engine_apply, _engine_to_params,
            lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
                      f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",

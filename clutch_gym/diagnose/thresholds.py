@@ -97,10 +97,14 @@ false alarms (actuator linkage 8 ms, dead time 10 ms beside an engine "delay" of
 campaigns whose log was two samples late and was aligned as one); scored on both suites,
 their third replicas and null batteries, and blind on the fourth replicas.
 
-Eleventh change, 2026-12-24 (session 25), one value: an engine delay or lag is negligible
+Eleventh change, 2026-12-24 (session 25), two values: an engine delay or lag is negligible
 within 5 ms (``library.ENGINE_TIMING_NEGLIGIBLE_S``, was 12 ms), the distance the other
-timing parameters are judged at. Read from the proving-ground suite and replica 1 (a 20 ms
-engine lag, fitted as 10-11 ms at 14-25x noise, reported as nothing). Made only after the
+timing parameters are judged at; a negative delay (the torque acting before the ECU's
+estimate: the log's timing, not physics) within one 10 ms sample, the input alignment's step
+(``library.ENGINE_EARLY_NEGLIGIBLE_S``). Read from the proving-ground suite and replica 1 (a
+20 ms engine lag, fitted as 10-11 ms at 14-25x noise, reported as nothing) and, for the
+negative side, the synth suite (a -6 ms "delay" took an open-clutch drag's place once the
+positive side was judged at 5 ms). Made only after the
 tenth change: before it, the proving ground's nulls carried engine "delays" of -7 to -9 ms
 (the torque aligned a sample short), which the 12 ms hid; after it no null campaign of
 either generator has a passing engine timing finding between 5 and 12 ms. Scored on both
