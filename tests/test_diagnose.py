@@ -813,3 +813,36 @@ def test_an_engine_timing_beyond_5_ms_is_a_finding_and_below_it_a_gain_error():
     assert delay.negligible(np.array([1.0, 0.0, -0.007]))
     assert delay.reduces_to(gain, np.array([0.98, 0.5, -0.008]))
     assert not delay.negligible(np.array([1.0, 0.0, -0.012]))
+
+
+def test_a_stand_ins_simpler_variant_clear_of_the_missing_physics_takes_its_place():
+    """An engine delay whose gain lies where an unexplained lash acts is a stand-in; its
+    gain-and-offset variant, fitted in the same round and with its gain where the lash does
+    not act, is accepted in its place (withheld whole, the delay took the campaign's ECU bias
+    out with it). A variant that is itself a stand-in, of another round, or that failed a
+    test is not."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.library import BY_NAME
+    from clutch_gym.diagnose.pipeline import _simpler_in_place, _stand_ins
+
+    def row(name, by_mode, round_no=2, passed=True):
+        return {"module": name, "family": "engine_torque_error", "round": round_no,
+                "passed": passed, "minor": False, "score": 100.0,
+                "fit": SimpleNamespace(module=BY_NAME[name]),
+                "sse_by_mode": {m: {"before": g, "after": 0.0} for m, g in by_mode.items()}}
+
+    lash = [{"kind": "torque_reversal_lash", "strong": True, "strength": 5.8}]
+    delay = row("engine_torque_delay", {"locked": 60.0, "slipping": 40.0, "open": 0.0})
+    clear = row("engine_torque_gain_offset", {"locked": 20.0, "slipping": 10.0, "open": 70.0})
+    assert _stand_ins([delay], lash) == [delay]
+    assert _simpler_in_place([delay], [delay, clear], lash, None) == {id(delay): clear}
+    assert clear["accepted"] and "engine_torque_delay" in clear["in_place_of"]
+    lashed = row("engine_torque_gain_offset", {"locked": 70.0, "slipping": 30.0})
+    assert _simpler_in_place([delay], [delay, lashed], lash, None) == {}
+    other_round = row("engine_torque_gain_offset", {"open": 100.0}, round_no=1)
+    failed = row("engine_torque_gain_offset", {"open": 100.0}, passed=False)
+    assert _simpler_in_place([delay], [delay, other_round, failed], lash, None) == {}
+    # not nested: a lag is no simpler variant of a delay
+    lag = row("engine_torque_lag", {"open": 100.0})
+    assert _simpler_in_place([delay], [delay, lag], lash, None) == {}

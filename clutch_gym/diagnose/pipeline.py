@@ -474,6 +474,36 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
     return out
 
 
+def _simpler_in_place(stand_ins: list[dict], rows: list[dict], candidates: list[dict],
+                      recs) -> dict:
+    """For each stand-in, the simpler nested variant of its group (a subset of its
+    parameters, fitted in the same round on the same base) that passed every test and is no
+    stand-in itself, keyed by the stand-in's id: it is accepted in the stand-in's place.
+
+    The extra parameters are what stood in for the missing physics, not the ones the
+    variants share: an engine delay whose gain lay where an unexplained lash acts had taken
+    the campaign's ECU bias out with it, which its gain-and-offset variant, clear of the
+    lash, explains (withheld whole, the held-out free-run NRMSE rose 0.026 -> 0.036)."""
+    out = {}
+    for a in stand_ins:
+        module = a["fit"].module
+        if not module.group:
+            continue
+        names = {p.name for p in module.parameters}
+        nested = [r for r in rows
+                  if r.get("round") == a.get("round") and r.get("passed") and not r.get("minor")
+                  and r is not a and r["fit"].module.group == module.group
+                  and {p.name for p in r["fit"].module.parameters} < names]
+        for r in sorted(nested, key=lambda r: -r["score"]):
+            if not _stand_ins([r], candidates, recs):
+                r["accepted"] = True
+                r["in_place_of"] = (f"{a['module']}, a stand-in: the parameters it has beyond "
+                                    f"this variant fitted the unexplained physics")
+                out[id(a)] = r
+                break
+    return out
+
+
 def _prediction_change(before: F.Evaluation, after: F.Evaluation) -> np.ndarray:
     return np.concatenate([(r0 - r1).ravel() for r0, r1 in zip(before.residuals,
                                                                 after.residuals, strict=True)])
@@ -726,7 +756,7 @@ def _public(row: dict) -> dict:
             "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
             "reasons", "signature", "minor",
-            "params", "correlation_with_best", "round", "encompassing")
+            "params", "correlation_with_best", "round", "encompassing", "in_place_of")
     return {k: row[k] for k in keep if k in row}
 
 
@@ -902,7 +932,9 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
         stand_ins = _stand_ins(accepted, candidates, train)
         if stand_ins:
-            accepted = [a for a in accepted if a not in stand_ins]
+            simpler = _simpler_in_place(stand_ins, ranked + later, candidates, train)
+            accepted = [simpler.get(id(a), a) for a in accepted
+                        if a not in stand_ins or id(a) in simpler]
             for a in stand_ins:   # the ranked row says why it is out after all
                 a["accepted"] = False
                 a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
@@ -968,7 +1000,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                       "indistinguishable_from": a.get("indistinguishable_from", []),
                       "experiment": a.get("experiment"),
                       **({"stand_in_checked": a["stand_in_checked"]}
-                         if a.get("stand_in_checked") else {})}
+                         if a.get("stand_in_checked") else {}),
+                      **({"in_place_of": a["in_place_of"]} if a.get("in_place_of") else {})}
                      for a in accepted],
         "groups": groups,
         "encompassing": encompassing,

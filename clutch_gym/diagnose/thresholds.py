@@ -111,6 +111,14 @@ either generator has a passing engine timing finding between 5 and 12 ms. Scored
 suites, their first, third and fourth replicas and the null batteries; no replica is blind
 to it (replica 5 is).
 
+Twelfth change, 2026-12-24 (session 25), of computation, no value: a stand-in of a group of
+nested variants is replaced by its simpler variant of the same round when that one passed
+every test and is no stand-in itself (``pipeline._simpler_in_place``): the extra parameters
+stood in for the missing physics, not the shared ones. Read from the synth replica 1 (an
+engine delay withheld for a lash took the campaign's ECU bias out with it; the held-out
+free-run NRMSE rose 0.026 -> 0.036). Reaches only campaigns with such a stand-in: in the
+stored outputs, two synth cases (26 and 46).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
