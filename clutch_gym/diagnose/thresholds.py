@@ -117,7 +117,8 @@ every test and is no stand-in itself (``pipeline._simpler_in_place``): the extra
 stood in for the missing physics, not the shared ones. Read from the synth replica 1 (an
 engine delay withheld for a lash took the campaign's ECU bias out with it; the held-out
 free-run NRMSE rose 0.026 -> 0.036). Reaches only campaigns with such a stand-in: in the
-stored outputs, two synth cases (26 and 46).
+stored outputs of both suites and their replicas, two synth cases (26 and 46), and in both
+the simpler variant was a stand-in too, so no score moved.
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
