@@ -481,9 +481,10 @@ def _simpler_in_place(stand_ins: list[dict], rows: list[dict], candidates: list[
     stand-in itself, keyed by the stand-in's id: it is accepted in the stand-in's place.
 
     The extra parameters are what stood in for the missing physics, not the ones the
-    variants share: an engine delay whose gain lay where an unexplained lash acts had taken
-    the campaign's ECU bias out with it, which its gain-and-offset variant, clear of the
-    lash, explains (withheld whole, the held-out free-run NRMSE rose 0.026 -> 0.036)."""
+    variants share. Withheld whole, an engine delay whose gain lay where an unexplained lash
+    acts took the campaign's ECU bias out with it (synth replica 1, case 26: held-out
+    free-run NRMSE 0.026 -> 0.036); there its gain-and-offset variant lay in the lash's
+    modes too, so it stayed out as well (thresholds.py, twelfth change)."""
     out = {}
     for a in stand_ins:
         module = a["fit"].module
