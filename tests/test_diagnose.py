@@ -846,3 +846,19 @@ def test_a_stand_ins_simpler_variant_clear_of_the_missing_physics_takes_its_plac
     # not nested: a lag is no simpler variant of a delay
     lag = row("engine_torque_lag", {"open": 100.0})
     assert _simpler_in_place([delay], [delay, lag], lash, None) == {}
+
+
+def test_the_shared_robust_noise_sigma_recovers_white_noise_on_a_slow_signal():
+    """One MAD estimator serves the sensor noise floor, the temperature log and the practical
+    size: on a smooth signal plus white noise its second-difference sigma is the noise's,
+    and an outlier does not move it."""
+    from clutch_gym.diagnose.robust import mad_sigma, second_difference_sigma
+
+    rng = np.random.default_rng(7)
+    t = np.linspace(0.0, 10.0, 20001)
+    noise = rng.normal(0.0, 0.3, t.size)
+    y = 50.0 * np.sin(0.3 * t) + noise
+    y[5000] += 500.0
+    assert second_difference_sigma(y) == pytest.approx(0.3, rel=0.03)
+    assert mad_sigma(noise) == pytest.approx(0.3, rel=0.03)
+    assert np.isnan(second_difference_sigma(y[:4]))

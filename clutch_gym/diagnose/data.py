@@ -35,6 +35,7 @@ from clutch_gym.recordings import Recording
 
 from . import nuisance as NU
 from . import replay as R
+from .robust import second_difference_sigma
 
 MODES = ("open", "slipping", "locked", "shifting")
 OPEN, SLIPPING, LOCKED, SHIFTING = range(4)
@@ -57,11 +58,9 @@ MIN_SENSOR_SPEED_RAD_S = 25.0
 
 def noise_floor(y: np.ndarray) -> float:
     """Robust white-noise sigma of a sampled signal from its second differences."""
-    d2 = np.diff(np.asarray(y, float), 2)
-    if d2.size < 3:
-        return float("nan")
-    mad = np.median(np.abs(d2 - np.median(d2)))
-    sigma = mad / 0.6744897501960817 / np.sqrt(6.0)
+    sigma = second_difference_sigma(y)
+    if np.isnan(sigma):
+        return sigma
     if sigma <= 0.0:
         # quantised, nearly constant signal: one quantisation step / sqrt(12) floor
         steps = np.diff(np.unique(np.round(y, 9)))

@@ -55,10 +55,13 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.signal
+import scipy.stats
 
 from clutch_gym import layout as L
+from clutch_gym.physics.actuator import lag_step
 
 from . import replay as R
+from .robust import mad_sigma, second_difference_sigma
 
 NAMES = ("mass_change", "grade_rad", "theta_cm0_offset_C", "heat_share_change")
 UNITS = ("-", "rad", "C", "-")
@@ -127,13 +130,8 @@ class TemperatureLog:
             changes = np.arange(1, raw.size, max(int(round(0.5 / period)), 1))
         self.index = np.r_[0, changes].astype(np.int64)
         self.value = raw[self.index]
-        d2 = np.diff(self.value, 2)
-        if d2.size >= 3:
-            mad = np.median(np.abs(d2 - np.median(d2)))
-            sigma = mad / 0.6744897501960817 / np.sqrt(6.0)
-        else:
-            sigma = 0.0
-        self.sigma = float(max(sigma, MIN_TEMPERATURE_SIGMA_C))
+        sigma = second_difference_sigma(self.value)
+        self.sigma = float(max(0.0 if np.isnan(sigma) else sigma, MIN_TEMPERATURE_SIGMA_C))
         # uncalibrated: no lag modelled, an unknown one carried as uncertainty
         self.lag_s = 0.0
         self.lag_uncertainty_s = UNCALIBRATED_LAG_S
@@ -161,7 +159,7 @@ def first_order_lag(t: np.ndarray, y: np.ndarray, tau_s: float) -> np.ndarray:
     sample's value) run over the whole signal at its median sample period, as one linear
     filter."""
     period = float(np.median(np.diff(t)))
-    keep = np.exp(-period / tau_s)
+    keep = float(lag_step(1.0, 0.0, period, tau_s))   # what is left of a unit step
     out, _ = scipy.signal.lfilter([1.0 - keep], [1.0, -keep], y, zi=[keep * y[0]])
     return out
 
@@ -204,10 +202,9 @@ def calibrate_logs(recs, outputs) -> dict | None:
     dof = max(r.size - n_free - 1, 1)
     # robust spread (a few updates in a fast transient do not set the campaign's noise),
     # scaled up for the offsets and heating scales the per-run fits took
-    mad = float(np.median(np.abs(r - np.median(r)))) / 0.6744897501960817
-    sigma = max(mad * np.sqrt(r.size / dof), MIN_TEMPERATURE_SIGMA_C)
+    sigma = max(mad_sigma(r) * np.sqrt(r.size / dof), MIN_TEMPERATURE_SIGMA_C)
     # profile likelihood: the lags whose SSE is within chi2(1, 95 %) sigma^2 of the best
-    inside = lags[sse <= sse[best] + 3.841458820694124 * sigma ** 2]
+    inside = lags[sse <= sse[best] + float(scipy.stats.chi2.ppf(0.95, 1)) * sigma ** 2]
     half = 0.5 * float(inside.max() - inside.min()) + 0.5 * LAG_STEP_S
     uncertainty = max(half, MIN_LAG_UNCERTAINTY_S)
     for d, _ in logged:

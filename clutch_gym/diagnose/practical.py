@@ -41,6 +41,7 @@ from .data import (
     Prepared,
     window_derivative,
 )
+from .robust import second_difference_sigma
 
 
 def _derivative_in_windows(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -54,10 +55,8 @@ def _derivative_in_windows(d: Prepared, y: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def _white_sd(r: np.ndarray) -> float:
-    d2 = np.diff(r, 2)
-    if d2.size < 3:
-        return 0.0
-    return float(np.median(np.abs(d2 - np.median(d2))) / 0.6744897501960817 / np.sqrt(6.0))
+    sigma = second_difference_sigma(r)
+    return 0.0 if np.isnan(sigma) else sigma
 
 
 def _excess_rms(x: np.ndarray, noise_sd: float) -> float:
