@@ -862,3 +862,30 @@ def test_the_shared_robust_noise_sigma_recovers_white_noise_on_a_slow_signal():
     assert second_difference_sigma(y) == pytest.approx(0.3, rel=0.03)
     assert mad_sigma(noise) == pytest.approx(0.3, rel=0.03)
     assert np.isnan(second_difference_sigma(y[:4]))
+
+
+@pytest.mark.parametrize("name", ["vehicle_mass", "road_grade"])
+def test_a_road_load_error_is_negligible_only_below_what_a_free_run_shows(null_recordings,
+                                                                          name):
+    """A mass or grade acts by integration: run free, the simulator's clutch speed is off by
+    what the windowed residual hides. The negligible distance is where that reaches the
+    practical speed floor (library.ROAD_LOAD_*); at the old 2 % / 5e-3 rad it was many times
+    the floor, so a 1.5 % heavier car on a 0.3 % grade was listed as minor."""
+    from clutch_gym.diagnose import replay as R
+    from clutch_gym.diagnose import thresholds as T
+
+    recs = [prepare(r) for r in read_folder(null_recordings)[0]]
+    module = Lib.BY_NAME[name]
+    nominal, _ = F.run_model(recs, [], windowed=False)
+
+    def clutch_speed_change(value):
+        changed, _ = F.run_model(recs, [(module, np.array([value]))], windowed=False)
+        diff = np.concatenate([c[:, R.O_WC] - n[:, R.O_WC]
+                               for c, n in zip(changed, nominal, strict=True)])
+        return float(np.sqrt(np.mean(diff ** 2)))
+
+    negligible = module.parameters[0].negligible
+    assert clutch_speed_change(negligible) < 2 * T.PRACTICAL_SPEED_RAD_S
+    old = {"vehicle_mass": 0.02, "road_grade": 0.005}[name]
+    assert not module.negligible([0.5 * old])
+    assert clutch_speed_change(old) > 5 * T.PRACTICAL_SPEED_RAD_S

@@ -304,6 +304,23 @@ def _slip_curve_to_params(changes, base, v):
     return []
 
 
+#: A campaign-wide mass or grade error is negligible within these (thresholds.py, thirteenth
+#: change). Both act by integration: the same engine torque accelerates a heavier car, or one
+#: on a grade, more slowly, so a simulator run free is off by a clutch speed that grows
+#: through the drive, while the windowed residual (re-anchored every window) and the per-run
+#: nuisances hide it. In first gear (12.6:1, 0.3 m wheel) a launch takes the clutch to about
+#: 300 rad/s; the free run's clutch speed is off by about dm x omega_c, RMS dm x 300/sqrt(3)
+#: for a ramp, and by g da t x 42 rad/s per m/s for a grade da, RMS about 1200 da over 5 s.
+#: The practical speed floor (thresholds.PRACTICAL_SPEED_RAD_S, 0.25 rad/s) is reached at
+#: dm = 0.15 % and da = 2e-4 rad. Both lie below what a campaign's per-run tolerances let the
+#: campaign-shift test resolve (half a prior sigma: 0.5 % of the mass for a +-2 % tolerance),
+#: so a road-load error that passes is never minor. They were 2 % and 5e-3 rad, the size of
+#: a run's tolerance, under which a 1.5 % heavier car on a 0.3 % grade (19x noise run free)
+#: was listed as a minor finding
+ROAD_LOAD_MASS_NEGLIGIBLE = 0.0015
+ROAD_LOAD_GRADE_NEGLIGIBLE_RAD = 2e-4
+
+
 def _mass_apply(pv, cv, v):
     pv[L.VEHICLE_MASS_KG] *= 1.0 + v[0]
 
@@ -590,14 +607,16 @@ MODULES: tuple[Module, ...] = (
            "the vehicle is heavier or lighter than its parameter file",
            "locked and slipping in gear; omega_c acceleration error scaling with acceleration",
            ("locked", "slipping"),
-           (Parameter("mass_change", "-", -0.3, 1.0, (0.0,), neutral=0.0, negligible=0.02),),
+           (Parameter("mass_change", "-", -0.3, 1.0, (0.0,), neutral=0.0,
+                      negligible=ROAD_LOAD_MASS_NEGLIGIBLE),),
            _mass_apply, _mass_to_params,
            lambda v: f"the vehicle mass is {_pct(v[0])} of the file's"),
     Module("road_grade", "road_load_error",
            "the road has a grade the recording's sidecar does not state",
            "locked and slipping in gear; constant omega_c acceleration bias",
            ("locked", "slipping"),
-           (Parameter("grade_rad", "rad", -0.15, 0.15, (0.0,), neutral=0.0, negligible=0.005),),
+           (Parameter("grade_rad", "rad", -0.15, 0.15, (0.0,), neutral=0.0,
+                      negligible=ROAD_LOAD_GRADE_NEGLIGIBLE_RAD),),
            _pv_add(L.VEHICLE_ROAD_GRADE_RAD), _field_add("vehicle", "road_grade_rad"),
            lambda v: f"the road grade is {100 * np.tan(v[0]):+.1f} %"),
     Module("clutch_speed_sensor_gain", "sensor_error",

@@ -120,6 +120,18 @@ free-run NRMSE rose 0.026 -> 0.036). Reaches only campaigns with such a stand-in
 stored outputs of both suites and their replicas, two synth cases (26 and 46), and in both
 the simpler variant was a stand-in too, so no score moved.
 
+Thirteenth change, 2026-12-24 (session 26), two values: a campaign-wide mass or grade error
+is negligible within 0.15 % and 2e-4 rad (``library.ROAD_LOAD_MASS_NEGLIGIBLE``,
+``ROAD_LOAD_GRADE_NEGLIGIBLE_RAD``; were 2 % and 5e-3 rad, the size of a run's tolerance).
+Both act by integration; run free, the simulator's clutch speed is off by
+PRACTICAL_SPEED_RAD_S at those sizes (measured on a null campaign: 0.28 and 0.23 rad/s RMS;
+3.6 and 5.6 rad/s at the old ones), and both lie below what the campaign-shift test resolves,
+so a road-load module that passes is never minor. Read from the synth suite's case 33 (a
+1.5 % heavier car on a 0.3 % grade, 19.5x noise run free, whose grade fit of 0.37 % passed
+and was listed as minor). In the stored outputs of both suites, their replicas and the null
+batteries no other case had a passing road-load module that was minor, so only case 33 was
+re-diagnosed; replica 5 is blind to it.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
