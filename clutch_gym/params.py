@@ -227,7 +227,9 @@ class CushionSpring:
     x_pp = x_to / lever_ratio; delta = x_pp - clearance(theta_cs);
     clearance = clearance_ref - expansion * (theta_cs - theta_ref);
     F = F_max (exp(a delta / delta_max) - 1) / (exp(a) - 1) for 0 <= delta <= delta_max,
-    times 1 - softening max(theta_cs - softening_onset, 0) for a hot spring.
+    times 1 - softening max(theta_cs - softening_onset, 0) for a hot spring; the progressivity
+    a = progressivity (1 + progressivity_per_K (theta_cs - theta_ref)) for a hot spring whose
+    curve changes shape (F_max at full travel and the kiss point stay).
     """
 
     lever_ratio: float = _p(4.0, "-", "pp §2.4 (A): diaphragm fingers x_to : x_pp",
@@ -250,6 +252,11 @@ class CushionSpring:
                                 "negative = stiffening", lo=-3.0e-3, hi=3.0e-3)
     softening_onset_C: float = _p(80.0, "C", "pp §2.4: softening counts from the reference "
                                   "temperature; a diagnosed softening may start later")
+    progressivity_per_K: float = _p(0.0, "1/K", "relative change of the curve's progressivity a "
+                                    "per K of cushion temperature from the reference (a hot "
+                                    "cushion's load curve changing shape, not only scale; 0 in "
+                                    "the paper; a diagnosed change may be of either sign)",
+                                    lo=-0.01, hi=0.01)
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ TRUTH = {
     "fade_hinge": [0.4, 200.0], "fade_shift": [60.0], "mu_slip_gradient": [-0.008],
     "mu_slip_curve": [1.1, 0.7, 1.0], "kiss_point_offset": [0.4],
     "kiss_point_thermal": [0.2, 0.004], "cushion_softening": [1.5e-3, 120.0],
+    "cushion_progressivity": [0.4],
     "drive_shaft": [1.5e4, 400.0], "actuator_lag": [0.16],
     "actuator_lag_dead_time": [0.1, 0.04, 0.2], "actuator_linkage": [0.06, 0.3],
     "engine_torque_gain_offset": [0.9, 3.0],
@@ -401,16 +402,36 @@ def test_campaign_ecu_bias_is_named_and_nothing_else(tolerance_campaign, tmp_pat
 # ---- the second generator: stand-ins refused, out-of-library physics named ---------------
 @pytest.fixture(scope="module")
 def proving_ground_cases(tmp_path_factory):
-    """Out-of-library cases of the independent generator, diagnosed."""
+    """Cases of the independent generator (two out of its library, one cushion), diagnosed."""
     from clutch_gym.diagnose.proving_ground import synthesize as synthesize_pg
 
     root = tmp_path_factory.mktemp("pg")
-    results = {}
-    for name, size, seed in (("gearbox_backlash", 1.0, 401), ("torque_ripple", 1.0, 402)):
+    results, keys = {}, {}
+    for name, size, seed, runs in (("gearbox_backlash", 1.0, 401, (4, 2)),
+                                   ("torque_ripple", 1.0, 402, (4, 2)),
+                                   ("cushion_progressivity", 0.6, 404, (6, 4))):
         rec = root / name / "rec"
-        synthesize_pg(rec, effects=((name, size),), seed=seed, n_launch=4, n_upshift=2)
+        keys[name] = synthesize_pg(rec, effects=((name, size),), seed=seed, n_launch=runs[0],
+                                   n_upshift=runs[1])
         results[name] = diagnose(rec, root / name / "out", progress=False, plots=False)
+    results["answer_keys"] = keys
     return results
+
+
+def test_a_cushion_curve_that_changes_shape_is_named_cushion_not_kiss_drift(
+        proving_ground_cases):
+    """On the progressive cushion curve a change of its shape with temperature was named a
+    kiss-point drift or a fade (the family's only module scaled the load); the
+    cushion_progressivity module fits it, with the generator's coefficient within 20 %."""
+    result = proving_ground_cases["cushion_progressivity"]
+    truth = proving_ground_cases["answer_keys"]["cushion_progressivity"]["effects"][0][
+        "params"]["progressivity_change_per_100K"]
+    first = result["accepted"][0]
+    assert first["family"] == "cushion_stiffness", [a["module"] for a in result["accepted"]]
+    assert first["module"] == "cushion_progressivity"
+    assert abs(first["params"]["change_per_100K"]["value"] - truth) < 0.2 * truth
+    n = result["nrmse"]
+    assert n["heldout_free_after"] < n["heldout_free_before"]
 
 
 @pytest.mark.parametrize("case", ["gearbox_backlash", "torque_ripple"])

@@ -120,6 +120,32 @@ def test_cushion_curve_formula(pv):
                     rtol=1e-12, atol=1e-9)
 
 
+def test_a_hot_cushion_whose_progressivity_changes_keeps_its_ends(pv):
+    """progressivity_per_K changes the curve's shape with cushion temperature: the load at
+    the kiss point (0) and fully compressed (F_max) stay, the load in between moves (a more
+    progressive curve carries less at part travel), and at the reference temperature nothing
+    changes."""
+    from clutch_gym import layout as L
+
+    c = P.cushion
+    d = np.linspace(0.0, c.travel_mm, 17)
+    hot = np.full_like(d, c.reference_temperature_C + 150.0)
+    ref = np.full_like(d, c.reference_temperature_C)
+    changed = pv.copy()
+    changed[L.CUSHION_PROGRESSIVITY_PER_K] = 2e-3
+    cold_f, hot_f = cushion.cushion_force(d, ref, changed), cushion.cushion_force(d, hot, changed)
+    assert_allclose(cold_f, cushion.cushion_force(d, ref, pv), rtol=1e-12)
+    assert hot_f[0] == 0.0 and hot_f[-1] == pytest.approx(c.max_force_N, rel=1e-12)
+    a = c.progressivity * (1.0 + 2e-3 * 150.0)
+    assert_allclose(hot_f, c.max_force_N * np.expm1(a * d / c.travel_mm) / np.expm1(a),
+                    rtol=1e-12, atol=1e-9)
+    assert np.all(hot_f[1:-1] < cold_f[1:-1])
+    # never below the share of the file's progressivity that keeps the formula finite
+    changed[L.CUSHION_PROGRESSIVITY_PER_K] = -0.01
+    far = cushion.progressivity(c.reference_temperature_C + 500.0, changed)
+    assert far == pytest.approx(cushion.MIN_PROGRESSIVITY_SHARE * c.progressivity)
+
+
 def test_deflection_for_force_inverts_cushion_force(pv):
     d = np.linspace(0.0, P.cushion.travel_mm, 101)
     f = cushion.cushion_force(d, np.full_like(d, 80.0), pv)

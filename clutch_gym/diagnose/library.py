@@ -23,6 +23,8 @@ kiss_point_thermal         kiss_point_drift        kiss point + dx + d (theta_cs
                                                    d in [-0.01, 0.01] mm/K
 cushion_softening          cushion_stiffness       F x (1 - k max(theta_cs - theta_on, 0)),
                                                    k in [-2.5e-3, 2.5e-3] 1/K, theta_on 20-300 C
+cushion_progressivity      cushion_stiffness       the curve's progressivity a x (1 + c (theta_cs
+                                                   - theta_ref) / 100 K), c in [-1, 1]
 drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N m/rad, c 0-3000
 actuator_lag               actuator_dynamics       tau in [0.02, 0.5] s
 actuator_lag_dead_time     actuator_dynamics       tau, dead time 0-0.2 s, play 0-1.5 mm
@@ -291,6 +293,16 @@ def _softening_to_params(changes, base, v):
     return []
 
 
+def _progressivity_apply(pv, cv, v):
+    pv[L.CUSHION_PROGRESSIVITY_PER_K] += v[0] / 100.0
+
+
+def _progressivity_to_params(changes, base, v):
+    _set(changes, "cushion", "progressivity_per_K",
+         base.cushion.progressivity_per_K + float(v[0]) / 100.0)
+    return []
+
+
 def _slip_curve_apply(pv, cv, v):
     pv[L.FRICTION_SCALE] *= v[0]
     pv[L.FRICTION_STATIC_RATIO] = v[1]
@@ -533,6 +545,21 @@ MODULES: tuple[Module, ...] = (
            _softening_apply, _softening_to_params,
            lambda v: f"the cushion load falls {100 * 100 * v[0]:+.1f} % per 100 K of cushion "
                      f"temperature above {v[1]:.0f} C"),
+    # a hot cushion's load curve may change shape rather than scale: its progressivity a
+    # (F = F_max (e^{a d/d_max} - 1)/(e^a - 1)) changes, which leaves the kiss point and the
+    # load at full travel where they are and moves the load in between, most at part travel;
+    # a kiss-point drift on the same progressive curve also moves the load most there, but
+    # moves the point where the load begins (the two differ near the kiss point)
+    Module("cushion_progressivity", "cushion_stiffness",
+           "the cushion spring's load curve changes shape with its temperature",
+           "slipping; clamp load error at part travel growing with cushion temperature, none "
+           "at the kiss point or fully closed",
+           SLIP_MODES,
+           (Parameter("change_per_100K", "-", -1.0, 1.0, (-0.1, 0.1), neutral=0.0,
+                      negligible=0.01),),
+           _progressivity_apply, _progressivity_to_params,
+           lambda v: f"the cushion curve's progressivity changes {100 * v[0]:+.1f} % per 100 K "
+                     f"of cushion temperature"),
     Module("drive_shaft", "driveline_compliance",
            "the drive shafts twist: a torsional spring-damper between gearbox and wheels",
            "locked (and slipping) in gear; decaying oscillation after lock-up and tip-in",
@@ -671,6 +698,7 @@ SIGNATURE_TESTS = {
     "kiss_point_offset": (("engine_torque", "x_to"),),
     "kiss_point_thermal": (("engine_torque", "x_to"), ("engine_torque", "theta_cm")),
     "cushion_softening": (("engine_torque", "theta_cm"), ("engine_torque", "x_to")),
+    "cushion_progressivity": (("engine_torque", "theta_cm"), ("engine_torque", "x_to")),
     "drive_shaft": (("band", ""),),
     # a lag or dead time shows in the bearing position where it is logged, and always in the
     # clutch torque, whose error follows the command's rate (a lag at input steps)

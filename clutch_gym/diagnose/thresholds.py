@@ -132,6 +132,17 @@ and was listed as minor). In the stored outputs of both suites, their replicas a
 batteries no other case had a passing road-load module that was minor, so only case 33 was
 re-diagnosed; replica 5 is blind to it.
 
+Fourteenth change, 2026-12-24 (session 26), no value: a new candidate, cushion_progressivity
+(cushion_stiffness): a hot cushion's load curve changing shape, its progressivity a varying
+linearly with the cushion temperature (the physics' new ``cushion.progressivity_per_K``).
+Before, the family had only a scale of the load (``cushion_softening``); on the progressive
+curve a change of shape is better fitted by a kiss-point drift or a fade than by a scale, so
+a cushion whose curve changes shape was named kiss_point_drift or friction_fade (11 of the 58
+first-family failures over both suites and their first, third and fourth replicas were a
+cushion named kiss_point_drift). Read from the proving ground, whose cushion effect is of that
+kind: its suite and replicas are not blind to it. Both suites and both first replicas and
+null batteries were re-scored.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).

@@ -39,11 +39,24 @@ def softening_factor(theta_cs, pv):
         theta_cs - pv[L.CUSHION_SOFTENING_ONSET_C], 0.0)
 
 
+#: Smallest share of the file's progressivity a hot cushion keeps (a > 0: the curve's formula)
+MIN_PROGRESSIVITY_SHARE = 0.05
+
+
+@njit
+def progressivity(theta_cs, pv):
+    """The load curve's progressivity a at cushion temperature theta_cs [C] (the file's at the
+    reference temperature, changing by ``progressivity_per_K`` per kelvin; kept > 0)."""
+    share = 1.0 + pv[L.CUSHION_PROGRESSIVITY_PER_K] * (
+        theta_cs - pv[L.CUSHION_REFERENCE_TEMPERATURE_C])
+    return pv[L.CUSHION_PROGRESSIVITY] * np.maximum(share, MIN_PROGRESSIVITY_SHARE)
+
+
 @njit
 def cushion_force(delta_mm, theta_cs, pv):
     """Axial clamp load F [N] at deflection delta [mm] and cushion temperature theta_cs [C]."""
     travel = pv[L.CUSHION_TRAVEL_MM]
-    a = pv[L.CUSHION_PROGRESSIVITY]
+    a = progressivity(theta_cs, pv)
     d = np.minimum(np.maximum(delta_mm, 0.0), travel)
     return (pv[L.CUSHION_MAX_FORCE_N] * np.expm1(a * d / travel) / np.expm1(a)
             * softening_factor(theta_cs, pv))
