@@ -293,6 +293,17 @@ def _softening_to_params(changes, base, v):
     return []
 
 
+#: A change of the cushion curve's progressivity within this (per 100 K) is negligible: it
+#: moves the clamp load at part travel no more than the kiss point's negligible 0.02 mm does
+#: (on the file's curve, a = 2.5 over 0.8 mm of cushion travel: 0.02 mm at the bearing is
+#: 0.005 mm at the pressure plate, 2.2 % of the load at half travel and 4 % at a fifth; a
+#: relative change c of a moves it by 0.97 c and 1.45 c there, so c = 0.02-0.03 per 100 K).
+#: At 0.01, the proving ground's replica-3 null pg00 had the progressivity stand in for
+#: its cushions starting a few kelvin below the steady state the replay assumes (a kiss
+#: offset of 0.006 mm, itself correctly minor): -0.015 per 100 K, a false alarm
+PROGRESSIVITY_NEGLIGIBLE_PER_100K = 0.02
+
+
 def _progressivity_apply(pv, cv, v):
     pv[L.CUSHION_PROGRESSIVITY_PER_K] += v[0] / 100.0
 
@@ -556,7 +567,7 @@ MODULES: tuple[Module, ...] = (
            "at the kiss point or fully closed",
            SLIP_MODES,
            (Parameter("change_per_100K", "-", -1.0, 1.0, (-0.1, 0.1), neutral=0.0,
-                      negligible=0.01),),
+                      negligible=PROGRESSIVITY_NEGLIGIBLE_PER_100K),),
            _progressivity_apply, _progressivity_to_params,
            lambda v: f"the cushion curve's progressivity changes {100 * v[0]:+.1f} % per 100 K "
                      f"of cushion temperature"),

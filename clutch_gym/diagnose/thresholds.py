@@ -132,16 +132,22 @@ and was listed as minor). In the stored outputs of both suites, their replicas a
 batteries no other case had a passing road-load module that was minor, so only case 33 was
 re-diagnosed; replica 5 is blind to it.
 
-Fourteenth change, 2026-12-24 (session 26), no value: a new candidate, cushion_progressivity
+Fourteenth change, 2026-12-24 (session 26), one value: a new candidate, cushion_progressivity
 (cushion_stiffness): a hot cushion's load curve changing shape, its progressivity a varying
-linearly with the cushion temperature (the physics' new ``cushion.progressivity_per_K``).
+linearly with the cushion temperature (the physics' new ``cushion.progressivity_per_K``),
+negligible within 0.02 per 100 K (``library.PROGRESSIVITY_NEGLIGIBLE_PER_100K``, the part-travel
+load change of the kiss point's negligible 0.02 mm; first set at 0.01, by analogy with the
+softening's 1 % per 100 K, and raised after the proving ground's replica 3 null pg00 accepted
+-0.015 per 100 K standing in for cushions that start a few kelvin below the steady state the
+replay assumes).
 Before, the family had only a scale of the load (``cushion_softening``); on the progressive
 curve a change of shape is better fitted by a kiss-point drift or a fade than by a scale, so
 a cushion whose curve changes shape was named kiss_point_drift or friction_fade (11 of the 58
 first-family failures over both suites and their first, third and fourth replicas were a
 cushion named kiss_point_drift). Read from the proving ground, whose cushion effect is of that
-kind: its suite and replicas are not blind to it. Both suites and both first replicas and
-null batteries were re-scored.
+kind: its suite and replicas are not blind to it. Both suites, their first and third
+replicas and both null batteries were re-scored at 0.01; at 0.02 only cases with a passing
+progressivity finding of 0.01-0.02 can move (one: that null), and they were re-diagnosed.
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
@@ -151,6 +157,20 @@ on both suites it lost real effects whose nominal residual the per-run nuisances
 the floor (a fade of 17.8x noise, an actuator lag, a tooth-count error) and made a null
 accept a kiss-point offset: the nominal residual after the nuisance fit is no gauge of an
 effect's size.
+
+Tried and not kept, 2026-12-24 (session 26), none committed: (1) refitting the accepted
+modules' parameters with every later-round candidate (forward selection with
+re-estimation), for a fade that the campaign's ECU gain seemed to have absorbed (synth suite
+case 13): the diagnosis took 2.5 times as long (18 -> 45 s), the gain hardly moved (0.9886
+-> 0.9883, the key's 0.9958), and the proving ground's small fade (pg12) was still refused.
+(2) The campaign-shift test with the sidecar's tolerance as a known spread (a z test in
+place of the t test on 7 runs): on the stored outputs it would have passed a mass shift on
+five null campaigns, whose per-run mass estimates lie 1.3-2 prior sigmas off while the ECU
+bias is not yet in the model (the two are collinear while accelerating); the t test's
+wider critical value is what keeps them out. (3) Fitting both sides of each encompassing
+comparison on top of the round's strongest passing ECU-torque module (an omitted-variable
+argument): on the proving ground's pg22 the kiss drift still encompassed the cushion
+progressivity (979 BIC), so no case it was meant for moved.
 """
 
 #: Family-wise significance level of the "structured residual" test (segment means against
