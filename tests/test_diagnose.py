@@ -910,3 +910,25 @@ def test_a_road_load_error_is_negligible_only_below_what_a_free_run_shows(null_r
     old = {"vehicle_mass": 0.02, "road_grade": 0.005}[name]
     assert not module.negligible([0.5 * old])
     assert clutch_speed_change(old) > 5 * T.PRACTICAL_SPEED_RAD_S
+
+
+def test_a_cushion_shape_change_is_negligible_where_a_kiss_shift_is():
+    """library.PROGRESSIVITY_NEGLIGIBLE_PER_100K is set so that, 100 K from the reference,
+    it moves the part-travel clamp load about as much as the kiss point's negligible
+    distance does (not more, not far less); the library comment's figures, measured."""
+    from clutch_gym import layout as L
+    from clutch_gym.params import pack
+    from clutch_gym.physics import cushion
+
+    p = ClutchParams()
+    pv = pack(p)
+    hot = p.cushion.reference_temperature_C + 100.0
+    kiss_mm = Lib.BY_NAME["kiss_point_offset"].parameters[0].negligible
+    shaped = pv.copy()
+    shaped[L.CUSHION_PROGRESSIVITY_PER_K] = Lib.PROGRESSIVITY_NEGLIGIBLE_PER_100K / 100.0
+    for share in (0.2, 0.5):
+        d = share * p.cushion.travel_mm
+        base = cushion.cushion_force(d, hot, pv)
+        by_kiss = cushion.cushion_force(d + kiss_mm / p.cushion.lever_ratio, hot, pv) / base - 1
+        by_shape = 1 - cushion.cushion_force(d, hot, shaped) / base
+        assert 0.5 * by_kiss < by_shape <= by_kiss, (share, by_kiss, by_shape)
