@@ -932,3 +932,75 @@ def test_a_cushion_shape_change_is_negligible_where_a_kiss_shift_is():
         by_kiss = cushion.cushion_force(d + kiss_mm / p.cushion.lever_ratio, hot, pv) / base - 1
         by_shape = 1 - cushion.cushion_force(d, hot, shaped) / base
         assert 0.5 * by_kiss < by_shape <= by_kiss, (share, by_kiss, by_shape)
+
+
+def test_the_campaign_shift_test_reads_the_held_out_runs_too():
+    """A held-out run's nuisance is fitted with the module's training values fixed: an
+    independent sample of the campaign's shift. Pooled with the training runs (10 runs, t
+    critical 4.78 in place of 5.96 on 7) a 2-sigma shift with 1-sigma spread is found that
+    the training runs alone miss; the runs and the removed share count every run."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.signature import campaign_shift
+
+    sig = 0.005 / 1.96
+    rng = np.random.default_rng(11)
+
+    def part(z, removed=1.0):
+        recs = [SimpleNamespace(nu_sigma=np.array([0.01, sig, 8.0, 0.1])) for _ in z]
+        before = SimpleNamespace(nuisance=[np.array([0.0, v * sig, 0.0, 0.0]) for v in z])
+        after = SimpleNamespace(nuisance=[np.array([0.0, (v - removed * z.mean()) * sig,
+                                                    0.0, 0.0]) for v in z])
+        return recs, before, after
+
+    alone_passed = pooled_passed = 0
+    for _ in range(50):
+        z = 2.0 + rng.standard_normal(10)
+        train, held = part(z[:7]), part(z[7:])
+        alone = campaign_shift("grade_rad", *train)
+        pooled = campaign_shift("grade_rad", *train, held=held)
+        assert alone["runs"] == 7 and pooled["runs"] == 10
+        assert pooled["critical"] < alone["critical"]
+        alone_passed += alone["passed"]
+        pooled_passed += pooled["passed"]
+    assert pooled_passed >= alone_passed + 10, (alone_passed, pooled_passed)
+    # a module that takes the shift on the training runs only leaves it in the held-out ones
+    train, held = part(z[:7]), part(z[7:], removed=0.0)
+    assert campaign_shift("grade_rad", *train, held=held)["removed_fraction"] < 0.8
+
+def test_a_mass_shift_that_a_torque_gain_takes_too_is_not_a_mass_error():
+    """Every run's mass absorbs the campaign's ECU torque bias while accelerating: a road-load
+    module that passed on the common shift of the masses fails when an engine-torque module
+    of the same round takes half of that shift; one whose shift the gain makes larger (a
+    real payload beside a torque higher than logged) keeps its pass."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.pipeline import _shift_taken_by_torque_gain
+
+    sig = np.array([0.01, 0.002, 8.0, 0.1])
+    train = [SimpleNamespace(nu_sigma=sig) for _ in range(6)]
+
+    def ev(mass_sigmas):
+        return SimpleNamespace(nuisance=[np.array([z * 0.01, 0.0, 0.0, 0.0])
+                                         for z in mass_sigmas])
+
+    e_train = ev([2.0, 1.5, 2.5, 1.8, 2.2, 2.0])
+
+    def rows(gain_after):
+        mass = {"family": "road_load_error", "module": "vehicle_mass", "passed": True,
+                "reasons": [], "signature": {"campaign_shift": True, "tests": [
+                    {"domain": "nuisance_mean", "variable": "mass_change", "passed": True}]}}
+        gain = {"family": "engine_torque_error", "module": "engine_torque_gain_offset",
+                "passed": False, "reasons": ["x"],
+                "fit": SimpleNamespace(evaluation=ev(gain_after))}
+        return mass, [mass, gain]
+
+    mass, both = rows([0.3, -0.2, 0.5, 0.1, 0.2, 0.0])     # the gain takes ~90 % of it
+    _shift_taken_by_torque_gain(both, train, e_train)
+    assert not mass["passed"] and "engine_torque_gain_offset" in mass["reasons"][0]
+    mass, both = rows([2.5, 2.0, 3.0, 2.3, 2.6, 2.4])      # the gain makes it larger
+    _shift_taken_by_torque_gain(both, train, e_train)
+    assert mass["passed"] and not mass["reasons"]
+    mass, both = rows([1.2, 0.9, 1.4, 1.0, 1.3, 1.2])      # 40 %: not half of it
+    _shift_taken_by_torque_gain(both, train, e_train)
+    assert mass["passed"]

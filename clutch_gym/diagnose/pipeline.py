@@ -550,6 +550,51 @@ def _unphysical(recs, accepted, module, values) -> str:
     return ""
 
 
+#: The family whose gain every run's mass also absorbs while accelerating (the ECU's torque
+#: estimate drives the car in gear: a 1 % higher torque reads as a 1 % lighter car)
+TORQUE_GAIN_FAMILY = "engine_torque_error"
+
+
+def _shift_taken_by_torque_gain(rows: list[dict], train, e_train) -> None:
+    """Fail a road-load module that passed on its campaign shift when a torque-chain module
+    of the same round takes at least half of that shift too.
+
+    With the campaign's ECU torque bias not yet in the model, every run's mass estimate
+    absorbs it (the two are collinear while accelerating), so a common shift of the masses is
+    no evidence of a mass error unless it survives the torque gain. On the proving ground's
+    null battery the masses' t (all 10 runs) reached 4.6-7.8 in the first round, the ECU gain
+    not yet modelled (critical 4.78), and 1.6 at most once it was; a real payload's shift
+    grows when the gain is modelled (a torque higher than logged makes the car read heavier
+    still: replica 5's pg38, 2.3 -> 2.5 sigma). It cannot help where a kiss-point offset took
+    the bias's slipping-phase signature first: the gain on top of it then fits ~1 and the
+    masses keep the shift (that battery's null x18, t 4.6, refused by its dBIC of 7.6)."""
+    gains = [r for r in rows if r["family"] == TORQUE_GAIN_FAMILY and "fit" in r]
+    for row in rows:
+        if not (row.get("passed") and row.get("signature", {}).get("campaign_shift")):
+            continue
+        for test in row["signature"]["tests"]:
+            if test.get("domain") != "nuisance_mean" or not test.get("passed"):
+                continue
+            idx = SG.NUISANCE_VARIABLES[test["variable"]]
+            sig = np.array([d.nu_sigma[idx] for d in train])
+            use = sig > 0
+            before = np.mean(np.array([nu[idx] for nu in e_train.nuisance])[use] / sig[use])
+            for g in gains:
+                after = np.mean(np.array([nu[idx] for nu in g["fit"].evaluation.nuisance])[use]
+                                / sig[use])
+                taken = 1.0 - abs(after) / abs(before) if before != 0 else 0.0
+                if taken >= 0.5:
+                    row["passed"] = False
+                    row["reasons"].append(
+                        f"its campaign shift of {test['variable']} is taken by "
+                        f"{g['module']} too ({100 * taken:.0f} % of it): a torque-chain gain, "
+                        f"which every run's mass absorbs while accelerating, explains it as "
+                        f"well")
+                    break
+            if not row["passed"]:
+                break
+
+
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                later_round: bool = False, cache: FitCache | None = None) -> dict:
     """Fit one module on top of the accepted ones and run every acceptance test."""
@@ -570,7 +615,13 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
            "n_eff": n_eff,
            "signature_match": _signature_match(module, train, e_train, after),
            "params": _params_dict(fr), "fit": fr, "reasons": []}
-    row["signature"] = SG.check(module, train, e_train, after)
+    h_after = None
+    if held and any(domain == "nuisance_mean" for domain, _ in module.signature_tests):
+        # the held-out runs' nuisances are samples of a campaign shift too (signature.py)
+        h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
+                             + [(module, fr.values)], start=e_held.nuisance)
+    row["signature"] = SG.check(module, train, e_train, after,
+                                held=(held, e_held, h_after) if h_after is not None else None)
     # a campaign-wide mass or grade error lives in the per-run nuisance estimates (their
     # common shift), not in the residual the nuisances absorb: the SSE test does not apply
     campaign_shift = row["signature"]["campaign_shift"]
@@ -608,8 +659,9 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
             row["reasons"].append(f"selected in {100 * row['bootstrap_fraction']:.0f} % of "
                                   f"event bootstrap resamples < "
                                   f"{100 * T.MIN_BOOTSTRAP_FRACTION:.0f} %")
-        h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
-                             + [(module, fr.values)], start=e_held.nuisance)
+        if h_after is None:
+            h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
+                                 + [(module, fr.values)], start=e_held.nuisance)
         gain, change = F.heldout_test(e_held, h_after)
         row["heldout_gain"] = gain
         row["heldout_nrmse"] = F.nrmse(held, h_after)
@@ -875,6 +927,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             row["round"] = round_no + 1
             rows.append(row)
         rows.sort(key=lambda r: -r["score"])
+        _shift_taken_by_torque_gain(rows, train, e_train)
         if round_no == 0:
             ranked = rows + ranked
             groups = _groups(rows, e0_train)

@@ -28,15 +28,17 @@ nuisance_mean      the per-run nuisance estimates named by the variable (``mass_
 A domain no recording logs (``position`` without a bearing-position channel) is reported as
 not applicable and neither passes nor fails; a module's other tests decide.
 
-**Campaign shift** (``nuisance_mean``). The per-run estimates, in prior sigmas, are a sample
-of the campaign's runs: a one-sample t test (Student, R - 1 degrees of freedom, two-sided at
-:data:`thresholds.SIGNATURE_ALPHA`) on their mean, with their own spread as the error, asks
-whether the stated value is wrong for the whole campaign. The spread includes the true
-run-to-run variation, so no assumption about its size is needed. Passed when the shift is
-significant, at least :data:`thresholds.NUISANCE_SHIFT_MIN_SIGMA` prior sigmas (a common
-shift smaller than that lies well inside what the sidecar's tolerance allows every run), the
-campaign has at least :data:`thresholds.NUISANCE_SHIFT_MIN_RUNS` recordings, and the module
-removes at least :data:`thresholds.SIGNATURE_MIN_REMOVED` of the shift.
+**Campaign shift** (``nuisance_mean``). The per-run estimates, in prior sigmas, of every
+run, training and held-out (a held-out run's nuisance is fitted with the module's training
+values fixed), are a sample of the campaign's runs: a one-sample t test (Student, R - 1
+degrees of freedom, two-sided at :data:`thresholds.SIGNATURE_ALPHA`) on their mean, with
+their own spread as the error, asks whether the stated value is wrong for the whole
+campaign. The spread includes the true run-to-run variation, so no assumption about its size
+is needed. Passed when the shift is significant, at least
+:data:`thresholds.NUISANCE_SHIFT_MIN_SIGMA` prior sigmas (a common shift smaller than that
+lies well inside what the sidecar's tolerance allows every run), the campaign has at least
+:data:`thresholds.NUISANCE_SHIFT_MIN_RUNS` recordings, and the module removes at least
+:data:`thresholds.SIGNATURE_MIN_REMOVED` of the shift.
 
 Variables: ``slip_speed`` |w_e - w_c| and ``theta_cm`` facing temperature and ``x_to``
 bearing position and ``clutch_torque`` |T_fc| (from the model before the module),
@@ -163,11 +165,14 @@ def _band_power(recs, residuals) -> float:
     return total
 
 
-def check(module, recs: list[Prepared], before, after) -> dict:
+def check(module, recs: list[Prepared], before, after, held=None) -> dict:
     """The signature tests of ``module`` (``Module.signature_tests``, (domain, variable)
     pairs); it passes when any of them does (a nested module, e.g. gain, offset and delay,
-    may show through either of its variables)."""
-    tests = [_check_one(domain, variable, module, recs, before, after)
+    may show through either of its variables).
+
+    ``held``: (recordings, before, after) of the held-out runs; the campaign-shift test reads
+    their nuisance estimates too (every run of the campaign is a sample of its shift)."""
+    tests = [_check_one(domain, variable, module, recs, before, after, held)
              for domain, variable in module.signature_tests if _logged(domain, recs)]
     tests += [{"domain": domain, "variable": variable, "applicable": False, "passed": False,
                "why": "no recording logs this domain's channel"}
@@ -270,19 +275,27 @@ def mode_structure(module, recs, before, after) -> dict:
             "passed": bool(z > T.SIGNATURE_MODE_Z and removed >= T.SIGNATURE_MODE_REMOVED)}
 
 
-def campaign_shift(variable: str, recs, before, after) -> dict:
+def campaign_shift(variable: str, recs, before, after, held=None) -> dict:
     """The ``nuisance_mean`` test (module docstring): is the mean of the per-run estimates of
-    a nuisance shifted for the whole campaign, and does the module take the shift?"""
+    a nuisance shifted for the whole campaign, and does the module take the shift?
+
+    ``held``: (recordings, before, after) of the held-out runs, pooled with the training
+    runs: the module's parameters come from the training runs only, and each held-out run's
+    nuisance is fitted with them fixed, so its estimate is an independent sample of the
+    shift. With the 7 of 10 training runs alone the t test needed t > 5.96, and a
+    campaign's 5 % unlogged payload was not significant."""
+    parts = [(recs, before, after)] + ([held] if held is not None else [])
+    sig = np.concatenate([[d.nu_sigma[NUISANCE_VARIABLES[variable]] for d in rs]
+                          for rs, _, _ in parts])
     idx = NUISANCE_VARIABLES[variable]
-    sig = np.array([d.nu_sigma[idx] for d in recs])
     use = sig > 0
     r = int(use.sum())
     out = {"domain": "nuisance_mean", "variable": variable, "runs": r}
     if r < T.NUISANCE_SHIFT_MIN_RUNS:
         return {**out, "passed": False,
                 "why": f"{r} recordings with this nuisance < {T.NUISANCE_SHIFT_MIN_RUNS}"}
-    z0 = np.array([nu[idx] for nu in before.nuisance])[use] / sig[use]
-    z1 = np.array([nu[idx] for nu in after.nuisance])[use] / sig[use]
+    z0 = np.concatenate([[nu[idx] for nu in b.nuisance] for _, b, _ in parts])[use] / sig[use]
+    z1 = np.concatenate([[nu[idx] for nu in a.nuisance] for _, _, a in parts])[use] / sig[use]
     mean0, mean1 = float(z0.mean()), float(z1.mean())
     sd = float(z0.std(ddof=1))
     t = mean0 / (sd / np.sqrt(r)) if sd > 0 else 0.0
@@ -294,9 +307,9 @@ def campaign_shift(variable: str, recs, before, after) -> dict:
             "critical": critical, "removed_fraction": float(removed), "passed": bool(passed)}
 
 
-def _check_one(domain, variable, module, recs, before, after) -> dict:
+def _check_one(domain, variable, module, recs, before, after, held=None) -> dict:
     if domain == "nuisance_mean":
-        return campaign_shift(variable, recs, before, after)
+        return campaign_shift(variable, recs, before, after, held)
     if domain == "band":
         p0 = _band_power(recs, before.residuals)
         p1 = _band_power(recs, after.residuals)
