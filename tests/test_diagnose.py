@@ -1004,3 +1004,11 @@ def test_a_mass_shift_that_a_torque_gain_takes_too_is_not_a_mass_error():
     mass, both = rows([1.2, 0.9, 1.4, 1.0, 1.3, 1.2])      # 40 %: not half of it
     _shift_taken_by_torque_gain(both, train, e_train)
     assert mass["passed"]
+    # a minor kiss-point offset took the round before: this round's gain fits ~1 and leaves
+    # the shift, the gain fitted before the minor finding (passed in by the selection) takes it
+    mass, both = rows([2.0, 1.5, 2.5, 1.8, 2.2, 2.0])
+    _, earlier = rows([0.3, -0.2, 0.5, 0.1, 0.2, 0.0])
+    _shift_taken_by_torque_gain(both, train, e_train)
+    assert mass["passed"]
+    _shift_taken_by_torque_gain(both, train, e_train, gains=[both[1], earlier[1]])
+    assert not mass["passed"]

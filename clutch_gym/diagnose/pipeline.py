@@ -555,9 +555,10 @@ def _unphysical(recs, accepted, module, values) -> str:
 TORQUE_GAIN_FAMILY = "engine_torque_error"
 
 
-def _shift_taken_by_torque_gain(rows: list[dict], train, e_train) -> None:
+def _shift_taken_by_torque_gain(rows: list[dict], train, e_train, gains=None) -> None:
     """Fail a road-load module that passed on its campaign shift when a torque-chain module
-    of the same round takes at least half of that shift too.
+    (``gains``: default the round's own rows of that family) takes at least half of that
+    shift too.
 
     With the campaign's ECU torque bias not yet in the model, every run's mass estimate
     absorbs it (the two are collinear while accelerating), so a common shift of the masses is
@@ -567,8 +568,11 @@ def _shift_taken_by_torque_gain(rows: list[dict], train, e_train) -> None:
     grows when the gain is modelled (a torque higher than logged makes the car read heavier
     still: replica 5's pg38, 2.3 -> 2.5 sigma). It cannot help where a kiss-point offset took
     the bias's slipping-phase signature first: the gain on top of it then fits ~1 and the
-    masses keep the shift (that battery's null x18, t 4.6, refused by its dBIC of 7.6)."""
-    gains = [r for r in rows if r["family"] == TORQUE_GAIN_FAMILY and "fit" in r]
+    masses keep the shift (that battery's null x18, t 4.6, refused by its dBIC of 7.6). So
+    the selection also passes the gains fitted in earlier rounds on the same non-minor
+    modules, before the minor finding took the bias's place."""
+    if gains is None:
+        gains = [r for r in rows if r["family"] == TORQUE_GAIN_FAMILY and "fit" in r]
     for row in rows:
         if not (row.get("passed") and row.get("signature", {}).get("campaign_shift")):
             continue
@@ -894,6 +898,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     groups: list[dict] = []
     encompassing: list[dict] = []   # near-tied rivals compared before a module is taken
     cache = FitCache()
+    gain_rows: dict[tuple, list] = {}   # torque-gain candidates by the non-minor modules below
     round_no = 0
     # a minor finding (an ECU torque bias within the ECU's accuracy) is taken into the model
     # so that later rounds fit on top of it, but it neither uses up a module slot nor raises
@@ -927,7 +932,12 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             row["round"] = round_no + 1
             rows.append(row)
         rows.sort(key=lambda r: -r["score"])
-        _shift_taken_by_torque_gain(rows, train, e_train)
+        # torque-gain fits on the same non-minor modules, this round's and earlier ones'
+        # (a minor finding in between does not change what the gain may explain)
+        base_key = tuple(a["module"] for a in accepted if not a.get("minor"))
+        gain_rows.setdefault(base_key, []).extend(
+            r for r in rows if r["family"] == TORQUE_GAIN_FAMILY and "fit" in r)
+        _shift_taken_by_torque_gain(rows, train, e_train, gain_rows[base_key])
         if round_no == 0:
             ranked = rows + ranked
             groups = _groups(rows, e0_train)
