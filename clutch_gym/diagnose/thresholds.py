@@ -149,6 +149,24 @@ kind: its suite and replicas are not blind to it. Both suites, their first and t
 replicas and both null batteries were re-scored at 0.01; at 0.02 only cases with a passing
 progressivity finding of 0.01-0.02 can move (one: that null), and they were re-diagnosed.
 
+Fifteenth change, 2026-12-24 (session 27), of computation, no value: the campaign-shift test
+(``signature.campaign_shift``) pools the held-out runs' nuisance estimates with the training
+runs' (each held-out run's nuisance is fitted with the module's training values fixed, so it
+is an independent sample of the shift; 10 runs, t critical 4.78, in place of 7 and 5.96);
+and a road-load module passed on its shift fails when an engine-torque module of the same
+round takes half of that shift too (``pipeline._shift_taken_by_torque_gain``, which also
+reads the gains fitted in earlier rounds on the same non-minor modules: every run's mass
+also absorbs the campaign's ECU bias while accelerating). Read from the proving ground's
+replica 5, case pg38 (an unlogged 66 kg payload, 33x noise, said to be
+no_significant_mismatch: after a minor kiss-point offset took the first round, the mass
+shift's t was 4.45 on 7 runs); replica 5 is not blind to it. There pg38 is now named
+road_load_error (vehicle_mass, a 2.5 % heavier car, in round 2, beside a minor kiss-point
+offset; the truth is 5.1 % and a rolling-resistance rise), and the replica's proving-ground
+detection rose 75.8 -> 78.8 %, first family 47.6 -> 52.4 %, top 3 61.9 -> 66.7 %; both
+suites' scores and both null batteries (0/20) are unchanged (every suite case with a
+road-load module re-diagnosed at the final code); on the synth replica 5, case 20 (a kiss
+drift) gains a wrong vehicle_mass beside its right modules.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
@@ -157,6 +175,20 @@ on both suites it lost real effects whose nominal residual the per-run nuisances
 the floor (a fade of 17.8x noise, an actuator lag, a tooth-count error) and made a null
 accept a kiss-point offset: the nominal residual after the nuisance fit is no gauge of an
 effect's size.
+
+Tried and not kept, 2026-12-24 (session 27): (1) trying a road-load module in later rounds
+whenever its first-round estimates shifted by NUISANCE_SHIFT_MIN_SIGMA, whatever its
+first-round dBIC (a campaign ECU bias hides a payload's shift until it is modelled): on the
+proving-ground suite it accepted a 2.7 % lighter car beside a sliding-speed friction (pg16)
+and a 2.9 % heavier one beside a fade and an engine lag (pg50), the masses carrying the
+locked-phase share of a torque-gain error whose slipping share another module had taken;
+nothing was gained on either suite. (2) A wider optimiser bound on the mass and grade
+nuisances (5 prior sigmas in place of 3), so that the campaign-shift test would not read
+estimates censored at the bound (pg38 held 7 of 10 runs there). It found pg38 and a 5 %
+payload on 6 runs, but it lowered the BIC evidence of real road-load errors, which the
+wider nuisances then absorb: the synth suite's case 33 (a 1.5 % heavier car on a 0.3 %
+grade) lost its grade (dBIC 58 -> 27, bootstrap 44 %), detection there 90.6 -> 87.5 %; the
+proving ground's top-3 rose 84.2 -> 89.5 %, its two-effect pg50 lost its fade.
 
 Tried and not kept, 2026-12-24 (session 26), none committed: (1) refitting the accepted
 modules' parameters with every later-round candidate (forward selection with
