@@ -968,6 +968,7 @@ def test_the_campaign_shift_test_reads_the_held_out_runs_too():
     train, held = part(z[:7]), part(z[7:], removed=0.0)
     assert campaign_shift("grade_rad", *train, held=held)["removed_fraction"] < 0.8
 
+
 def test_a_mass_shift_that_a_torque_gain_takes_too_is_not_a_mass_error():
     """Every run's mass absorbs the campaign's ECU torque bias while accelerating: a road-load
     module that passed on the common shift of the masses fails when an engine-torque module

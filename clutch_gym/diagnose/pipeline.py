@@ -576,27 +576,20 @@ def _shift_taken_by_torque_gain(rows: list[dict], train, e_train, gains=None) ->
     for row in rows:
         if not (row.get("passed") and row.get("signature", {}).get("campaign_shift")):
             continue
-        for test in row["signature"]["tests"]:
-            if test.get("domain") != "nuisance_mean" or not test.get("passed"):
-                continue
-            idx = SG.NUISANCE_VARIABLES[test["variable"]]
-            sig = np.array([d.nu_sigma[idx] for d in train])
-            use = sig > 0
-            before = np.mean(np.array([nu[idx] for nu in e_train.nuisance])[use] / sig[use])
-            for g in gains:
-                after = np.mean(np.array([nu[idx] for nu in g["fit"].evaluation.nuisance])[use]
-                                / sig[use])
-                taken = 1.0 - abs(after) / abs(before) if before != 0 else 0.0
-                if taken >= 0.5:
-                    row["passed"] = False
-                    row["reasons"].append(
-                        f"its campaign shift of {test['variable']} is taken by "
-                        f"{g['module']} too ({100 * taken:.0f} % of it): a torque-chain gain, "
-                        f"which every run's mass absorbs while accelerating, explains it as "
-                        f"well")
-                    break
-            if not row["passed"]:
-                break
+        shifts = [t["variable"] for t in row["signature"]["tests"]
+                  if t.get("domain") == "nuisance_mean" and t.get("passed")]
+        taken = [(variable, g["module"], SG.shift_removed(
+                     SG.nuisance_sigmas(variable, train, e_train).mean(),
+                     SG.nuisance_sigmas(variable, train, g["fit"].evaluation).mean()))
+                 for variable in shifts for g in gains]
+        by_gain = next(((v, m, x) for v, m, x in taken if x >= 0.5), None)
+        if by_gain is not None:
+            variable, module, share = by_gain
+            row["passed"] = False
+            row["reasons"].append(
+                f"its campaign shift of {variable} is taken by {module} too "
+                f"({100 * share:.0f} % of it): a torque-chain gain, which every run's mass "
+                f"absorbs while accelerating, explains it as well")
 
 
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,

@@ -275,6 +275,20 @@ def mode_structure(module, recs, before, after) -> dict:
             "passed": bool(z > T.SIGNATURE_MODE_Z and removed >= T.SIGNATURE_MODE_REMOVED)}
 
 
+def nuisance_sigmas(variable: str, recs, evaluation) -> np.ndarray:
+    """Each recording's estimate of the nuisance ``variable`` in its prior sigmas (the
+    recordings whose sidecar gives it a prior; one without has it held at the stated value)."""
+    idx = NUISANCE_VARIABLES[variable]
+    sig = np.array([d.nu_sigma[idx] for d in recs])
+    value = np.array([nu[idx] for nu in evaluation.nuisance])
+    return value[sig > 0] / sig[sig > 0]
+
+
+def shift_removed(mean_before: float, mean_after: float) -> float:
+    """The share of a common shift (mean in prior sigmas) that a module takes."""
+    return 1.0 - abs(mean_after) / abs(mean_before) if mean_before != 0 else 0.0
+
+
 def campaign_shift(variable: str, recs, before, after, held=None) -> dict:
     """The ``nuisance_mean`` test (module docstring): is the mean of the per-run estimates of
     a nuisance shifted for the whole campaign, and does the module take the shift?
@@ -285,22 +299,18 @@ def campaign_shift(variable: str, recs, before, after, held=None) -> dict:
     shift. With the 7 of 10 training runs alone the t test needed t > 5.96, and a
     campaign's 5 % unlogged payload was not significant."""
     parts = [(recs, before, after)] + ([held] if held is not None else [])
-    sig = np.concatenate([[d.nu_sigma[NUISANCE_VARIABLES[variable]] for d in rs]
-                          for rs, _, _ in parts])
-    idx = NUISANCE_VARIABLES[variable]
-    use = sig > 0
-    r = int(use.sum())
+    z0 = np.concatenate([nuisance_sigmas(variable, rs, b) for rs, b, _ in parts])
+    z1 = np.concatenate([nuisance_sigmas(variable, rs, a) for rs, _, a in parts])
+    r = int(z0.size)
     out = {"domain": "nuisance_mean", "variable": variable, "runs": r}
     if r < T.NUISANCE_SHIFT_MIN_RUNS:
         return {**out, "passed": False,
                 "why": f"{r} recordings with this nuisance < {T.NUISANCE_SHIFT_MIN_RUNS}"}
-    z0 = np.concatenate([[nu[idx] for nu in b.nuisance] for _, b, _ in parts])[use] / sig[use]
-    z1 = np.concatenate([[nu[idx] for nu in a.nuisance] for _, _, a in parts])[use] / sig[use]
     mean0, mean1 = float(z0.mean()), float(z1.mean())
     sd = float(z0.std(ddof=1))
     t = mean0 / (sd / np.sqrt(r)) if sd > 0 else 0.0
     critical = float(scipy.stats.t.isf(T.SIGNATURE_ALPHA / 2.0, r - 1))
-    removed = 1.0 - abs(mean1) / abs(mean0) if mean0 != 0 else 0.0
+    removed = shift_removed(mean0, mean1)
     passed = (abs(t) > critical and abs(mean0) >= T.NUISANCE_SHIFT_MIN_SIGMA
               and removed >= T.SIGNATURE_MIN_REMOVED)
     return {**out, "mean_sigma_before": mean0, "mean_sigma_after": mean1, "t": float(t),
