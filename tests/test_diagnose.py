@@ -634,7 +634,8 @@ def test_a_rival_that_encompasses_the_best_module_is_taken(monkeypatch):
                              n_eff=np.array([100.0]), nuisance=[None])
         module = SimpleNamespace(name=name, k=1)
         return {"module": name, "family": family, "score": score,
-                "fit": SimpleNamespace(module=module, values=np.zeros(1), evaluation=ev)}
+                "fit": SimpleNamespace(module=module, values=np.zeros(1), evaluation=ev,
+                                       base=[])}
 
     shape = np.linspace(0.0, 1.0, 100).reshape(2, 50)
     fade = row("fade", "friction_fade", 1000.0, shape)
@@ -644,7 +645,7 @@ def test_a_rival_that_encompasses_the_best_module_is_taken(monkeypatch):
     # dBIC of (upper on top of lower): kiss explains what fade leaves, not the reverse
     gains = {("kiss", "fade"): 600.0, ("fade", "kiss"): -30.0}
 
-    def fit_module(train, module, base, start_nuisance=None):
+    def fit_module(train, module, base, start_nuisance=None, refit_base=False):
         lower = base[-1][0].name
         return SimpleNamespace(evaluation=SimpleNamespace(
             total=gains[(module.name, lower)], n_eff=np.array([100.0])))
@@ -763,9 +764,9 @@ def test_a_fit_outside_the_files_physical_domain_is_refused_not_written():
     why = _unphysical(recs, [], module, np.array([-2.0 * drag]))
     assert why.startswith("not a physical parameter file") and "gearbox_damping_Nms_rad" in why
     # judged with the modules taken before it: the file they make together is what is written
-    taken = [{"fit": SimpleNamespace(module=module, values=np.array([-0.6 * drag]))}]
+    taken = [(module, np.array([-0.6 * drag]))]
     assert _unphysical(recs, taken, BY_NAME["friction_level"], np.array([1.0])) == ""
-    taken[0]["fit"].values = np.array([-2.0 * drag])
+    taken = [(module, np.array([-2.0 * drag]))]
     assert "gearbox_damping_Nms_rad" in _unphysical(recs, taken, BY_NAME["friction_level"],
                                                     np.array([1.0]))
 
@@ -1013,3 +1014,37 @@ def test_a_mass_shift_that_a_torque_gain_takes_too_is_not_a_mass_error():
     assert mass["passed"]
     _shift_taken_by_torque_gain(both, train, e_train, gains=[both[1], earlier[1]])
     assert not mass["passed"]
+
+
+def test_a_later_round_refits_the_modules_accepted_before_it(null_recordings):
+    """A module taken first absorbs what it can of an effect found later (a campaign's ECU
+    torque gain takes part of a fade at the hottest runs); a later round fits the accepted
+    modules again with its candidate, so the gain moves back to the engine's and the fade
+    is left what it explains (``fit_module(..., refit_base=True)``)."""
+    gain_module, fade = Lib.BY_NAME["engine_torque_gain_offset"], Lib.BY_NAME["fade_hinge"]
+    truth = [(gain_module, np.array([0.97, 0.0])), (fade, np.array([0.3, 200.0]))]
+    rng = np.random.default_rng(11)
+    recs = []
+    for rec in read_folder(null_recordings)[0]:
+        d = prepare(rec)
+        align_inputs([d])
+        pv, cv = Lib.apply_modules(d.pv, truth, d.cv)
+        out = d.run(pv, cv, windowed=False)
+        made = prepare(dataclasses.replace(
+            rec, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
+            omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n)))
+        made.cv[:] = d.cv
+        recs.append(made)
+    alone = F.fit_module(recs, gain_module, [])
+    base = [(gain_module, alone.values)]
+    fixed = F.fit_module(recs, fade, base)
+    joint = F.fit_module(recs, fade, base, refit_base=True)
+    assert not fixed.base and len(joint.base) == 1 and joint.base[0].module is gain_module
+    gain_alone, gain_joint = alone.values[0], joint.base[0].values[0]
+    # the gain alone is pulled off the engine's by the fade it absorbs; refitted, it is back
+    assert abs(gain_alone - 0.97) > 0.003
+    assert abs(gain_joint - 0.97) < 0.5 * abs(gain_alone - 0.97)
+    assert joint.base[0].ci_low[0] <= gain_joint <= joint.base[0].ci_high[0]
+    # the fade on top of the biased gain fits a compromise; refitted together, the two
+    # explain the recordings (synthetic truth: 46 k -> 13 k, about the noise's)
+    assert joint.evaluation.total < 0.5 * fixed.evaluation.total

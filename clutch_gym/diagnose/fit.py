@@ -16,7 +16,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.optimize
@@ -160,6 +160,9 @@ class FitResult:
     ci_high: np.ndarray
     at_bound: list = field(default_factory=list)
     nfev: int = 0
+    #: the earlier modules refitted with this one (``fit_module(..., refit_base=True)``):
+    #: one FitResult per base module, its values and intervals from the joint fit
+    base: list = field(default_factory=list)
 
 
 #: Finite-difference steps: module parameters in their [1, 2] scaling, nuisances in prior
@@ -380,19 +383,76 @@ def _fit_joint(recs, module, base, start_nuisance, starts=None, max_nfev=None) -
     values = prob.values_of(z)
     lo = np.array([_from_z(p, zi - h) for p, zi, h in zip(params, z, half_z, strict=True)])
     hi = np.array([_from_z(p, zi + h) for p, zi, h in zip(params, z, half_z, strict=True)])
-    # at a bound = the data want more than physics allows; a bound that is the neutral
-    # value (no play, no dead time, no damping) is a legitimate answer
-    at_bound = [p.name for p, zi, v in zip(params, z, values, strict=True)
-                if min(zi - 1.0, 2.0 - zi) < T.BOUND_MARGIN
-                and not (np.isfinite(p.neutral) and abs(v - p.neutral)
-                         <= T.BOUND_MARGIN * (p.hi - p.lo))]
-    return FitResult(module, values, evaluation, lo, hi, at_bound, nfev)
+    return FitResult(module, values, evaluation, lo, hi, _at_bound(params, values), nfev)
+
+
+def _at_bound(params, values) -> list[str]:
+    """Names of the parameters at a bound: the data want more than physics allows; a bound
+    that is the neutral value (no play, no dead time, no damping) is a legitimate answer."""
+    return [p.name for p, v in zip(params, values, strict=True)
+            if min(_to_z(p, v) - 1.0, 2.0 - _to_z(p, v)) < T.BOUND_MARGIN
+            and not (np.isfinite(p.neutral) and abs(v - p.neutral)
+                     <= T.BOUND_MARGIN * (p.hi - p.lo))]
+
+
+def with_base(base: list, module: Module) -> Module:
+    """One module whose parameters are the ``base`` modules' (each starting from its fitted
+    value) followed by ``module``'s, applied in that order: a fit of it refits what was
+    accepted before ``module`` together with it."""
+    mods = [m for m, _ in base]
+    params = tuple(replace(p, starts=(float(np.clip(v, p.lo, p.hi)),))
+                   for m, vals in base for p, v in zip(m.parameters, np.asarray(vals, float),
+                                                       strict=True)) + module.parameters
+
+    def apply(pv, cv, v):
+        i = 0
+        for m in mods:
+            m.apply(pv, cv, v[i:i + m.k])
+            i += m.k
+        module.apply(pv, cv, v[i:])
+
+    return replace(module, parameters=params, apply=apply)
+
+
+def _split(joint: FitResult, base: list, module: Module) -> FitResult:
+    """The FitResult of ``module`` out of a fit of ``with_base(base, module)``."""
+    pieces, i = [], 0
+    for m, _ in base:
+        v = joint.values[i:i + m.k]
+        pieces.append(FitResult(m, v, joint.evaluation, joint.ci_low[i:i + m.k],
+                                joint.ci_high[i:i + m.k], _at_bound(m.parameters, v)))
+        i += m.k
+    v = joint.values[i:]
+    return FitResult(module, v, joint.evaluation, joint.ci_low[i:], joint.ci_high[i:],
+                     _at_bound(module.parameters, v), joint.nfev, pieces)
 
 
 def fit_module(recs: list[Prepared], module: Module, base: list,
-               start_nuisance: list | None = None) -> FitResult:
-    """Fit ``module`` on top of the accepted ``base`` modules (whose values stay fixed),
-    jointly with the per-run nuisance parameters where the recordings have them."""
+               start_nuisance: list | None = None, refit_base: bool = False) -> FitResult:
+    """Fit ``module`` on top of the accepted ``base`` modules, jointly with the per-run
+    nuisance parameters where the recordings have them.
+
+    ``refit_base``: the base modules' parameters are fitted again with ``module``'s (from
+    their values; ``FitResult.base`` holds them), else they stay fixed. A module accepted
+    first absorbs what it can of an effect found later (a campaign's ECU torque gain takes
+    part of a fade at the hottest runs); held fixed, it leaves the later module only the
+    rest to explain."""
+    if refit_base and base:
+        # the module on the fixed base first (as without a refit), then everything together
+        # from there: a few iterations of the joint problem (the base starts at its optimum)
+        joint = with_base(base, module)
+        z_base = [_to_z(p, v) for m, vals in base
+                  for p, v in zip(m.parameters, np.asarray(vals, float), strict=True)]
+        if _has_nuisance(recs):
+            stated = [np.zeros(NU.N_NU) for _ in recs]
+            first = fit_joint_fixed(recs, module, base, stated)
+            fr = _fit_joint(recs, joint, [], stated, starts=[np.r_[z_base, first]],
+                            max_nfev=6)
+        else:
+            alone = fit_joint(recs, module, base)
+            first = [_to_z(p, v) for p, v in zip(module.parameters, alone.values, strict=True)]
+            fr = _fit_joint(recs, joint, [], None, starts=[np.r_[z_base, first]], max_nfev=6)
+        return _split(fr, base, module)
     if _has_nuisance(recs):
         return fit_joint(recs, module, base, start_nuisance)
     return fit_joint(recs, module, base)

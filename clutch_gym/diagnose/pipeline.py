@@ -35,6 +35,7 @@ file names the run's ``run_id``. ``out_dir`` must be a new, empty or earlier dia
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -526,23 +527,26 @@ class FitCache:
     def __init__(self):
         self._fits: dict = {}
 
-    def fit(self, recs, module: Module, base: list, start_nuisance) -> F.FitResult:
+    def fit(self, recs, module: Module, base: list, start_nuisance,
+            refit_base: bool = False) -> F.FitResult:
         key = (module.name, tuple((m.name, np.asarray(v, float).tobytes()) for m, v in base),
-               id(recs))
+               id(recs), refit_base)
         hit = self._fits.get(key)
         if hit is not None and hit[0] is start_nuisance:
             return hit[1]
-        fr = F.fit_module(recs, module, base, start_nuisance=start_nuisance)
+        fr = F.fit_module(recs, module, base, start_nuisance=start_nuisance,
+                          refit_base=refit_base)
         self._fits[key] = (start_nuisance, fr)
         return fr
 
 
-def _unphysical(recs, accepted, module, values) -> str:
-    """Why the accepted modules with ``module`` at ``values`` do not make a physical parameter
-    file ('' when they do): a module's range is set once for every vehicle, so its fit can
-    leave the recordings' own file's physical domain (a gearbox drag below zero); such a fit
-    is refused with the file's own message, never written or clipped."""
-    taken = [(a["fit"].module, a["fit"].values) for a in accepted] + [(module, values)]
+def _unphysical(recs, base, module, values) -> str:
+    """Why the accepted modules (``base``: (module, values) pairs) with ``module`` at
+    ``values`` do not make a physical parameter file ('' when they do): a module's range is
+    set once for every vehicle, so its fit can leave the recordings' own file's physical
+    domain (a gearbox drag below zero); such a fit is refused with the file's own message,
+    never written or clipped."""
+    taken = list(base) + [(module, values)]
     try:
         fitted_params(recs[0].rec.params(), taken)
     except ParameterError as exc:
@@ -594,9 +598,13 @@ def _shift_taken_by_torque_gain(rows: list[dict], train, e_train, gains=None) ->
 
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                later_round: bool = False, cache: FitCache | None = None) -> dict:
-    """Fit one module on top of the accepted ones and run every acceptance test."""
+    """Fit one module on top of the accepted ones (refitted with it) and run every
+    acceptance test."""
     fr = (cache or FitCache()).fit(train, module, [(a["fit"].module, a["fit"].values)
-                                                   for a in accepted], e_train.nuisance)
+                                                   for a in accepted], e_train.nuisance,
+                                   refit_base=True)
+    # the accepted modules at the values fitted with this one (what it is tested with)
+    base = _base_of(fr, accepted)
     after = fr.evaluation
     n_eff = float(after.n_eff.sum())
     dbic = F.delta_bic(e_train.total, after.total, n_eff, module.k)
@@ -615,8 +623,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     h_after = None
     if held and any(domain == "nuisance_mean" for domain, _ in module.signature_tests):
         # the held-out runs' nuisances are samples of a campaign shift too (signature.py)
-        h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
-                             + [(module, fr.values)], start=e_held.nuisance)
+        h_after = F.evaluate(held, base + [(module, fr.values)], start=e_held.nuisance)
     row["signature"] = SG.check(module, train, e_train, after,
                                 held=(held, e_held, h_after) if h_after is not None else None)
     # a campaign-wide mass or grade error lives in the per-run nuisance estimates (their
@@ -645,7 +652,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
               f"physics does not explain the residual where it acts")
     if fr.at_bound:
         row["reasons"].append(f"parameter(s) at their physical bound: {', '.join(fr.at_bound)}")
-    unphysical = _unphysical(train, accepted, module, fr.values)
+    unphysical = _unphysical(train, base, module, fr.values)
     if unphysical:
         row["reasons"].append(unphysical)
     if not row["reasons"]:
@@ -657,8 +664,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                                   f"event bootstrap resamples < "
                                   f"{100 * T.MIN_BOOTSTRAP_FRACTION:.0f} %")
         if h_after is None:
-            h_after = F.evaluate(held, [(a["fit"].module, a["fit"].values) for a in accepted]
-                                 + [(module, fr.values)], start=e_held.nuisance)
+            h_after = F.evaluate(held, base + [(module, fr.values)], start=e_held.nuisance)
         gain, change = F.heldout_test(e_held, h_after)
         row["heldout_gain"] = gain
         row["heldout_nrmse"] = F.nrmse(held, h_after)
@@ -668,6 +674,24 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     row["passed"] = not row["reasons"]
     row["accepted"] = False         # set when the greedy selection takes it
     return row
+
+
+def _base_of(fr: F.FitResult, accepted: list[dict]) -> list:
+    """(module, values) of the accepted modules as ``fr`` was fitted with them: refitted
+    (``fr.base``) or as accepted."""
+    if fr.base:
+        return [(b.module, b.values) for b in fr.base]
+    return [(a["fit"].module, a["fit"].values) for a in accepted]
+
+
+def _take_refitted_base(best: dict, accepted: list[dict]) -> None:
+    """The accepted modules take the values ``best`` was fitted with (``FitResult.base``):
+    the model goes on with the joint fit. Each keeps its own round's evaluation (what its
+    tests and stand-in checks read); values, intervals and the reported params change."""
+    for a, b in zip(accepted, best["fit"].base, strict=True):
+        a["fit"] = dataclasses.replace(a["fit"], values=b.values, ci_low=b.ci_low,
+                                       ci_high=b.ci_high, at_bound=b.at_bound)
+        a["params"] = _params_dict(a["fit"])
 
 
 def _heldout_reasons(gain: float, nrmse_after: float, nrmse_before: float,
@@ -745,9 +769,10 @@ def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
     of it, so the rivals compete there for a slot, not against it."""
     if best.get("minor") or best["family"] in NOT_COMPARED_FAMILIES:
         return best, []
-    base = [(a["fit"].module, a["fit"].values) for a in accepted]
 
     def on_top(upper: dict, lower: dict) -> float:
+        # on top of lower's own fit: the accepted modules at the values fitted with it
+        base = _base_of(lower["fit"], accepted)
         fr = (cache or FitCache()).fit(train, upper["fit"].module,
                                        base + [(lower["fit"].module, lower["fit"].values)],
                                        lower["fit"].evaluation.nuisance)
@@ -951,6 +976,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             encompassing.extend({**c, "round": round_no} for c in compared)
         best["accepted"] = not best["minor"]
         best["before_eval"] = e_train
+        if best["fit"].base:
+            _take_refitted_base(best, accepted)
         accepted.append(best)
         e_train = best["fit"].evaluation
         e_held = best["heldout_eval"]

@@ -167,6 +167,21 @@ suites' scores and both null batteries (0/20) are unchanged (every suite case wi
 road-load module re-diagnosed at the final code); on the synth replica 5, case 20 (a kiss
 drift) gains a wrong vehicle_mass beside its right modules.
 
+Sixteenth change, 2026-12-24 (session 28), of computation, no value: a later round's candidate
+is fitted with the modules accepted before it refitted (``fit.fit_module(...,
+refit_base=True)``: the candidate on the fixed base first, then everything, nuisances
+included, a few iterations from there), and a module taken keeps the values of that joint
+fit (forward selection with re-estimation). A campaign's ECU torque gain taken first absorbs
+part of an effect found later and, held fixed, left the later module the rest: the synth
+suite's case 13 (a fade of 9.9x noise) had its fade_hinge refused in round 2 for removing
+27.7 % of the structure in its own modes (30 % needed), with the gain fitted jointly 31 %.
+Read from the synth suite (not blind to it); session 26 had tried a full joint refit (every
+start of the candidate with the base free), which took 2.5 times as long and was not
+scored. Both suites re-scored at the final code: synth detection 90.6 -> 93.8 %, first
+family 72.7 -> 77.3 %, its group 86.4 -> 90.9 %, top 3 86.4 -> 90.9 %; the proving ground's
+scores unchanged (pg14 unexplained -> explained, pg52's payload named vehicle_mass in place
+of an engine inertia); both null batteries unchanged, case by case (0/20 each).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
