@@ -1048,3 +1048,37 @@ def test_a_later_round_refits_the_modules_accepted_before_it(null_recordings):
     # the fade on top of the biased gain fits a compromise; refitted together, the two
     # explain the recordings (synthetic truth: 46 k -> 13 k, about the noise's)
     assert joint.evaluation.total < 0.5 * fixed.evaluation.total
+
+
+def test_the_ecu_gain_is_taken_before_a_module_it_nearly_ties():
+    """Every campaign carries an ECU torque bias, which a kiss-point offset or a friction
+    level absorbs while slipping: where the gain nearly ties the best module (score within
+    GROUP_DELTA_BIC, correlated prediction change) it is taken first and the other module
+    is fitted on top of it; a gain far behind, or one that changes the prediction in another
+    way, leaves the best where it is."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import pipeline as P
+
+    base_res = [np.ones((2, 50))]
+    e_train = SimpleNamespace(residuals=base_res)
+    shape = np.linspace(0.0, 1.0, 100).reshape(2, 50)
+
+    def row(name, family, score, change):
+        ev = SimpleNamespace(residuals=[base_res[0] - change])
+        return {"module": name, "family": family, "score": score,
+                "fit": SimpleNamespace(evaluation=ev)}
+
+    kiss = row("kiss_point_offset", "kiss_point_drift", 1000.0, shape)
+    gain = row("engine_torque_gain_offset", "engine_torque_error", 960.0, shape * 1.01 + 0.002)
+    assert P._torque_gain_first(kiss, [kiss, gain], e_train) is gain
+    assert "engine_torque_gain_offset" in kiss["deferred"]
+    for other in (row("engine_torque_gain_offset", "engine_torque_error", 600.0, shape),
+                  row("engine_torque_gain_offset", "engine_torque_error", 990.0,
+                      shape[::-1] - 0.5)):
+        kiss.pop("deferred", None)
+        assert P._torque_gain_first(kiss, [kiss, other], e_train) is kiss
+        assert "deferred" not in kiss
+    # a gain that is best already, or none passing: unchanged
+    assert P._torque_gain_first(gain, [gain, kiss], e_train) is gain
+    assert P._torque_gain_first(kiss, [kiss], e_train) is kiss

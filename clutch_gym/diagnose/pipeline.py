@@ -749,6 +749,33 @@ def _rivals(best: dict, passing: list[dict], e_train: F.Evaluation) -> list[dict
     return out[:ENCOMPASSING_RIVALS]
 
 
+def _torque_gain_first(best: dict, passing: list[dict], e_train: F.Evaluation) -> dict:
+    """The engine-torque module taken before a near-tied module of another family.
+
+    Every campaign carries a bias of the ECU's torque estimate (its stated accuracy), and a
+    torque-scaling module of any family (a kiss-point offset, a friction level) absorbs it
+    while slipping, where the per-run masses take its share of the locked driving: the data
+    can hardly tell the two apart (a score within GROUP_DELTA_BIC, prediction changes
+    correlated above GROUP_CORRELATION, ``_near_tie``). Then the gain, a priori present, is
+    taken first and the other module is fitted on top of it in the next round, with the
+    gain refitted (``fit_module(..., refit_base=True)``): it is taken there if it explains
+    what the gain leaves. A best module the gain does not nearly tie is taken as before."""
+    if best["family"] == TORQUE_GAIN_FAMILY:
+        return best
+    gains = [r for r in passing if r["family"] == TORQUE_GAIN_FAMILY]
+    if not gains:
+        return best
+    change_best = _prediction_change(e_train, best["fit"].evaluation)
+    gain = gains[0]
+    corr = _near_tie(best, gain, change_best, e_train)
+    if corr is None:
+        return best
+    best["deferred"] = (f"{gain['module']} scores within {100 * T.GROUP_DELTA_BIC:.0f} % of it "
+                        f"with a prediction change correlated {corr:.2f}: the campaign's ECU "
+                        f"torque bias was taken first, this module was fitted on top of it")
+    return gain
+
+
 def _encompassing(best: dict, passing: list[dict], train, accepted: list[dict],
                   e_train: F.Evaluation,
                   cache: FitCache | None = None) -> tuple[dict, list[dict]]:
@@ -831,7 +858,8 @@ def _public(row: dict) -> dict:
             "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
             "reasons", "signature", "minor",
-            "params", "correlation_with_best", "round", "encompassing", "in_place_of")
+            "params", "correlation_with_best", "round", "encompassing", "in_place_of",
+            "deferred")
     return {k: row[k] for k in keep if k in row}
 
 
@@ -966,6 +994,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         if not passing:
             break
         best = passing[0]
+        if not any(a["family"] == TORQUE_GAIN_FAMILY for a in accepted):
+            best = _torque_gain_first(best, passing, e_train)
         # parsimony: a nested, simpler variant that passed says the same when the extra
         # parameters are negligible
         best = next((r for r in passing if best["fit"].module.reduces_to(

@@ -182,6 +182,22 @@ family 72.7 -> 77.3 %, its group 86.4 -> 90.9 %, top 3 86.4 -> 90.9 %; the provi
 scores unchanged (pg14 unexplained -> explained, pg52's payload named vehicle_mass in place
 of an engine inertia); both null batteries unchanged, case by case (0/20 each).
 
+Seventeenth change, 2026-12-24 (session 28), of selection, no value: until an engine-torque
+module is taken, the best passing module of another family that a passing engine-torque
+module nearly ties (score within GROUP_DELTA_BIC, prediction changes correlated above
+GROUP_CORRELATION: the test of the indistinguishable groups) gives way to it
+(``pipeline._torque_gain_first``; the row says so under ``deferred``) and is fitted on top
+of it in the next round, the gain refitted (sixteenth change). Every campaign carries an
+ECU bias, which a kiss-point offset or a friction level absorbs while slipping; on the
+stored outputs a minor kiss-point offset had taken the first round in two synth and five
+proving-ground suite cases and four of the twenty proving-ground nulls. Read from the
+synth suite's case 15 (a Stribeck rise of 5x noise named kiss_point_drift, now
+engine-torque gain and mu_slip_curve); every case of both suites and the null batteries
+where a gain nearly tied a better first-round module was re-diagnosed: synth first family
+77.3 -> 81.8 %, the proving ground's scores unchanged (pg16 keeps its friction-slip family,
+pg31 stays misnamed), the nulls still 0/20 (six name the ECU bias where a minor kiss offset
+stood).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
