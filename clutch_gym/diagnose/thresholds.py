@@ -195,8 +195,8 @@ synth suite's case 15 (a Stribeck rise of 5x noise named kiss_point_drift, now
 engine-torque gain and mu_slip_curve); every case of both suites and the null batteries
 where a gain nearly tied a better first-round module was re-diagnosed: synth first family
 77.3 -> 81.8 %, the proving ground's scores unchanged (pg16 keeps its friction-slip family,
-pg31 stays misnamed), the nulls still 0/20 (six name the ECU bias where a minor kiss offset
-stood).
+pg31 stays misnamed), the nulls still 0/20 (four of the battery's and three suite nulls
+name the ECU bias where a minor kiss offset stood).
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
