@@ -1082,3 +1082,29 @@ def test_the_ecu_gain_is_taken_before_a_module_it_nearly_ties():
     # a gain that is best already, or none passing: unchanged
     assert P._torque_gain_first(gain, [gain, kiss], e_train) is gain
     assert P._torque_gain_first(kiss, [kiss], e_train) is kiss
+
+
+def test_a_road_load_candidate_is_fitted_on_the_accepted_values(monkeypatch):
+    """Later rounds refit the accepted modules with a candidate, except a road-load one
+    (judged on its campaign shift): refitted with it, the torque gain trades against the
+    per-run masses on the training runs and the held-out runs pay for it."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import pipeline as P
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def fit(self, recs, module, base, start_nuisance, refit_base=False):
+        seen[module.name] = refit_base
+        raise Stop
+
+    monkeypatch.setattr(P.FitCache, "fit", fit)
+    for name in ("vehicle_mass", "road_grade", "fade_hinge", "kiss_point_offset"):
+        with pytest.raises(Stop):
+            P._candidate([], [], Lib.BY_NAME[name], [], SimpleNamespace(nuisance=None), None,
+                         0.0)
+    assert seen == {"vehicle_mass": False, "road_grade": False, "fade_hinge": True,
+                    "kiss_point_offset": True}

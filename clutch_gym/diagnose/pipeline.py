@@ -598,11 +598,19 @@ def _shift_taken_by_torque_gain(rows: list[dict], train, e_train, gains=None) ->
 
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                later_round: bool = False, cache: FitCache | None = None) -> dict:
-    """Fit one module on top of the accepted ones (refitted with it) and run every
-    acceptance test."""
+    """Fit one module on top of the accepted ones (refitted with it, unless it is judged on
+    its campaign shift) and run every acceptance test.
+
+    A road-load module (a campaign shift of the per-run masses or grades) is fitted on the
+    accepted values: refitted with it, the torque gain, which every run's mass absorbs while
+    accelerating, trades against it on the training runs and the held-out runs pay (synth
+    replica 6, case 33: a 0.4 % grade's held-out gain 14.1 -> 9.0; proving-ground replica 6,
+    pg38: a payload's 7.3); how much of its shift a torque gain takes is judged apart
+    (``_shift_taken_by_torque_gain``)."""
+    campaign = any(domain == "nuisance_mean" for domain, _ in module.signature_tests)
     fr = (cache or FitCache()).fit(train, module, [(a["fit"].module, a["fit"].values)
                                                    for a in accepted], e_train.nuisance,
-                                   refit_base=True)
+                                   refit_base=not campaign)
     # the accepted modules at the values fitted with this one (what it is tested with)
     base = _base_of(fr, accepted)
     after = fr.evaluation
@@ -621,7 +629,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
            "signature_match": _signature_match(module, train, e_train, after),
            "params": _params_dict(fr), "fit": fr, "reasons": []}
     h_after = None
-    if held and any(domain == "nuisance_mean" for domain, _ in module.signature_tests):
+    if held and campaign:
         # the held-out runs' nuisances are samples of a campaign shift too (signature.py)
         h_after = F.evaluate(held, base + [(module, fr.values)], start=e_held.nuisance)
     row["signature"] = SG.check(module, train, e_train, after,

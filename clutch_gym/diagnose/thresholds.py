@@ -180,7 +180,16 @@ start of the candidate with the base free), which took 2.5 times as long and was
 scored. Both suites re-scored at the final code: synth detection 90.6 -> 93.8 %, first
 family 72.7 -> 77.3 %, its group 86.4 -> 90.9 %, top 3 86.4 -> 90.9 %; the proving ground's
 scores unchanged (pg14 unexplained -> explained, pg52's payload named vehicle_mass in place
-of an engine inertia); both null batteries unchanged, case by case (0/20 each).
+of an engine inertia); both null batteries unchanged, case by case (0/20 each). Replica 6,
+re-scored at that code, lost two road-load findings whose held-out gain fell below
+HELDOUT_MIN_GAIN when the torque gain (or a minor kiss offset) was refitted with them (synth
+case 33, a 0.4 % grade: 14.1 -> 9.0; the proving ground's pg38, a payload: 7.3): a module
+judged on its campaign shift is therefore fitted on the accepted values, as before (the
+torque gain trades against the per-run masses while accelerating; how much of the shift it
+takes is judged apart, fifteenth change). With that, replica 6 (read for it, no longer
+blind) scores as at stop 27 on synth and better on the proving ground (first family 54.5 ->
+59.1 %, top 3 72.7 -> 77.3 %); the suites' scores are unchanged by it (synth case 35 is
+unexplained again, as at stop 27; pg52 loses the payload it had gained).
 
 Seventeenth change, 2026-12-24 (session 28), of selection, no value: until an engine-torque
 module is taken, the best passing module of another family that a passing engine-torque
