@@ -260,15 +260,19 @@ class _Problem:
 
 
 def fit_joint(recs: list[Prepared], module: Module | None, base: list,
-              start_nuisance: list | None = None, max_nfev: int | None = None) -> FitResult:
+              start_nuisance: list | None = None, max_nfev: int | None = None,
+              refit_base: bool = False) -> FitResult:
     """Fit ``module`` (None: nothing campaign-wide) on top of the accepted ``base`` modules
-    (values fixed) jointly with every recording's nuisance parameters.
+    (values fixed, unless ``refit_base``) jointly with every recording's nuisance parameters.
 
     Module parameters start from each of the module's declared starting points (the product
     over parameters, screened by one replay each, the best two refined); nuisances start from
     ``start_nuisance`` (default: as stated). Trust-region reflective inside the physical
-    bounds and +-BOUND_SIGMAS prior sigmas.
+    bounds and +-BOUND_SIGMAS prior sigmas. ``refit_base``: after the module's fit on the
+    fixed base, the base modules' parameters and the module's are refined together, a few
+    iterations from there (``FitResult.base`` holds the base modules' new values).
     """
+    refit = refit_base and bool(base) and module is not None
     if module is not None and _has_nuisance(recs):
         # stage 1: the module alone with the nuisances held (k columns: cheap), then the joint
         # refinement from there, a few iterations
@@ -276,8 +280,25 @@ def fit_joint(recs: list[Prepared], module: Module | None, base: list,
         # campaign-wide effect (all runs' masses pushed one way) that the module is to explain
         stated = [np.zeros(NU.N_NU) for _ in recs]
         first = fit_joint_fixed(recs, module, base, stated)
+        if refit:
+            return _refined_with_base(recs, module, base, stated, first)
         return _fit_joint(recs, module, base, stated, starts=[first], max_nfev=6)
-    return _fit_joint(recs, module, base, start_nuisance, max_nfev=max_nfev)
+    fr = _fit_joint(recs, module, base, start_nuisance, max_nfev=max_nfev)
+    if refit:
+        first = [_to_z(p, v) for p, v in zip(module.parameters, fr.values, strict=True)]
+        return _refined_with_base(recs, module, base, start_nuisance, first)
+    return fr
+
+
+def _refined_with_base(recs, module, base, start_nuisance, first) -> FitResult:
+    """``module`` and the ``base`` modules refined together (``with_base``) from the base's
+    values and the module's scaled parameters ``first``: a few iterations (the base starts
+    at its optimum)."""
+    z_base = [_to_z(p, v) for m, vals in base
+              for p, v in zip(m.parameters, np.asarray(vals, float), strict=True)]
+    joint = _fit_joint(recs, with_base(base, module), [], start_nuisance,
+                       starts=[np.r_[z_base, first]], max_nfev=6)
+    return _split(joint, base, module)
 
 
 def fit_joint_fixed(recs, module, base, nuisance) -> np.ndarray:
@@ -437,25 +458,9 @@ def fit_module(recs: list[Prepared], module: Module, base: list,
     first absorbs what it can of an effect found later (a campaign's ECU torque gain takes
     part of a fade at the hottest runs); held fixed, it leaves the later module only the
     rest to explain."""
-    if refit_base and base:
-        # the module on the fixed base first (as without a refit), then everything together
-        # from there: a few iterations of the joint problem (the base starts at its optimum)
-        joint = with_base(base, module)
-        z_base = [_to_z(p, v) for m, vals in base
-                  for p, v in zip(m.parameters, np.asarray(vals, float), strict=True)]
-        if _has_nuisance(recs):
-            stated = [np.zeros(NU.N_NU) for _ in recs]
-            first = fit_joint_fixed(recs, module, base, stated)
-            fr = _fit_joint(recs, joint, [], stated, starts=[np.r_[z_base, first]],
-                            max_nfev=6)
-        else:
-            alone = fit_joint(recs, module, base)
-            first = [_to_z(p, v) for p, v in zip(module.parameters, alone.values, strict=True)]
-            fr = _fit_joint(recs, joint, [], None, starts=[np.r_[z_base, first]], max_nfev=6)
-        return _split(fr, base, module)
     if _has_nuisance(recs):
-        return fit_joint(recs, module, base, start_nuisance)
-    return fit_joint(recs, module, base)
+        return fit_joint(recs, module, base, start_nuisance, refit_base=refit_base)
+    return fit_joint(recs, module, base, refit_base=refit_base)
 
 
 # ---- acceptance tests ---------------------------------------------------------------
