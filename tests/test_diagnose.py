@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -258,6 +259,71 @@ def test_a_case_whose_diagnosis_raises_is_a_failure_not_the_suites_end(tmp_path,
     assert s["targets"]["no case raised"] is False
     EV.write_outputs(tmp_path, rows, s)     # the files are written with the error rows
     assert "| 00_null_none | - | 0.0 | error |" in (tmp_path / "suite_scores.md").read_text()
+
+
+def test_an_external_generators_suite_is_scored_and_left_as_it_was(tmp_path, monkeypatch,
+                                                                    capsys):
+    """``--cases DIR``: a suite another generator wrote (suite.json + each case's recordings
+    and answer key) is diagnosed into --out and scored like the internal ones; the folder
+    it came from is only read, and a bad manifest or key is refused naming the entry and
+    the field."""
+    from clutch_gym.diagnose import evaluate as EV
+
+    ext = tmp_path / "ext"
+    keys = {"n0": {"effects": []},
+            "s1": {"generator": "theirs", "seed": 5, "tolerances": True,
+                   "ecu_torque_gain": 1.01, "total_effect_to_noise": 6.0,
+                   "effects": [{"name": "hot_fade", "family": "friction_fade",
+                                "in_library": True, "effect_to_noise": 6.0}]}}
+    for cid, key in keys.items():
+        rec = ext / cid / "recordings"
+        rec.mkdir(parents=True)
+        (rec / "answer_key.json").write_text(json.dumps(key))
+    (ext / "suite.json").write_text(json.dumps(
+        [{"case_id": "n0", "kind": "null", "dir": "n0"},
+         {"case_id": "s1", "kind": "single", "dir": "s1"}]))
+    before = sorted((p, p.stat().st_mtime_ns) for p in ext.rglob("*"))
+    cases = EV.external_suite(ext)
+    assert [(c.case_id, c.kind, c.effects) for c in cases] == [
+        ("n0", "null", ()), ("s1", "single", (("hot_fade", 0.0),))]
+    seen = []
+
+    def fake_diagnose(rec_dir, out, **kw):
+        seen.append(Path(rec_dir))
+        fam = "friction_fade" if "s1" in str(rec_dir) else "engine_torque_error"
+        out.mkdir(parents=True)
+        (out / "diagnosis.json").write_text(json.dumps({
+            "verdict": "explained", "groups": [], "minor": [], "runtime_s": 2.0,
+            "input_alignment": {}, "ranked": [],
+            "accepted": [{"family": fam, "module": "m", "params": {}}],
+            "nrmse": {"heldout_before": 1.0, "heldout_after": 0.5, "train_before": 1.0,
+                      "train_after": 0.5}}))
+
+    monkeypatch.setattr("clutch_gym.diagnose.diagnose", fake_diagnose)
+    out = tmp_path / "out"
+    assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext),
+                     "--workers", "1"]) == 0
+    assert seen == [ext.resolve() / "n0" / "recordings", ext.resolve() / "s1" / "recordings"]
+    scores = json.loads((out / "suite_scores.json").read_text())
+    assert scores["false_alarm_rate"] == 0.0 and scores["family_first_rate"] == 1.0
+    assert scores["generator"] == "external,theirs"
+    assert (out / "cases" / "s1" / "diagnosis" / "diagnosis.json").is_file()
+    assert sorted((p, p.stat().st_mtime_ns) for p in ext.rglob("*")) == before
+    capsys.readouterr()
+    # refused, naming the entry and the field
+    (ext / "suite.json").write_text(json.dumps([{"case_id": "n0", "kind": "nul", "dir": "n0"}]))
+    assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext)]) == 2
+    assert "cases[0]: kind must be one of null" in capsys.readouterr().err
+    (ext / "suite.json").write_text(json.dumps([{"case_id": "s1", "kind": "single",
+                                                 "dir": "s1"}]))
+    (ext / "s1" / "recordings" / "answer_key.json").write_text(json.dumps(
+        {"effects": [{"family": "friction_fade", "in_library": True}]}))
+    assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext)]) == 2
+    err = capsys.readouterr().err
+    assert "answer_key.json: effects[0].effect_to_noise must be a finite number" in err
+    assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext),
+                     "--nulls", "3"]) == 2
+    assert "do not combine" in capsys.readouterr().err
 
 
 def test_scorer_does_not_let_the_campaign_bias_take_the_effects_place():

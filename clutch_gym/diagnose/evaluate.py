@@ -62,6 +62,10 @@ cases re-drawn on seeds + 10 000 R (:data:`REPLICA_SEED_STEP`): every threshold 
 set while looking at the suites' own cases, so their scores are no longer blind; a replica's
 campaigns (noise, tolerances, ECU bias, temperatures) are ones nothing was tuned on.
 
+``--cases DIR`` scores a suite another generator wrote (:func:`external_suite`: a
+``suite.json`` listing the cases, each a folder of recordings with the answer key beside them
+in the shape above): the same scores on data from a simulator the project did not write.
+
 Per-case rows go to ``suite_cases.csv``; the scores to ``suite_scores.json`` and
 ``suite_scores.md`` (all written atomically). Existing case outputs are reused (resume).
 """
@@ -113,6 +117,9 @@ class Case:
     position_sensor: bool = True
     temperature_channels: bool = True
     generator: str = "synth"
+    #: an external suite's case (``--cases``): its recordings folder, which holds the
+    #: answer key; nothing is generated
+    recordings: str | None = None
 
 
 def _adder(cases: list[Case], prefix: str, seeds: tuple[int, ...], generator: str):
@@ -193,6 +200,102 @@ def null_battery(n: int, generator: str = "synth") -> tuple[Case, ...]:
     return tuple(cases)
 
 
+#: Case kinds a suite may hold (the scores' definitions above say which rate reads which)
+KINDS = ("null", "single", "out_of_library", "two", "collinear")
+
+
+def _external_error(where: str, message: str) -> ValueError:
+    return ValueError(f"{where}: {message}")
+
+
+def _check_answer_key(key: object, path: Path) -> dict:
+    """The fields of an answer key the scores read, checked (an error names the file and the
+    field): ``effects`` (each ``family``, ``in_library``, ``effect_to_noise``), optional
+    ``total_effect_to_noise``, ``tolerances``, ``ecu_torque_gain``."""
+    if not isinstance(key, dict):
+        raise _external_error(str(path), "the answer key must be a JSON object")
+    effects = key.get("effects")
+    if not isinstance(effects, list):
+        raise _external_error(str(path), "field 'effects' must be a list (empty for a null "
+                                         "case)")
+    for i, e in enumerate(effects):
+        if not isinstance(e, dict):
+            raise _external_error(str(path), f"effects[{i}] must be an object")
+        if not isinstance(e.get("family"), str) or not e["family"]:
+            raise _external_error(str(path), f"effects[{i}].family must be a non-empty string")
+        if not isinstance(e.get("in_library"), bool):
+            raise _external_error(str(path), f"effects[{i}].in_library must be true or false")
+        v = e.get("effect_to_noise")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+            raise _external_error(str(path), f"effects[{i}].effect_to_noise must be a finite "
+                                             f"number, got {v!r}")
+    for field in ("total_effect_to_noise", "ecu_torque_gain"):
+        v = key.get(field)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
+                              or not np.isfinite(v)):
+            raise _external_error(str(path), f"field {field!r} must be a finite number, "
+                                             f"got {v!r}")
+    return key
+
+
+def external_suite(path) -> tuple[Case, ...]:
+    """The cases of a suite another generator made (``--cases DIR``).
+
+    ``DIR/suite.json`` is a list (or an object with a ``cases`` list) of ``{"case_id",
+    "kind", "dir"}``: ``kind`` one of :data:`KINDS`, ``dir`` the case's folder relative to
+    ``DIR``, whose ``recordings/`` subfolder (or the folder itself) holds the recordings, their
+    sidecars and ``answer_key.json`` (see :func:`_check_answer_key`; the internal
+    generators' keys have the same shape). The diagnosis reads the recordings folder as a user
+    would (the answer key is out of its sight); nothing there is written."""
+    root = Path(path)
+    manifest = root / "suite.json"
+    if not manifest.is_file():
+        raise ValueError(f"{manifest}: no such file (a --cases folder lists its cases in "
+                         f"suite.json)")
+    try:
+        data = json.loads(manifest.read_text())
+    except json.JSONDecodeError as exc:
+        raise _external_error(str(manifest), f"not valid JSON ({exc})") from None
+    entries = data.get("cases") if isinstance(data, dict) else data
+    if not isinstance(entries, list) or not entries:
+        raise _external_error(str(manifest), "must be a non-empty list of cases (or an object "
+                                             "with a 'cases' list)")
+    cases, seen = [], set()
+    for i, entry in enumerate(entries):
+        where = f"{manifest}, cases[{i}]"
+        if not isinstance(entry, dict):
+            raise _external_error(where, "must be an object with case_id, kind, dir")
+        case_id, kind, folder = entry.get("case_id"), entry.get("kind"), entry.get("dir")
+        if not isinstance(case_id, str) or not case_id or Path(case_id).name != case_id:
+            raise _external_error(where, f"case_id must be a plain folder name, got "
+                                         f"{case_id!r}")
+        if case_id in seen:
+            raise _external_error(where, f"case_id {case_id!r} appears twice")
+        seen.add(case_id)
+        if kind not in KINDS:
+            raise _external_error(where, f"kind must be one of {', '.join(KINDS)}, got "
+                                         f"{kind!r}")
+        if not isinstance(folder, str) or not folder:
+            raise _external_error(where, f"dir must be a folder relative to {root}, got "
+                                         f"{folder!r}")
+        case_dir = (root / folder).resolve()
+        rec_dir = case_dir / "recordings" if (case_dir / "recordings").is_dir() else case_dir
+        key_path = rec_dir / "answer_key.json"
+        if not key_path.is_file():
+            raise _external_error(where, f"no answer key {key_path}")
+        try:
+            key = json.loads(key_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise _external_error(str(key_path), f"not valid JSON ({exc})") from None
+        key = _check_answer_key(key, key_path)
+        effects = tuple((str(e.get("name", e["family"])), float(e.get("size", 0.0)))
+                        for e in key["effects"])
+        cases.append(Case(case_id, kind, effects, int(key.get("seed", 0)),
+                          generator=str(key.get("generator", "external")),
+                          recordings=str(rec_dir)))
+    return tuple(cases)
+
+
 def suite(generator: str = "synth", replica: int = 0) -> tuple[Case, ...]:
     """The fixed evaluation suite of one generator; ``replica`` R >= 1: the same cases (kinds,
     effects, sizes, channels) on the seeds + :data:`REPLICA_SEED_STEP` x R, campaigns the
@@ -244,13 +347,13 @@ _COMPARABLE = {
 def _parameter_errors(key: dict, result: dict) -> dict:
     errors = {}
     accepted = {a["module"]: a for a in result["accepted"]}
-    period = float(key["noise"]["sample_period_s"])
     for eff in key["effects"]:
         for key_name, module, param, transform in _COMPARABLE.get(eff["name"], []):
             if key_name in eff["params"] and module in accepted:
                 truth = transform(float(eff["params"][key_name]))
                 got = accepted[module]["params"][param]["value"]
                 if key_name == "delay_s":
+                    period = float(key["noise"]["sample_period_s"])
                     # both relative to the logged torque: the truth's delay is behind the
                     # ECU's own value, which the log carries torque_delay_samples late; the
                     # tool's is behind the torque after its whole-sample alignment
@@ -321,9 +424,11 @@ def run_case(case: Case, root: Path) -> dict:
     from clutch_gym.diagnose import diagnose
 
     case_dir = root / "cases" / case.case_id
-    rec_dir = case_dir / "recordings"
+    rec_dir = Path(case.recordings) if case.recordings else case_dir / "recordings"
     key_path = rec_dir / "answer_key.json"
-    if not key_path.exists():
+    if case.recordings:
+        case_dir.mkdir(parents=True, exist_ok=True)
+    elif not key_path.exists():
         if case.generator == "proving_ground":
             from clutch_gym.diagnose.proving_ground import synthesize
 
@@ -337,7 +442,7 @@ def run_case(case: Case, root: Path) -> dict:
                        position_sensor=case.position_sensor,
                        temperature_channels=case.temperature_channels, tolerances=True)
     key = json.loads(key_path.read_text())
-    if int(key.get("seed", case.seed)) != case.seed:
+    if not case.recordings and int(key.get("seed", case.seed)) != case.seed:
         raise ValueError(f"{case_dir} holds case {case.case_id} drawn on seed {key['seed']}, "
                          f"this run asks for seed {case.seed} (another --replica or suite): "
                          f"use another --out")
@@ -516,10 +621,12 @@ def _run_one(args):
 
 def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                    progress: bool = True, generator: str = "synth",
-                   nulls: int | None = None, replica: int = 0) -> dict:
+                   nulls: int | None = None, replica: int = 0,
+                   cases_dir=None) -> dict:
     """Run and score a generator's suite (or its first ``limit`` cases; or, with ``nulls``,
     its null battery of that many cases, :func:`null_battery`; or, with ``replica``, the
-    suite re-drawn on unused seeds, :func:`suite`) into ``root``."""
+    suite re-drawn on unused seeds, :func:`suite`; or, with ``cases_dir``, the suite another
+    generator wrote there, :func:`external_suite`) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
@@ -529,8 +636,15 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
     if nulls is not None and replica:
         raise ValueError("--nulls and --replica are exclusive: the null battery has its own "
                          "seeds")
-    cases = (null_battery(nulls, generator) if nulls is not None
-             else suite(generator, replica))
+    if cases_dir is not None and (nulls is not None or replica):
+        raise ValueError("--cases scores the suite in that folder: --nulls and --replica "
+                         "are the internal generators' and do not combine with it")
+    if cases_dir is not None:
+        cases = external_suite(cases_dir)
+        generator = ",".join(sorted({c.generator for c in cases}))
+    else:
+        cases = (null_battery(nulls, generator) if nulls is not None
+                 else suite(generator, replica))
     root.mkdir(parents=True, exist_ok=True)
     cases = cases[:limit] if limit else cases
     t0 = time.perf_counter()
@@ -570,6 +684,11 @@ def add_cli(subparsers) -> None:
                    help="the suite's cases re-drawn on seeds + 10000 R, which no "
                         "development or scoring run has used: how the scores hold on "
                         "campaigns the method was never tuned on (default 0: the suite)")
+    p.add_argument("--cases", type=Path, default=None, metavar="DIR",
+                   help="instead of an internal generator's suite, the cases another "
+                        "generator wrote in DIR (DIR/suite.json lists them; see "
+                        "clutch_gym.diagnose.evaluate.external_suite): the diagnoses and "
+                        "scores go to --out, DIR is only read")
     p.set_defaults(func=_cli)
 
 
@@ -577,7 +696,7 @@ def _cli(args: argparse.Namespace) -> int:
     try:
         scores = evaluate_suite(args.out, workers=args.workers, limit=args.limit,
                                 generator=args.generator, nulls=args.nulls,
-                                replica=args.replica)
+                                replica=args.replica, cases_dir=args.cases)
     except ValueError as exc:
         print(f"clutch-gym evaluate-diagnosis: {exc}", file=sys.stderr)
         return 2
