@@ -278,10 +278,12 @@ def test_an_external_generators_suite_is_scored_and_left_as_it_was(tmp_path, mon
     for cid, key in keys.items():
         rec = ext / cid / "recordings"
         rec.mkdir(parents=True)
-        (rec / "answer_key.json").write_text(json.dumps(key))
+        # beside the recordings, or in the folder above them
+        (rec if cid == "n0" else rec.parent).joinpath("answer_key.json").write_text(
+            json.dumps(key))
     (ext / "suite.json").write_text(json.dumps(
         [{"case_id": "n0", "kind": "null", "dir": "n0"},
-         {"case_id": "s1", "kind": "single", "dir": "s1"}]))
+         {"case_id": "s1", "kind": "single", "dir": "s1/recordings"}]))
     before = sorted((p, p.stat().st_mtime_ns) for p in ext.rglob("*"))
     cases = EV.external_suite(ext)
     assert [(c.case_id, c.kind, c.effects) for c in cases] == [
@@ -316,7 +318,7 @@ def test_an_external_generators_suite_is_scored_and_left_as_it_was(tmp_path, mon
     assert "cases[0]: kind must be one of null" in capsys.readouterr().err
     (ext / "suite.json").write_text(json.dumps([{"case_id": "s1", "kind": "single",
                                                  "dir": "s1"}]))
-    (ext / "s1" / "recordings" / "answer_key.json").write_text(json.dumps(
+    (ext / "s1" / "answer_key.json").write_text(json.dumps(
         {"effects": [{"family": "friction_fade", "in_library": True}]}))
     assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext)]) == 2
     err = capsys.readouterr().err

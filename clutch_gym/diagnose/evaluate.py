@@ -120,6 +120,7 @@ class Case:
     #: an external suite's case (``--cases``): its recordings folder, which holds the
     #: answer key; nothing is generated
     recordings: str | None = None
+    answer_key: str | None = None
 
 
 def _adder(cases: list[Case], prefix: str, seeds: tuple[int, ...], generator: str):
@@ -243,10 +244,11 @@ def external_suite(path) -> tuple[Case, ...]:
 
     ``DIR/suite.json`` is a list (or an object with a ``cases`` list) of ``{"case_id",
     "kind", "dir"}``: ``kind`` one of :data:`KINDS`, ``dir`` the case's folder relative to
-    ``DIR``, whose ``recordings/`` subfolder (or the folder itself) holds the recordings, their
-    sidecars and ``answer_key.json`` (see :func:`_check_answer_key`; the internal
-    generators' keys have the same shape). The diagnosis reads the recordings folder as a user
-    would (the answer key is out of its sight); nothing there is written."""
+    ``DIR``, whose ``recordings/`` subfolder (or the folder itself) holds the recordings and
+    their sidecars, with ``answer_key.json`` beside them or in the folder above (see
+    :func:`_check_answer_key`; the internal generators' keys have the same shape). The
+    diagnosis reads the recordings folder as a user would (the answer key out of its sight);
+    nothing there is written."""
     root = Path(path)
     manifest = root / "suite.json"
     if not manifest.is_file():
@@ -280,9 +282,13 @@ def external_suite(path) -> tuple[Case, ...]:
                                          f"{folder!r}")
         case_dir = (root / folder).resolve()
         rec_dir = case_dir / "recordings" if (case_dir / "recordings").is_dir() else case_dir
-        key_path = rec_dir / "answer_key.json"
-        if not key_path.is_file():
-            raise _external_error(where, f"no answer key {key_path}")
+        # the key beside the recordings (as the internal generators write it) or in the
+        # folder above them, out of the diagnosis' sight
+        found = [k for k in (rec_dir / "answer_key.json", rec_dir.parent / "answer_key.json")
+                 if k.is_file()]
+        if not found:
+            raise _external_error(where, f"no answer_key.json in {rec_dir} or {rec_dir.parent}")
+        key_path = found[0]
         try:
             key = json.loads(key_path.read_text())
         except json.JSONDecodeError as exc:
@@ -292,7 +298,7 @@ def external_suite(path) -> tuple[Case, ...]:
                         for e in key["effects"])
         cases.append(Case(case_id, kind, effects, int(key.get("seed", 0)),
                           generator=str(key.get("generator", "external")),
-                          recordings=str(rec_dir)))
+                          recordings=str(rec_dir), answer_key=str(key_path)))
     return tuple(cases)
 
 
@@ -425,7 +431,7 @@ def run_case(case: Case, root: Path) -> dict:
 
     case_dir = root / "cases" / case.case_id
     rec_dir = Path(case.recordings) if case.recordings else case_dir / "recordings"
-    key_path = rec_dir / "answer_key.json"
+    key_path = Path(case.answer_key) if case.answer_key else rec_dir / "answer_key.json"
     if case.recordings:
         case_dir.mkdir(parents=True, exist_ok=True)
     elif not key_path.exists():
