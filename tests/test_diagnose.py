@@ -617,6 +617,40 @@ def test_campaign_shift_of_per_run_nuisances():
     assert not few["passed"] and "recordings" in few["why"]
 
 
+def test_a_position_residual_matters_by_the_clutch_torque_it_moves():
+    """The bearing-position structure is judged as the torque errors are: its size times the
+    slope of the TCU's torque map where the clutch slips, against the practical torque
+    fraction; a hundredth of a millimetre moves about 1 N m, below it."""
+    from clutch_gym.diagnose import practical as PR
+    from clutch_gym.params import ClutchParams, pack
+    from clutch_gym.tcu import nominal_torque
+
+    pv = pack(ClutchParams())
+    d = type("Rec", (), {"pv": pv})()
+    x = np.array([5.5, 6.5, 7.0])
+    slopes = PR._map_slopes(d, x)
+    # the map's own derivative: rising, of the order of 40-120 N m/mm where it slips
+    exact = [(nominal_torque(v + 1e-4, pv) - nominal_torque(v - 1e-4, pv)) / 2e-4 for v in x]
+    np.testing.assert_allclose(slopes, exact, rtol=0.02)
+    assert 30 < slopes[0] < slopes[1] < slopes[2] < 150
+
+    def sz(structure_mm, sigma_mm, slope):
+        nm = structure_mm * slope
+        return {"channels": {"x_to_mm": {
+                    "structure_sigma": structure_mm / sigma_mm, "structure": structure_mm,
+                    "noise_sigma": sigma_mm, "unit": "mm", "torque_equivalent_Nm": nm,
+                    "map_slope_rms_Nm_mm": slope, "torque_equivalent_pct": nm}},
+                "clutch_torque_error_pct": 1.0, "clutch_torque_mean_error_pct": 0.5,
+                "clutch_torque_error_Nm": 1.0, "clutch_torque_mean_error_Nm": 0.5}
+
+    # 0.014 mm at 80 N m/mm: 1.1 N m of 100 N m transmitted (1.1 %), more than a noise sigma
+    assert PR.matters(sz(0.014, 0.012, 80.0)) == (False, [])
+    big, why = PR.matters(sz(0.05, 0.012, 80.0))
+    assert big and "4.00 N m of clutch torque = 4.0 %" in why[0]
+    # below half a noise sigma nothing matters, whatever the torque
+    assert not PR.matters(sz(0.05, 0.2, 80.0))[0]
+
+
 def test_a_signature_the_noise_hides_is_judged_in_the_modules_own_modes():
     """A binned structure of noise size cannot judge a module (removing 13 % of it says
     nothing); the module then passes on its own modes' structure, unless its binned test is

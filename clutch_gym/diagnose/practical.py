@@ -11,6 +11,10 @@ quantity                   definition
 =========================  ==============================================================
 speed structure            RMS of the 0.1 s segment means of each speed residual beyond
                            white noise (``fit.structure_test``), in noise sigmas and rad/s
+position structure         the same of the bearing-position residual, in noise sigmas and
+                           mm, and as the clutch torque it amounts to: times the RMS slope
+                           of the TCU's torque map (``tcu.nominal_torque``) at the positions
+                           used while slipping, N m and % of the RMS transmitted torque
 implied clutch torque      J_e d(r_e)/dt while slipping, r_e the engine-speed residual in
 error                      rad/s (derivative by a Savitzky-Golay filter inside each replay
                            window): the torque the model would need to add on the engine
@@ -30,6 +34,7 @@ import numpy as np
 import scipy.signal
 
 from clutch_gym.physics.driveline import clutch_side_inertia, engine_inertia, total_ratio
+from clutch_gym.tcu import nominal_torque
 
 from . import replay as R
 from . import thresholds as T
@@ -65,14 +70,29 @@ def _excess_rms(x: np.ndarray, noise_sd: float) -> float:
     return float(np.sqrt(max(np.mean(x ** 2) - noise_sd ** 2, 0.0)))
 
 
+#: half-step of the torque map's central difference [mm]
+_SLOPE_STEP_MM = 0.01
+
+
+def _map_slopes(d: Prepared, x_used: np.ndarray) -> np.ndarray:
+    """|d T / d x_to| [N m/mm] of the TCU's torque map at the positions ``x_used``."""
+    pv, h = d.pv, _SLOPE_STEP_MM
+    return np.array([abs(nominal_torque(x + h, pv) - nominal_torque(x - h, pv)) / (2 * h)
+                     for x in x_used])
+
+
 def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
     """The physical size of a model's residuals (see the module docstring)."""
     slip_err, slip_tq, lock_err, lock_tq = [], [], [], []
+    position_slopes = []
     slip_noise, lock_noise = [], []
     sigmas: dict[str, list[float]] = {}
     for d, out, res in zip(recs, evaluation.outputs, evaluation.residuals, strict=True):
         for i, ch in enumerate(d.channels):
             sigmas.setdefault(ch.name, []).append(ch.sigma)
+            if ch.name == "x_to_mm":
+                sel = (d.mode == SLIPPING) & ch.use
+                position_slopes.append(_map_slopes(d, out[sel, R.O_X_USED]))
             if ch.name not in ("omega_e_rad_s", "omega_c_rad_s"):
                 continue
             deriv, valid, gain = _derivative_in_windows(d, res[i] * ch.sigma)
@@ -106,15 +126,21 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
     clutch_err = _excess_rms(se, float(np.sqrt(np.mean(sn ** 2))) if sn.size else 0.0)
     drive_err = _excess_rms(le, float(np.sqrt(np.mean(ln ** 2))) if ln.size else 0.0)
     mean_err = float(np.mean(se)) if se.size else 0.0
+    def pct(a, b):
+        return 100.0 * a / b if b > 0 else 0.0
+
+    slopes = cat(position_slopes)
+    slope_rms = float(np.sqrt(np.mean(slopes ** 2))) if slopes.size else 0.0
     speeds = {}
     for name, v in structure["channels"].items():
         sigma = float(np.median(sigmas.get(name, [np.nan])))
         speeds[name] = {"structure_sigma": v["structure_sigma"],
                         "structure": v["structure_sigma"] * sigma, "noise_sigma": sigma,
                         "unit": "mm" if name == "x_to_mm" else "rad/s"}
-
-    def pct(a, b):
-        return 100.0 * a / b if b > 0 else 0.0
+        if name == "x_to_mm":
+            nm = speeds[name]["structure"] * slope_rms
+            speeds[name].update(torque_equivalent_Nm=nm, map_slope_rms_Nm_mm=slope_rms,
+                                torque_equivalent_pct=pct(nm, slip_rms_tq))
 
     return {
         "channels": speeds,
@@ -133,11 +159,22 @@ def matters(sz: dict) -> tuple[bool, list[str]]:
     """Whether a residual of this physical size is worth acting on, and why (sentences)."""
     why = []
     for name, v in sz["channels"].items():
-        floor = T.PRACTICAL_POSITION_MM if v["unit"] == "mm" else T.PRACTICAL_SPEED_RAD_S
-        if v["structure_sigma"] >= T.PRACTICAL_STRUCTURE_SIGMA and v["structure"] >= floor:
+        if v["structure_sigma"] < T.PRACTICAL_STRUCTURE_SIGMA:
+            continue
+        if v["unit"] == "mm":
+            # a position error matters by the clutch torque it moves, judged as the torque
+            # errors are
+            if v.get("torque_equivalent_pct", 0.0) >= 100.0 * T.PRACTICAL_TORQUE_FRACTION:
+                why.append(f"{name} structure {v['structure_sigma']:.2f} noise sigmas "
+                           f"({v['structure']:.3g} mm, {v['torque_equivalent_Nm']:.2f} N m "
+                           f"of clutch torque = {v['torque_equivalent_pct']:.1f} % of the "
+                           f"transmitted) >= {T.PRACTICAL_STRUCTURE_SIGMA} sigma and "
+                           f"{100 * T.PRACTICAL_TORQUE_FRACTION:.0f} %")
+        elif v["structure"] >= T.PRACTICAL_SPEED_RAD_S:
             why.append(f"{name} structure {v['structure_sigma']:.2f} noise sigmas "
                        f"({v['structure']:.3g} {v['unit']}) >= "
-                       f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma and {floor} {v['unit']}")
+                       f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma and "
+                       f"{T.PRACTICAL_SPEED_RAD_S} {v['unit']}")
     # the drive-torque error is reported, not judged: behind the clutch the vehicle's inertia
     # multiplies the clutch-speed sensor's quantisation into several N m of apparent error
     for key, label in (("clutch_torque_error_pct", "implied clutch-torque error"),
@@ -151,8 +188,9 @@ def matters(sz: dict) -> tuple[bool, list[str]]:
 
 def sentence(sz: dict) -> str:
     """One line stating the size of a residual in physical units."""
-    parts = [f"{n} {v['structure_sigma']:.2f} sigma ({v['structure']:.3g} {v['unit']})"
-             for n, v in sz["channels"].items()]
+    parts = [f"{n} {v['structure_sigma']:.2f} sigma ({v['structure']:.3g} {v['unit']}"
+             + (f", {v['torque_equivalent_Nm']:.2f} N m" if "torque_equivalent_Nm" in v else "")
+             + ")" for n, v in sz["channels"].items()]
     parts.append(f"implied clutch-torque error {sz['clutch_torque_error_Nm']:.2f} N m RMS "
                  f"({sz['clutch_torque_error_pct']:.1f} % of "
                  f"{sz['clutch_torque_transmitted_rms_Nm']:.0f} N m), mean "

@@ -207,6 +207,20 @@ where a gain nearly tied a better first-round module was re-diagnosed: synth fir
 pg31 stays misnamed), the nulls still 0/20 (four of the battery's and three suite nulls
 name the ECU bias where a minor kiss offset stood).
 
+Eighteenth change, 2026-12-24 (session 29), of a value's footing: the bearing-position
+residual's practical floor was 0.01 mm, justified as "about 1 N m of clamp torque", which is
+1 % of the transmitted torque, a third of the 3 % the torque errors are held to. It is now
+the torque it amounts to: the position structure times the RMS slope of the TCU's torque map
+(``tcu.nominal_torque``) at the positions used while slipping (40-180 N m/mm), against
+PRACTICAL_TORQUE_FRACTION of the RMS transmitted torque (``practical.matters``; the sentence
+and ``diagnosis.json`` give mm and N m). Read from a suite another generator wrote, blind to
+this tool (session 29, ``evaluate-diagnosis --cases``): its six nulls all said "unexplained";
+in five a position structure of 0.6-1.2 noise sigmas (0.011-0.018 mm, about 1 N m) was the
+reason, its logger sometimes recording the bearing command of the cycle before. On both
+project suites, their replicas 6-8 and the null batteries no verdict rested on the position
+floor alone (one synth case, 48, had it beside speed and torque errors of 11 sigma and 13 %),
+so none of their scores moves.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
@@ -289,12 +303,12 @@ GROUP_CORRELATION = 0.9
 #: means beyond white noise) below half a noise sigma is smaller than what a 0.1 s average of
 #: the sensor resolves (its own noise there is sigma / sqrt(10) = 0.32 sigma).
 PRACTICAL_STRUCTURE_SIGMA = 0.5
-#: ... and never below these absolute sizes: a speed structure under a quarter of the slip
+#: ... and never below this absolute size: a speed structure under a quarter of the slip
 #: band in which lock-up is declared (1 rad/s, ``data.label_modes``) cannot change a control
-#: decision, whatever the sensor's noise; a bearing-position structure under 0.01 mm (a
-#: position sensor's resolution, ~1 N m of clamp torque near full load) likewise
+#: decision, whatever the sensor's noise. A bearing-position structure is judged by the clutch
+#: torque it moves (times the torque map's slope where the clutch slips) against
+#: PRACTICAL_TORQUE_FRACTION, as the torque errors are (eighteenth change)
 PRACTICAL_SPEED_RAD_S = 0.25
-PRACTICAL_POSITION_MM = 0.01
 #: ... and an implied clutch-torque (or drive-torque) error below this fraction of the
 #: transmitted torque is inside the accuracy of the ECU torque estimate that a TCU's torque
 #: model is calibrated against (production ECU torque signals: +-3-5 % of the torque; SAE
