@@ -4,7 +4,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 OUT    ?= out
 
-.PHONY: install demo paper test bench lint clean
+.PHONY: install demo paper test bench lint clean third-party-check
 
 # torch first, pinned: on these machines the CPU wheel of 2.13.0 is on disk, while an
 # unpinned torch (as stable-baselines3 would pull) downloads a CUDA build of several GB.
@@ -33,6 +33,13 @@ bench: install
 	$(PY) -m pip install -q -e ".[dev,bench]"
 	$(PY) benchmarks/bench_env.py
 	$(PY) benchmarks/bench_mpc.py
+
+# the diagnosis scored on a suite a generator blind to it wrote (validation/third_party_generator,
+# ~1 min to generate, ~10 min to diagnose on 2 cores)
+third-party-check: install
+	$(PY) validation/third_party_generator/make_suite.py $(OUT)/third_party/suite
+	$(PY) -m clutch_gym.cli evaluate-diagnosis --cases $(OUT)/third_party/suite \
+	    --out $(OUT)/third_party/scores
 
 lint: install
 	$(PY) -m ruff check .
