@@ -16,7 +16,8 @@
     clutch-gym synth-proving-ground --effect NAME[=SIZE] --out DIR   the same from a
                                    second, structurally independent generator
     clutch-gym evaluate-diagnosis --out DIR [--generator synth|proving_ground]   score the
-                                   diagnosis on a generator's fixed-seed suite
+                                   diagnosis on a generator's fixed-seed suite (--cases
+                                   SUITE_DIR: on any generator's suite written there)
     clutch-gym --version           the installed version
 
 A user error (a bad parameter, config or recording file, a missing input, an unusable --out,
