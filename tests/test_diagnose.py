@@ -85,6 +85,23 @@ def test_module_recovers_its_own_parameters(null_recordings, name):
         assert lo <= got <= hi
 
 
+def test_the_fade_hinge_and_the_cushion_softening_are_losses():
+    """Both are losses only: on stored diagnoses of three generators a fade hinge with a
+    negative slope (a milder fade than the table, more torque when hot) or a cushion load
+    rising with temperature was accepted only where the truth was a kiss point moving with
+    temperature (thresholds.py, nineteenth change). A milder fade stays describable, as the
+    table reached later (fade_shift's negative range), and so does a cushion curve that
+    changes shape with temperature either way (cushion_progressivity); a real fade or
+    softening the modules still recover (test_module_recovers_its_own_parameters)."""
+    for name in ("fade_hinge", "cushion_softening"):
+        rate = Lib.BY_NAME[name].parameters[0]
+        assert rate.lo == 0.0 == rate.neutral and rate.hi > 0, name
+        assert TRUTH[name][0] > 0
+    assert Lib.BY_NAME["fade_shift"].parameters[0].lo < 0
+    progressivity = Lib.BY_NAME["cushion_progressivity"].parameters[0]
+    assert progressivity.lo < 0 < progressivity.hi
+
+
 def test_null_case_is_no_significant_mismatch(tmp_path):
     rec = tmp_path / "rec"
     synthesize(rec, effects=(), seed=202)

@@ -12,7 +12,7 @@ simulate (a drive shaft, dead times, sensor errors) are returned as notes instea
 module                     family                  change (parameters, physical range)
 =========================  ======================  =============================================
 fade_hinge                 friction_fade           mu x (1 - s max(theta_cm - theta_on, 0)/100)
-                                                   s in [-0.5, 1] per 100 K, theta_on 80-350 C
+                                                   s in [0, 1] per 100 K, theta_on 80-350 C
 fade_shift                 friction_fade           the fade table d K earlier: f(theta_cm + d),
                                                    d in [-60, 100] K
 mu_slip_gradient           friction_slip_slope     mu x (1 + g v_s), g in [-0.01, 0.04] s/m
@@ -22,7 +22,7 @@ kiss_point_offset          kiss_point_drift        kiss point + dx, dx in [-2, 2
 kiss_point_thermal         kiss_point_drift        kiss point + dx + d (theta_cs - theta_ref),
                                                    d in [-0.01, 0.01] mm/K
 cushion_softening          cushion_stiffness       F x (1 - k max(theta_cs - theta_on, 0)),
-                                                   k in [-2.5e-3, 2.5e-3] 1/K, theta_on 20-300 C
+                                                   k in [0, 2.5e-3] 1/K, theta_on 20-300 C
 cushion_progressivity      cushion_stiffness       the curve's progressivity a x (1 + c (theta_cs
                                                    - theta_ref) / 100 K), c in [-1, 1]
 drive_shaft                driveline_compliance    torsional shaft, k 2e3-2e5 N m/rad, c 0-3000
@@ -484,7 +484,11 @@ MODULES: tuple[Module, ...] = (
            "the facings lose friction with temperature faster than the model's fade table",
            "slipping only; omega_e runs high (clutch torque too low) growing with facing "
            "temperature", SLIP_MODES,
-           (Parameter("slope_per_100K", "1/100 K", -0.5, 1.0, (0.2,), neutral=0.0,
+           # a loss only: a negative slope (friction above the table's as the facings heat)
+           # was, on every stored diagnosis of three generators, accepted only where the
+           # truth was a kiss point moving with temperature (more torque when hot;
+           # thresholds.py, nineteenth change); a fade milder than the table is fade_shift's
+           (Parameter("slope_per_100K", "1/100 K", 0.0, 1.0, (0.2,), neutral=0.0,
                       negligible=0.02),
             Parameter("onset_C", "C", 80.0, 350.0, (120.0, 200.0, 280.0), neutral=250.0)),
            _fade_apply, _fade_to_params,
@@ -550,7 +554,11 @@ MODULES: tuple[Module, ...] = (
            "the cushion spring's load changes with its temperature",
            "slipping; clamp load error growing with cushion temperature and deflection",
            SLIP_MODES,
-           (Parameter("softening_per_K", "1/K", -2.5e-3, 2.5e-3, (1.0e-3,), neutral=0.0,
+           # a loss only, as the fade hinge's: a steel cushion spring does not stiffen as it
+           # heats (the pack's expansion, which loads it more at a given bearing position,
+           # is the kiss point's drift), and on every stored diagnosis a rising load was
+           # accepted only where the truth was that drift (thresholds.py, nineteenth change)
+           (Parameter("softening_per_K", "1/K", 0.0, 2.5e-3, (1.0e-3,), neutral=0.0,
                       negligible=1e-4),
             Parameter("onset_C", "C", 20.0, 300.0, (80.0, 160.0), neutral=80.0)),
            _softening_apply, _softening_to_params,

@@ -221,6 +221,26 @@ project suites, their replicas 6-8 and the null batteries no verdict rested on t
 floor alone (one synth case, 48, had it beside speed and torque errors of 11 sigma and 13 %),
 so none of their scores moves.
 
+Nineteenth change, 2026-12-24 (session 29), of two physical ranges: the fade hinge's slope
+and the cushion softening's rate are losses only (``library``: [0, 1] per 100 K and [0,
+2.5e-3] 1/K, were [-0.5, 1] and [-2.5e-3, 2.5e-3]). A negative value gives more clutch torque
+as the clutch heats (a fade milder than the table; a cushion spring that stiffens), which is
+what a kiss point moving with temperature does. On every stored diagnosis of the three
+generators (both suites, replicas 6-8, the null batteries, the third-party suite) a negative
+hinge was accepted (or minor) only where the truth was a kiss-point drift (4 of 33
+acceptances, all kiss drifts; every positive one a fade, a cushion or a judder), and a
+negative softening likewise (6 acceptances, all kiss drifts, beside or in place of the kiss
+module; every positive one a cushion). A milder fade stays describable as fade_shift's
+negative range, a cushion curve changing shape either way as cushion_progressivity. Every
+case of both suites, the null batteries and the third-party suite where either module had a
+negative fit in any row (or whose truth is a fade, kiss or cushion effect) was re-diagnosed:
+the synth suite's scores unchanged, two mislabelled cushion softenings beside the right kiss
+drift gone (cases 19, 47); the proving ground's family first 73.7 -> 78.9 % (pg20, a kiss
+drift named a fade, is named kiss_point_drift), its first-or-group 89.5 -> 84.2 % (pg12's
+group had held a fade hinge of the wrong sign); nulls 0/20 on both; the third-party suite's
+c17 (a kiss drift as (theta_cs - 100 C)^1.5) is named a cushion progressivity instead of a
+fade, no score lower.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
