@@ -239,7 +239,10 @@ drift gone (cases 19, 47); the proving ground's family first 73.7 -> 78.9 % (pg2
 drift named a fade, is named kiss_point_drift), its first-or-group 89.5 -> 84.2 % (pg12's
 group had held a fade hinge of the wrong sign); nulls 0/20 on both; the third-party suite's
 c17 (a kiss drift as (theta_cs - 100 C)^1.5) is named a cushion progressivity instead of a
-fade, no score lower.
+fade, no score lower. Replica 8 (scored blind before the change), its affected cases
+re-diagnosed: synth scores unchanged (cases 20, 23 lose a mislabelled extra module), the
+proving ground's detection 81.2 -> 84.4 % (pg19, a kiss drift, now detected, as a fade
+shift), first-or-group 81.0 -> 85.7 %.
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
