@@ -126,6 +126,7 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
     clutch_err = _excess_rms(se, float(np.sqrt(np.mean(sn ** 2))) if sn.size else 0.0)
     drive_err = _excess_rms(le, float(np.sqrt(np.mean(ln ** 2))) if ln.size else 0.0)
     mean_err = float(np.mean(se)) if se.size else 0.0
+
     def pct(a, b):
         return 100.0 * a / b if b > 0 else 0.0
 
