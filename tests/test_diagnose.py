@@ -54,26 +54,34 @@ def test_every_module_has_a_truth_case():
     assert set(Lib.FAMILIES) <= {m.family for m in Lib.MODULES}
 
 
-@pytest.mark.parametrize("name", sorted(TRUTH))
-def test_module_recovers_its_own_parameters(null_recordings, name):
-    """Recordings re-made by the replay with the module in place; the fit finds the values."""
-    module = Lib.BY_NAME[name]
-    truth = np.array(TRUTH[name])
-    rng = np.random.default_rng(5)
+def _remade(null_recordings, modules, seed, drop_position=False):
+    """The null recordings re-made by the replay with ``modules`` ((module, values) pairs) in
+    place, 0.3 rad/s of noise on both speeds, the input alignment kept."""
+    rng = np.random.default_rng(seed)
     recs = []
     for rec in read_folder(null_recordings)[0]:
-        if module.needs == "x_to_ref":
-            # the actuator drives the clutch only when no position sensor is logged
+        if drop_position:
             rec = dataclasses.replace(rec, x_to_mm=None)
         d = prepare(rec)
         align_inputs([d])
-        pv, cv = Lib.apply_modules(d.pv, [(module, truth)], d.cv)
+        pv, cv = Lib.apply_modules(d.pv, modules, d.cv)
         out = d.run(pv, cv, windowed=False)
         made = prepare(dataclasses.replace(
             rec, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
             omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n)))
         made.cv[:] = d.cv          # the same input alignment
         recs.append(made)
+    return recs
+
+
+@pytest.mark.parametrize("name", sorted(TRUTH))
+def test_module_recovers_its_own_parameters(null_recordings, name):
+    """Recordings re-made by the replay with the module in place; the fit finds the values."""
+    module = Lib.BY_NAME[name]
+    truth = np.array(TRUTH[name])
+    # the actuator drives the clutch only when no position sensor is logged
+    recs = _remade(null_recordings, [(module, truth)], seed=5,
+                   drop_position=module.needs == "x_to_ref")
     before = F.evaluate(recs, [])
     result = F.fit_module(recs, module, [])
     assert result.evaluation.total < 0.5 * before.total
@@ -340,6 +348,11 @@ def test_an_external_generators_suite_is_scored_and_left_as_it_was(tmp_path, mon
     assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext)]) == 2
     err = capsys.readouterr().err
     assert "answer_key.json: effects[0].effect_to_noise must be a finite number" in err
+    (ext / "s1" / "answer_key.json").write_text(json.dumps({"effects": [
+        {"family": "friction_fade", "in_library": True, "effect_to_noise": 4.0,
+         "size": "big"}]}))
+    assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext)]) == 2
+    assert "effects[0].size must be a finite number, got 'big'" in capsys.readouterr().err
     assert cli_main(["evaluate-diagnosis", "--out", str(out), "--cases", str(ext),
                      "--nulls", "3"]) == 2
     assert "do not combine" in capsys.readouterr().err
@@ -1142,18 +1155,7 @@ def test_a_later_round_refits_the_modules_accepted_before_it(null_recordings):
     is left what it explains (``fit_module(..., refit_base=True)``)."""
     gain_module, fade = Lib.BY_NAME["engine_torque_gain_offset"], Lib.BY_NAME["fade_hinge"]
     truth = [(gain_module, np.array([0.97, 0.0])), (fade, np.array([0.3, 200.0]))]
-    rng = np.random.default_rng(11)
-    recs = []
-    for rec in read_folder(null_recordings)[0]:
-        d = prepare(rec)
-        align_inputs([d])
-        pv, cv = Lib.apply_modules(d.pv, truth, d.cv)
-        out = d.run(pv, cv, windowed=False)
-        made = prepare(dataclasses.replace(
-            rec, omega_e_rad_s=out[:, 0] + rng.normal(0, 0.3, d.n),
-            omega_c_rad_s=out[:, 1] + rng.normal(0, 0.3, d.n)))
-        made.cv[:] = d.cv
-        recs.append(made)
+    recs = _remade(null_recordings, truth, seed=11)
     alone = F.fit_module(recs, gain_module, [])
     base = [(gain_module, alone.values)]
     fixed = F.fit_module(recs, fade, base)

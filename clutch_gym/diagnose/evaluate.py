@@ -117,8 +117,8 @@ class Case:
     position_sensor: bool = True
     temperature_channels: bool = True
     generator: str = "synth"
-    #: an external suite's case (``--cases``): its recordings folder, which holds the
-    #: answer key; nothing is generated
+    #: an external suite's case (``--cases``): its recordings folder and its answer key;
+    #: nothing is generated
     recordings: str | None = None
     answer_key: str | None = None
 
@@ -209,10 +209,14 @@ def _external_error(where: str, message: str) -> ValueError:
     return ValueError(f"{where}: {message}")
 
 
+def _finite_number(v) -> bool:
+    return not isinstance(v, bool) and isinstance(v, (int, float)) and bool(np.isfinite(v))
+
+
 def _check_answer_key(key: object, path: Path) -> dict:
     """The fields of an answer key the scores read, checked (an error names the file and the
-    field): ``effects`` (each ``family``, ``in_library``, ``effect_to_noise``), optional
-    ``total_effect_to_noise``, ``tolerances``, ``ecu_torque_gain``."""
+    field): ``effects`` (each ``family``, ``in_library``, ``effect_to_noise``, optional
+    ``size``), optional ``total_effect_to_noise``, ``ecu_torque_gain``."""
     if not isinstance(key, dict):
         raise _external_error(str(path), "the answer key must be a JSON object")
     effects = key.get("effects")
@@ -226,14 +230,14 @@ def _check_answer_key(key: object, path: Path) -> dict:
             raise _external_error(str(path), f"effects[{i}].family must be a non-empty string")
         if not isinstance(e.get("in_library"), bool):
             raise _external_error(str(path), f"effects[{i}].in_library must be true or false")
-        v = e.get("effect_to_noise")
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise _external_error(str(path), f"effects[{i}].effect_to_noise must be a finite "
-                                             f"number, got {v!r}")
+        for field in ("effect_to_noise", "size"):
+            v = e.get(field, 0.0 if field == "size" else None)
+            if not _finite_number(v):
+                raise _external_error(str(path), f"effects[{i}].{field} must be a finite "
+                                                 f"number, got {v!r}")
     for field in ("total_effect_to_noise", "ecu_torque_gain"):
         v = key.get(field)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))
-                              or not np.isfinite(v)):
+        if v is not None and not _finite_number(v):
             raise _external_error(str(path), f"field {field!r} must be a finite number, "
                                              f"got {v!r}")
     return key
