@@ -349,6 +349,15 @@ def _twist(s, pv, ratio, wc0, ww0, tau):
     s[PHI_SHAFT] = new_s
 
 
+
+@njit
+def set_twist_for_torque(s, t_shaft, ratio, pv):
+    """Twist the damper and the half-shafts so that they carry ``t_shaft`` [N m at the
+    wheels] at rest relative to each other (a start without a spurious ring)."""
+    s[PHI_SHAFT] = t_shaft / pv[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD]
+    s[PHI_DAMPER] = damper_twist_for_torque(t_shaft / ratio, pv)
+    s[T_SHAFT] = t_shaft
+
 @njit
 def _shaft_torque(s, pv, ahead=0.0):
     """Torque the compliance transmits at the wheels [N m], 0 in neutral; with ``ahead`` > 0
@@ -573,9 +582,7 @@ def init_vehicle(s, pv, engaged, omega_e, theta_cm, theta_cs, theta_a, fidelity=
         # cruising in 1st: the compliance already carries the road load (no start transient)
         ratio = total_ratio(1, pv)
         t_shaft = road_load_torque(s[OMEGA_W], pv)
-        s[PHI_SHAFT] = t_shaft / pv[L.COMPLIANCE_HALFSHAFT_STIFFNESS_NM_RAD]
-        s[PHI_DAMPER] = damper_twist_for_torque(t_shaft / ratio, pv)
-        s[T_SHAFT] = t_shaft
+        set_twist_for_torque(s, t_shaft, ratio, pv)
         cruise = (pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD] * omega_e
                   + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD] * omega_e + t_shaft / ratio)
         # a steep descent can need more braking than the engine has: start at its limit

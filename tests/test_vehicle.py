@@ -391,3 +391,50 @@ def test_synchroniser_blocking_phase_and_sleeve_travel():
     full = _neutral_duration("vehicle")
     extra = 0.5 * PV[L.DRIVELINE_SYNC_TORQUE_RISE_S] + PV[L.DRIVELINE_SYNC_ENGAGE_TIME_S]
     assert full - plain == pytest.approx(extra, abs=0.006)
+
+
+def test_replay_starting_in_gear_starts_with_its_shafts_carrying_the_torque():
+    """A recording cut from a drive already under way in gear (locked, accelerating) replays
+    with the drive_shaft module from the twist that carries the engine's torque share
+    (``physics.driveline.locked_shaft_torque``): no start ring the car does not have. Untwisted,
+    the same replay rings by several rad/s at the start."""
+    from clutch_gym.diagnose import replay as R
+    from clutch_gym.physics.driveline import locked_shaft_torque, road_load_torque, total_ratio
+
+    params = ClutchParams().replace(engine={"torque_delay_s": 0.0, "torque_lag_rise_s": 0.0,
+                                            "torque_lag_fall_s": 0.0,
+                                            "idle_governor_max_Nm": 0.0},
+                                    actuator={"dead_time_s": 0.0, "play_mm": 0.0,
+                                              "rate_limit_mm_s": 1e6})
+    p = Plant(1, params=params, fidelity="vehicle")
+    p.reset(engaged=True, theta_cm=80.0, theta_cs=80.0)
+    t_cruise = p.states[0, plant.T_E]
+    rows = []
+    for k in range(400):    # a slow tip-in: the car accelerates without ringing
+        p.step(t_cruise + (50.0 - t_cruise) * min(k / 300.0, 1.0), 8.0)
+        rows.append(p.states[0].copy())
+    rows = np.array(rows[250:])          # the recording starts 2.5 s into the drive
+    pv = pack(params)
+    s0 = rows[0]
+    assert s0[plant.LOCKED] == 1.0
+    # the plant's own shafts carry what the rigid split says, to a per cent
+    net = s0[plant.T_E] - (params.driveline.engine_damping_Nms_rad
+                           + params.driveline.gearbox_damping_Nms_rad) * s0[plant.OMEGA_E]
+    split = locked_shaft_torque(net, road_load_torque(s0[plant.OMEGA_W], pv),
+                                total_ratio(1, pv), pv)
+    assert split == pytest.approx(s0[plant.T_SHAFT], rel=0.01)
+    n = rows.shape[0]
+    t = rows[:, plant.TIME] - rows[0, plant.TIME]
+    te = np.r_[rows[1:, plant.T_E], rows[-1, plant.T_E]]
+    nan = np.full(n, np.nan)
+    window = np.zeros(n, bool)
+    window[0] = True
+    cv = R.NEUTRAL.copy()
+    cv[R.CV_SHAFT_K] = 1.0
+    out = np.empty((n, R.N_OUT))
+    R.replay(pv, cv, t, te, rows[:, plant.X_TO], nan, np.ones(n, np.int64),
+             np.ones(n, np.int64), np.zeros(n), nan, nan, 25.0, 80.0, 80.0,
+             rows[:, plant.OMEGA_E], rows[:, plant.OMEGA_C], rows[:, plant.X_TO], window, 4, out)
+    start = np.abs(out[:50, R.O_WC] - rows[:50, plant.OMEGA_C]).max()
+    # untwisted (the replay before session 30) the clutch speed rang by 6.7 rad/s here
+    assert start < 0.2

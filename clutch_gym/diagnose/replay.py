@@ -32,12 +32,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from clutch_gym import layout as L
 from clutch_gym import plant as P
 from clutch_gym._jit import njit
 from clutch_gym.physics.actuator import actuator_step, lag_step, play_operator
 from clutch_gym.physics.driveline import (
     engine_inertia,
+    locked_shaft_torque,
     primary_side_inertia,
+    road_load_torque,
     total_ratio,
 )
 from clutch_gym.physics.engine import delivered_torque
@@ -190,6 +193,19 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.OMEGA_E] = merged
                 s[P.OMEGA_C] = merged
                 s[P.LOCKED] = 1.0
+            if k == 0 and k_shaft > 0.0 and g > 0:
+                # a recording that starts in gear starts with its shafts carrying the torque:
+                # locked, the share of the engine's that drives the wheels; slipping, the road
+                # load (untwisted, the model would ring where the car does not)
+                ratio = total_ratio(g, pv)
+                t_road = road_load_torque(s[P.OMEGA_W], pv)
+                t_shaft = t_road
+                if s[P.LOCKED] > 0.5:
+                    net = delivered_torque(te[0], pv) - (
+                        pv[L.DRIVELINE_ENGINE_DAMPING_NMS_RAD]
+                        + pv[L.DRIVELINE_GEARBOX_DAMPING_NMS_RAD]) * s[P.OMEGA_E]
+                    t_shaft = locked_shaft_torque(net, t_road, ratio, pv)
+                P.set_twist_for_torque(s, t_shaft, ratio, pv)
             if has_x and k == 0:
                 # the actuator model is a stable filter of the command: it runs free (a
                 # restart from the noisy measurement would only add a decaying error)

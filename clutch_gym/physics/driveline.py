@@ -52,6 +52,23 @@ def clutch_side_inertia(ratio, pv):
     return primary_side_inertia(pv) + wheel_side_inertia(pv) / (ratio * ratio)
 
 
+
+@njit
+def locked_shaft_torque(net_torque, road_torque, ratio, pv):
+    """Torque at the wheels [N m] that the shafts of a driveline locked in gear (total ratio
+    ``ratio``) carry while the net engine torque ``net_torque`` (T_e - (b_e + b_g) w_e, N m)
+    accelerates it against ``road_torque`` (T_w of :func:`road_load_torque`, N m): eq. (8)
+    split at the shafts, the engine and primary side J_p = J_e + J_f + J_c + J_a1 and the
+    wheel side J_ws of :func:`wheel_side_inertia` sharing one acceleration,
+
+        T_s = (r J_ws T_net + r^2 J_p T_w) / (r^2 J_p + J_ws).
+
+    In steady driving (T_net = T_w / r) it is the road load."""
+    j_p = engine_inertia(pv) + primary_side_inertia(pv)
+    j_ws = wheel_side_inertia(pv)
+    return (ratio * j_ws * net_torque + ratio * ratio * j_p * road_torque) / (
+        ratio * ratio * j_p + j_ws)
+
 @njit
 def road_load_torque(omega_w, pv):
     """Load torque T_w at the wheels [N m] at wheel speed omega_w [rad/s].
