@@ -681,6 +681,60 @@ def test_a_position_residual_matters_by_the_clutch_torque_it_moves():
     assert not PR.matters(sz(0.05, 0.2, 80.0))[0]
 
 
+
+def test_a_short_clutch_speed_event_matters_though_the_rms_dilutes_it():
+    """A lash or a ringing at lock-up is short: the structure test states each channel's
+    largest 0.1 s segment mean and where it lies, and a clutch speed off the model by the
+    lock-up slip band (1 rad/s) there, well outside what the noise's segment means reach,
+    matters even when the campaign's RMS is below the practical floor; the same excursion on
+    the engine speed, or one a noisy sensor's segment means reach, does not."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import fit as F
+    from clutch_gym.diagnose import practical as PR
+    from clutch_gym.diagnose.data import Channel
+
+    rng = np.random.default_rng(3)
+    n, sigma = 3000, 0.3
+    t = np.arange(n) * 0.01
+    recs, residuals = [], []
+    for k in range(2):
+        r = rng.standard_normal((2, n))
+        if k == 1:    # 2.4 rad/s on the clutch speed for 0.1 s from t = 12.00 s
+            r[1, 1200:1210] += 2.4 / sigma
+        chans = [Channel(name, i, np.zeros(n), sigma, np.ones(n, bool))
+                 for i, name in enumerate(("omega_e_rad_s", "omega_c_rad_s"))]
+        recs.append(SimpleNamespace(name=f"run{k}", t=t, window_id=np.repeat(np.arange(6), 500),
+                                    channels=chans))
+        residuals.append(r)
+    st = F.structure_test(recs, SimpleNamespace(residuals=residuals))
+    clutch = st["channels"]["omega_c_rad_s"]
+    assert clutch["peak_recording"] == "run1" and clutch["peak_time_s"] == pytest.approx(12.0)
+    assert 2.2 < clutch["peak"] < 2.6 and clutch["peak_sigma"] > 20
+    # one segment in 600: the campaign's RMS stays below the practical floor
+    assert clutch["structure_sigma"] < 0.5
+    assert st["channels"]["omega_e_rad_s"]["peak"] < 0.5
+
+    def sz(channel, peak, peak_sigma):
+        quiet = {"structure_sigma": 0.3, "structure": 0.09, "noise_sigma": sigma,
+                 "unit": "rad/s", "peak": 0.3, "peak_sigma": 3.0, "peak_recording": "run0",
+                 "peak_time_s": 1.0}
+        chans = {"omega_e_rad_s": dict(quiet), "omega_c_rad_s": dict(quiet)}
+        chans[channel].update(peak=peak, peak_sigma=peak_sigma, peak_recording="run1",
+                              peak_time_s=12.0)
+        return {"channels": chans, "clutch_torque_error_pct": 1.0, "clutch_torque_error_Nm": 1.0,
+                "clutch_torque_mean_error_pct": 0.5, "clutch_torque_mean_error_Nm": 0.5,
+                "clutch_torque_transmitted_rms_Nm": 100.0, "drive_torque_error_Nm": 5.0,
+                "drive_torque_error_pct": 8.0}
+
+    big, why = PR.matters(sz("omega_c_rad_s", 2.4, 25.0))
+    assert big and "omega_c_rad_s departs by 2.40 rad/s" in why[0] and "run1" in why[0]
+    assert PR.matters(sz("omega_e_rad_s", 2.4, 25.0)) == (False, [])
+    # the lock-up band not reached, or within a noisy sensor's own segment means
+    assert PR.matters(sz("omega_c_rad_s", 0.9, 25.0)) == (False, [])
+    assert PR.matters(sz("omega_c_rad_s", 1.5, 4.0)) == (False, [])
+    assert "at most 2.40 rad/s over 0.1 s" in PR.sentence(sz("omega_c_rad_s", 2.4, 25.0))
+
 def test_a_signature_the_noise_hides_is_judged_in_the_modules_own_modes():
     """A binned structure of noise size cannot judge a module (removing 13 % of it says
     nothing); the module then passes on its own modes' structure, unless its binned test is

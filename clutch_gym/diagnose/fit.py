@@ -509,11 +509,17 @@ def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:
     1/S, so Q = S sum(m^2) is chi-square with one degree of freedom per segment less one
     per window (the window mean was removed). Returns per channel the p-value and the RMS
     of the structure (sqrt(mean(m^2) - 1/S), noise sigmas), and the overall decision.
+
+    Beside the RMS, which a short event dilutes over the whole campaign, each channel states
+    its largest segment mean (``peak``, in the channel's unit; ``peak_sigma``, in the noise
+    sigmas of a segment mean, sigma / sqrt(S)) and where it lies (``peak_recording``,
+    ``peak_time_s``: the segment's first sample).
     """
     s = T.SEGMENT_SAMPLES
     per_channel: dict[str, dict] = {}
     for name in sorted({ch.name for d in recs for ch in d.channels}, key=_channel_order):
         means, dof = [], 0
+        peak = (0.0, 0.0, "", float("nan"))    # (|mean| in units, in sigmas, recording, t)
         for d, r in zip(recs, evaluation.residuals, strict=True):
             idx = [i for i, ch in enumerate(d.channels) if ch.name == name]
             if not idx:
@@ -521,13 +527,19 @@ def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:
             i = idx[0]
             used = d.channels[i].use
             for w in np.unique(d.window_id[used]):
-                vals = r[i][(d.window_id == w) & used]
+                where = np.flatnonzero((d.window_id == w) & used)
+                vals = r[i][where]
                 m = vals.size // s
                 if m < 1:
                     continue
                 seg = vals[: m * s].reshape(m, s).mean(axis=1)
                 means.append(seg)
                 dof += m - 1 if m > 1 else 0
+                k = int(np.argmax(np.abs(seg)))
+                size = abs(float(seg[k])) * d.channels[i].sigma
+                if size > peak[0]:
+                    peak = (size, abs(float(seg[k])) * np.sqrt(s), d.name,
+                            float(d.t[where[k * s]]))
         if not means:
             continue
         m = np.concatenate(means)
@@ -536,7 +548,8 @@ def structure_test(recs: list[Prepared], evaluation: Evaluation) -> dict:
         p = float(scipy.stats.chi2.sf(q, dof))
         rms = float(np.sqrt(max(np.mean(m ** 2) - 1.0 / s, 0.0)))
         per_channel[name] = {"p_value": p, "structure_sigma": rms, "segments": int(m.size),
-                             "q_over_dof": q / dof}
+                             "q_over_dof": q / dof, "peak": peak[0], "peak_sigma": peak[1],
+                             "peak_recording": peak[2], "peak_time_s": peak[3]}
     alpha = T.ALPHA / max(len(per_channel), 1)
     significant = [n for n, v in per_channel.items()
                    if v["p_value"] < alpha and v["structure_sigma"] >= T.MIN_STRUCTURE_SIGMA]

@@ -11,6 +11,10 @@ quantity                   definition
 =========================  ==============================================================
 speed structure            RMS of the 0.1 s segment means of each speed residual beyond
                            white noise (``fit.structure_test``), in noise sigmas and rad/s
+largest segment mean       the largest 0.1 s segment mean of each speed residual, rad/s and
+                           in its own noise sigmas (sigma / sqrt(10)), and where it lies: a
+                           short event (a lash, a ringing at lock-up) the RMS dilutes; judged
+                           on the clutch speed (``thresholds.PRACTICAL_LOCAL_CHANNELS``)
 position structure         the same of the bearing-position residual, in noise sigmas and
                            mm, and as the clutch torque it amounts to: times the RMS slope
                            of the TCU's torque map (``tcu.nominal_torque``) at the positions
@@ -138,6 +142,10 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
         speeds[name] = {"structure_sigma": v["structure_sigma"],
                         "structure": v["structure_sigma"] * sigma, "noise_sigma": sigma,
                         "unit": "mm" if name == "x_to_mm" else "rad/s"}
+        if "peak" in v and name != "x_to_mm":
+            speeds[name].update(peak=v["peak"], peak_sigma=v["peak_sigma"],
+                                peak_recording=v["peak_recording"],
+                                peak_time_s=v["peak_time_s"])
         if name == "x_to_mm":
             nm = speeds[name]["structure"] * slope_rms
             speeds[name].update(torque_equivalent_Nm=nm, map_slope_rms_Nm_mm=slope_rms,
@@ -176,6 +184,16 @@ def matters(sz: dict) -> tuple[bool, list[str]]:
                        f"({v['structure']:.3g} {v['unit']}) >= "
                        f"{T.PRACTICAL_STRUCTURE_SIGMA} sigma and "
                        f"{T.PRACTICAL_SPEED_RAD_S} {v['unit']}")
+    # a short event: the clutch speed off the model by the lock-up slip band over 0.1 s
+    for name in T.PRACTICAL_LOCAL_CHANNELS:
+        v = sz["channels"].get(name, {})
+        if (v.get("peak", 0.0) >= T.PRACTICAL_LOCAL_SPEED_RAD_S
+                and v.get("peak_sigma", 0.0) >= T.PRACTICAL_LOCAL_SIGMA):
+            why.append(f"{name} departs by {v['peak']:.2f} {v['unit']} over 0.1 s "
+                       f"({v['peak_sigma']:.1f} sigmas of a 0.1 s mean) in "
+                       f"{v['peak_recording']} at {v['peak_time_s']:.2f} s >= "
+                       f"{T.PRACTICAL_LOCAL_SPEED_RAD_S} {v['unit']} (the lock-up slip band) "
+                       f"and {T.PRACTICAL_LOCAL_SIGMA} sigmas")
     # the drive-torque error is reported, not judged: behind the clutch the vehicle's inertia
     # multiplies the clutch-speed sensor's quantisation into several N m of apparent error
     for key, label in (("clutch_torque_error_pct", "implied clutch-torque error"),
@@ -191,6 +209,7 @@ def sentence(sz: dict) -> str:
     """One line stating the size of a residual in physical units."""
     parts = [f"{n} {v['structure_sigma']:.2f} sigma ({v['structure']:.3g} {v['unit']}"
              + (f", {v['torque_equivalent_Nm']:.2f} N m" if "torque_equivalent_Nm" in v else "")
+             + (f"; at most {v['peak']:.2f} {v['unit']} over 0.1 s" if "peak" in v else "")
              + ")" for n, v in sz["channels"].items()]
     parts.append(f"implied clutch-torque error {sz['clutch_torque_error_Nm']:.2f} N m RMS "
                  f"({sz['clutch_torque_error_pct']:.1f} % of "

@@ -244,6 +244,25 @@ re-diagnosed: synth scores unchanged (cases 20, 23 lose a mislabelled extra modu
 proving ground's detection 81.2 -> 84.4 % (pg19, a kiss drift, now detected, as a fade
 shift), first-or-group 81.0 -> 85.7 %.
 
+Twentieth change, 2026-12-24 (session 30), one new criterion and two values: a residual
+also matters where the clutch speed departs from the model locally by the whole slip band in
+which lock-up is declared, PRACTICAL_LOCAL_SPEED_RAD_S = 1 rad/s (``data.label_modes``) over
+one 0.1 s segment, provided that segment's mean is PRACTICAL_LOCAL_SIGMA = 5 of its own noise
+sigmas (sigma / sqrt(10)) off: white noise's largest segment mean over a campaign's ~600
+segments is about 3.3 of them. The RMS criterion (PRACTICAL_STRUCTURE_SIGMA,
+PRACTICAL_SPEED_RAD_S) dilutes a short event over every sample of the campaign; a lash or a
+shaft ringing at a torque reversal or at lock-up is short and large, and it can flip a
+lock-up decision however quiet the rest of the drive is. Only the clutch speed is judged this
+way: the engine speed's local excursions while slipping are the implied clutch-torque error
+(judged in N m) and those of a logged engine torque late or stale by a sample, which a
+clutch model cannot act on (on the third-party suite's nulls the engine speed's largest
+segment mean reached 5 rad/s, the clutch speed's 0.8). Read from the third-party suite's
+gearbox lash (c07) and two-stage shaft (c21): their speed RMS lay at 0.47-0.50 sigma and
+0.23-0.25 rad/s, just under the RMS floor, while their clutch speed departed by 2.5 and
+2.2 rad/s at reversals and lock-ups; on the stored final models of the three suites the
+clutch speed's largest segment mean was 0.24-0.79 rad/s on every null case. Frozen before
+replica 9 was scored.
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
@@ -332,6 +351,13 @@ PRACTICAL_STRUCTURE_SIGMA = 0.5
 #: torque it moves (times the torque map's slope where the clutch slips) against
 #: PRACTICAL_TORQUE_FRACTION, as the torque errors are (eighteenth change)
 PRACTICAL_SPEED_RAD_S = 0.25
+#: ... and a short event: the clutch speed off the model by at least the lock-up slip band
+#: over one 0.1 s segment whose mean is at least PRACTICAL_LOCAL_SIGMA of its own noise
+#: sigmas (sigma / sqrt(SEGMENT_SAMPLES)) off (twentieth change)
+PRACTICAL_LOCAL_SPEED_RAD_S = 1.0
+PRACTICAL_LOCAL_SIGMA = 5.0
+#: the channels judged by their largest segment mean
+PRACTICAL_LOCAL_CHANNELS = ("omega_c_rad_s",)
 #: ... and an implied clutch-torque (or drive-torque) error below this fraction of the
 #: transmitted torque is inside the accuracy of the ECU torque estimate that a TCU's torque
 #: model is calibrated against (production ECU torque signals: +-3-5 % of the torque; SAE
