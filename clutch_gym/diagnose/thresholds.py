@@ -261,7 +261,17 @@ gearbox lash (c07) and two-stage shaft (c21): their speed RMS lay at 0.47-0.50 s
 0.23-0.25 rad/s, just under the RMS floor, while their clutch speed departed by 2.5 and
 2.2 rad/s at reversals and lock-ups; on the stored final models of the three suites the
 clutch speed's largest segment mean was 0.24-0.79 rad/s on every null case. Frozen before
-replica 9 was scored.
+replica 9 was scored. Scored together with the replay's fix of the same session (a recording
+that starts in gear starts the drive_shaft module with its shafts carrying the torque; the
+untwisted start rang by 1.3-1.7 rad/s at every upshift recording of the synth suite's case
+25), every case re-diagnosed: the third-party suite's detection 83.3 -> 91.7 %, family first
+72.2 -> 77.8 %, top 3 83.3 -> 88.9 %, out of library 33.3 -> 50 % (c07's lash "unexplained";
+c03 and c21, two drive shafts, name drive_shaft), its nulls 1/6 as before; both suites'
+scores unchanged (synth case 25 and pg25 "explained" by their drive shaft), the null
+batteries 0/20 on both. Replica 9, scored blind after both: synth detection 90.3 %, family
+first 81.0 %, top 3 90.5 %, out of library 100 %, nulls 0/12; proving ground 89.7 %, 72.2 %,
+88.9 %, 62.5 %, nulls 0/12, one held-out degradation (pg19, a kiss drift named a road-load
+error).
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
