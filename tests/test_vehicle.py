@@ -317,17 +317,22 @@ def test_diagnosed_shaft_and_actuator_load_into_the_vehicle_env(tmp_path):
     assert softer < C.first_mode_hz(PV, 1)
 
 
+
+def _replayable_params():
+    """The vehicle plant without what a replay of its logged inputs cannot see (engine torque
+    delay and lag, idle governor, actuator dead time, play and rate limit)."""
+    return ClutchParams().replace(engine={"torque_delay_s": 0.0, "torque_lag_rise_s": 0.0,
+                                          "torque_lag_fall_s": 0.0, "idle_governor_max_Nm": 0.0},
+                                  actuator={"dead_time_s": 0.0, "play_mm": 0.0,
+                                            "rate_limit_mm_s": 1e6})
+
 def test_replay_drive_shaft_is_the_vehicle_plants_driveline():
     """The diagnosis replay with the drive_shaft module runs the vehicle plant's compliant
     substep: replaying a vehicle-plant launch (inputs as recorded, speeds initialised once)
     reproduces the plant's speeds, which the rigid replay cannot."""
     from clutch_gym.diagnose import replay as R
 
-    params = ClutchParams().replace(engine={"torque_delay_s": 0.0, "torque_lag_rise_s": 0.0,
-                                            "torque_lag_fall_s": 0.0,
-                                            "idle_governor_max_Nm": 0.0},
-                                    actuator={"dead_time_s": 0.0, "play_mm": 0.0,
-                                              "rate_limit_mm_s": 1e6})
+    params = _replayable_params()
     p = Plant(1, params=params, fidelity="vehicle")
     p.reset(engaged=False, theta_cm=80.0, theta_cs=80.0)
     rows = [p.states[0].copy()]
@@ -401,11 +406,7 @@ def test_replay_starting_in_gear_starts_with_its_shafts_carrying_the_torque():
     from clutch_gym.diagnose import replay as R
     from clutch_gym.physics.driveline import locked_shaft_torque, road_load_torque, total_ratio
 
-    params = ClutchParams().replace(engine={"torque_delay_s": 0.0, "torque_lag_rise_s": 0.0,
-                                            "torque_lag_fall_s": 0.0,
-                                            "idle_governor_max_Nm": 0.0},
-                                    actuator={"dead_time_s": 0.0, "play_mm": 0.0,
-                                              "rate_limit_mm_s": 1e6})
+    params = _replayable_params()
     p = Plant(1, params=params, fidelity="vehicle")
     p.reset(engaged=True, theta_cm=80.0, theta_cs=80.0)
     t_cruise = p.states[0, plant.T_E]
