@@ -1283,3 +1283,39 @@ def test_a_road_load_candidate_is_fitted_on_the_accepted_values(monkeypatch):
                          0.0)
     assert seen == {"vehicle_mass": False, "road_grade": False, "fade_hinge": True,
                     "kiss_point_offset": True}
+
+
+def test_a_campaign_mass_is_also_judged_on_the_held_out_runs_run_free(tmp_path, monkeypatch):
+    """A mass error acts by integration, which the windowed replay restarts away: a module
+    accepted on its campaign shift is also judged on the held-out recordings run free (the
+    footing the evaluation's held-out degradation is judged on). A real payload makes the free
+    run better and passes; the same fit is refused when its free run is 5 % worse than the
+    model's without it."""
+    from clutch_gym.diagnose import pipeline as PL
+
+    synthesize(tmp_path / "rec", effects=(("mass_grade", 0.6),), seed=213, n_launch=6,
+               n_upshift=3, tolerances=True)
+    recs = [prepare(r) for r in read_folder(tmp_path / "rec")[0]]
+    align_inputs(recs)
+    train, held, _ = PL.split(recs)
+    e_train, e_held = F.evaluate(train, []), F.evaluate(held, [])
+    mass = Lib.BY_NAME["vehicle_mass"]
+
+    def candidate():
+        return PL._candidate(train, held, mass, [], e_train, e_held, F.nrmse(held, e_held))
+
+    row = candidate()
+    assert row["signature"]["campaign_shift"]
+    assert row["passed"], row["reasons"]
+    assert row["heldout_free_nrmse"] < PL._free_nrmse(held, [], e_held)
+    free = PL._free_nrmse
+
+    def worse_with_the_module(recs_, fitted, evaluation):
+        without = [(m, v) for m, v in fitted if m is not mass]
+        value = free(recs_, without, evaluation)
+        return 1.05 * value if len(without) < len(fitted) else value
+
+    monkeypatch.setattr(PL, "_free_nrmse", worse_with_the_module)
+    row = candidate()
+    assert not row["passed"]
+    assert any("held-out NRMSE run free" in r for r in row["reasons"])

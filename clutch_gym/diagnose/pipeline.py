@@ -679,6 +679,17 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
         row["heldout_eval"] = h_after
         row["reasons"] += _heldout_reasons(gain, row["heldout_nrmse"], nrmse_held,
                                            campaign_shift)
+        if campaign_shift and held:
+            # a mass or grade acts by integration, which the windowed replay restarts away:
+            # its held-out runs are also judged run free (thresholds.py, twenty-first change)
+            before = _free_nrmse(held, [(a["fit"].module, a["fit"].values) for a in accepted],
+                                 e_held)
+            row["heldout_free_nrmse"] = _free_nrmse(held, base + [(module, fr.values)],
+                                                    h_after)
+            if row["heldout_free_nrmse"] > before * (
+                    1.0 + T.MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT):
+                row["reasons"].append(f"held-out NRMSE run free {row['heldout_free_nrmse']:.4g}"
+                                      f" worse than {before:.4g}")
     row["passed"] = not row["reasons"]
     row["accepted"] = False         # set when the greedy selection takes it
     return row
@@ -864,7 +875,8 @@ def _groups(ranked: list[dict], e_train: F.Evaluation) -> list[dict]:
 def _public(row: dict) -> dict:
     keep = ("family", "module", "score", "sse_reduction", "sse_reduction_own_modes",
             "signature_match", "n_eff", "sse_by_mode",
-            "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "passed", "accepted",
+            "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "heldout_free_nrmse",
+            "passed", "accepted",
             "reasons", "signature", "minor",
             "params", "correlation_with_best", "round", "encompassing", "in_place_of",
             "deferred")
@@ -882,11 +894,16 @@ def _nrmse_block(train, held, e0_train, e0_held, e1_train, e1_held, taken) -> di
              "heldout_before": F.nrmse(held, e0_held), "heldout_after": F.nrmse(held, e1_held)}
     block["heldout_free_before"] = block["heldout_free_after"] = None
     if held:
-        for key, fitted, ev in (("heldout_free_before", [], e0_held),
-                                ("heldout_free_after", taken, e1_held)):
-            _, res = F.run_model(held, fitted, windowed=False, nuisance=ev.nuisance)
-            block[key] = F.nrmse_of(held, res)
+        block["heldout_free_before"] = _free_nrmse(held, [], e0_held)
+        block["heldout_free_after"] = _free_nrmse(held, taken, e1_held)
     return block
+
+
+def _free_nrmse(recs, fitted, evaluation: F.Evaluation) -> float:
+    """NRMSE of ``recs`` run free (first sample to last, no window restarts) with the
+    modules ``fitted`` and each run's nuisances as ``evaluation`` estimated them."""
+    _, res = F.run_model(recs, fitted, windowed=False, nuisance=evaluation.nuisance)
+    return F.nrmse_of(recs, res)
 
 
 def diagnose(recordings_dir, out_dir, progress: bool = True, plots: bool = True,

@@ -273,6 +273,22 @@ first 81.0 %, top 3 90.5 %, out of library 100 %, nulls 0/12; proving ground 89.
 88.9 %, 62.5 %, nulls 0/12, one held-out degradation (pg19, a kiss drift named a road-load
 error).
 
+Twenty-first change, 2026-12-24 (session 30), of computation, no value: a module accepted on
+its campaign shift (a mass or grade error: ``signature.py``) must also not make the held-out
+recordings run free worse by more than MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT; the windowed
+replay, on which every module's held-out test runs, restarts each 0.5 s window from the
+logged speeds, so a quantity that acts by integration hardly shows there (the free run is the
+footing the evaluation's held-out degradation is also judged on). Read from replica 9's
+pg19, so that replica's proving-ground scores are no longer blind: a kiss drift taken as a
+2.3 % lighter car improved the windowed held-out NRMSE (0.00383 -> 0.00381) and made the
+free one 12 % worse (0.00725 -> 0.00809). Every case of both suites, replica 9 and the
+third-party suite in which a road-load module passed in any round was re-diagnosed (23
+cases): pg19 alone changed, to no_significant_mismatch (replica 9's proving-ground detection
+89.7 -> 86.2 %, its held-out degradations 1 -> 0); every other accepted road-load module
+was kept, their final models' free-run held-out NRMSE 23-99 % below the nominal's (among
+them pg22's mass beside a kiss drift, where the truth is a cushion progressivity: a wrong
+module the free run does not expose).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
