@@ -288,6 +288,10 @@ cases): pg19 alone changed, to no_significant_mismatch (replica 9's proving-grou
 was kept, their final models' free-run held-out NRMSE 23-99 % below the nominal's (among
 them pg22's mass beside a kiss drift, where the truth is a cushion progressivity: a wrong
 module the free run does not expose).
+Replica 10, scored blind after the twentieth and twenty-first changes: synth detection
+90.3 %, family first 85.7 %, top 3 90.5 %, out of library 83.3 %, nulls 0/12; proving ground
+74.2 %, 61.9 %, 85.7 %, 75 %, nulls 0/12, no held-out degradation (its free-run check refused
+five masses, each beside a truth of another family).
 
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
