@@ -142,14 +142,13 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
         speeds[name] = {"structure_sigma": v["structure_sigma"],
                         "structure": v["structure_sigma"] * sigma, "noise_sigma": sigma,
                         "unit": "mm" if name == "x_to_mm" else "rad/s"}
-        if "peak" in v and name != "x_to_mm":
-            speeds[name].update(peak=v["peak"], peak_sigma=v["peak_sigma"],
-                                peak_recording=v["peak_recording"],
-                                peak_time_s=v["peak_time_s"])
         if name == "x_to_mm":
             nm = speeds[name]["structure"] * slope_rms
             speeds[name].update(torque_equivalent_Nm=nm, map_slope_rms_Nm_mm=slope_rms,
                                 torque_equivalent_pct=pct(nm, slip_rms_tq))
+        elif "peak" in v:
+            speeds[name].update({k: v[k] for k in ("peak", "peak_sigma", "peak_recording",
+                                                   "peak_time_s")})
 
     return {
         "channels": speeds,
