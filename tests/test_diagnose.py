@@ -16,11 +16,11 @@ from clutch_gym.diagnose import diagnose
 from clutch_gym.diagnose import fit as F
 from clutch_gym.diagnose import library as Lib
 from clutch_gym.diagnose import nuisance as NU
-from clutch_gym.diagnose.data import prepare
+from clutch_gym.diagnose.data import LOCKED, prepare
 from clutch_gym.diagnose.evaluate import SUITE, suite, summarise
 from clutch_gym.diagnose.pipeline import align_inputs
 from clutch_gym.diagnose.synth import synthesize
-from clutch_gym.params import ClutchParams
+from clutch_gym.params import ClutchParams, pack
 from clutch_gym.recordings import read_folder
 
 # true values for each module's self-recovery (inside the physical ranges, clearly non-null)
@@ -507,6 +507,7 @@ def proving_ground_cases(tmp_path_factory):
     results, keys = {}, {}
     for name, size, seed, runs in (("gearbox_backlash", 1.0, 401, (4, 2)),
                                    ("torque_ripple", 1.0, 402, (4, 2)),
+                                   ("fullload_droop", 1.0, 403, (4, 2)),
                                    ("cushion_progressivity", 0.6, 404, (6, 4))):
         rec = root / name / "rec"
         keys[name] = synthesize_pg(rec, effects=((name, size),), seed=seed, n_launch=runs[0],
@@ -550,6 +551,58 @@ def test_out_of_library_candidates_name_the_right_physics(proving_ground_cases, 
     strong = [c["kind"] for c in candidates if c["strong"]]
     assert strong and strong[0] == kind, candidates[:3]
     assert candidates[0]["physics"] and candidates[0]["evidence"]
+
+
+def test_a_full_load_droop_is_named_in_the_upper_half_of_the_engine_map(proving_ground_cases):
+    """The proving ground's droop (the engine short of its logged torque above 280 rad/s at
+    high pedal) acts in a few per cent of the locked running. The droop test's high-load
+    class is the upper half of the engine map, where it names the droop; its class before,
+    the top quartile of T_e, mixed in part-load running and left the case "unclassified"."""
+    result = proving_ground_cases["fullload_droop"]
+    assert result["verdict"] == "unexplained", (result["accepted"], result["practical"])
+    candidates = result["unexplained"][0]["candidates"]
+    strong = [c for c in candidates if c["strong"]]
+    assert strong and strong[0]["kind"] == "engine_speed_torque_droop", candidates[:3]
+    evidence = strong[0]["evidence"]
+    assert evidence["high_load_class"] == "full_load"
+    assert evidence["slope_difference_Nm_per_100_rad_s"] < 0     # the torque falls with speed
+    # the ECU's torque gain is the one family that may stand beside it
+    assert {a["family"] for a in result["accepted"]} <= {"engine_torque_error"}
+
+
+def test_a_droop_stand_in_is_judged_by_the_high_load_running_not_by_all_locked_running():
+    """A torque-chain gain lowers the locked residual wherever the engine pulls: it stands
+    in for a droop only when its gain lies in the high-load running where the droop acts."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.pipeline import _stand_ins
+
+    n = 200
+    mode = np.full(n, LOCKED)
+    te = np.where(np.arange(n) < 20, 150.0, 40.0)        # 20 samples near full load
+    channel = SimpleNamespace(name="omega_e_rad_s", measured=np.full(n, 300.0))
+    d = SimpleNamespace(channels=[channel], te=te, mode=mode, pv=pack(ClutchParams()))
+    droop = {"kind": "engine_speed_torque_droop", "strong": True, "strength": 10.0,
+             "evidence": {"high_load_class": "full_load", "high_load_threshold": 0.5}}
+
+    def module(gain_where):
+        r0 = np.ones((1, n))
+        r1 = np.where(gain_where, 0.0, 1.0)[None, :]
+        before = SimpleNamespace(residuals=[r0])
+        after = SimpleNamespace(residuals=[r1])
+        gain = float(gain_where.sum())
+        return {"module": "engine_torque_gain_offset", "before_eval": before,
+                "fit": SimpleNamespace(evaluation=after),
+                "sse_by_mode": {"locked": {"before": gain, "after": 0.0},
+                                "slipping": {"before": 0.1 * gain, "after": 0.0}}}
+
+    spread = module(np.arange(n) % 2 == 0)              # all over the locked running
+    at_load = module(np.arange(n) < 20)                 # only where the droop acts
+    assert _stand_ins([spread], [droop], [d]) == []
+    assert "high-load locked running" in spread["stand_in_checked"][0]
+    assert _stand_ins([at_load], [droop], [d]) == [at_load]
+    # without recordings the mode share alone decides
+    assert _stand_ins([module(np.arange(n) % 2 == 0)], [droop]) != []
 
 
 def _shift_case(rng, shift_sigma, runs=10, spread_sigma=1.0):

@@ -79,8 +79,11 @@ torque_reversal_lash       gearbox / driveline   energy and signed jump of the s
                                                  t on the controls' degrees of freedom
 engine_speed_torque_       full-load torque      engine-torque error (locked, both         1
                            curve falling with    channels) against engine speed: slope at
-                           speed (droop)         high load (top quartile of T_e) minus
-                                                 slope at low load (below the median)
+                           speed (droop)         high load (the upper half of the engine
+                                                 map, T_e >= 0.5 full load; the top
+                                                 quartile of T_e where fewer than 20
+                                                 samples get there) minus slope at low
+                                                 load (below the median of T_e)
 open_clutch_drag           drag of a disc not    clutch open, engine running: the engine   1
                            fully released /      loses torque in the direction of slip,
                            viscous drag          the turning clutch shaft gains it; drag
@@ -195,6 +198,17 @@ SHAFT_TURNING_RAD_S = 5.0
 MIN_SLIP_RAD_S = 5.0
 #: Segment length of the unclassified structure test (0.1 s at 100 Hz)
 SEGMENT = 10
+#: Load (T_e over the full-load torque at the engine speed) from which locked running is the
+#: droop test's "high load": the upper half of the engine map, where a full-load curve's error
+#: lives. A launch and an upshift drive most locked samples at part load (the proving ground's
+#: top quartile of T_e sat at a median 0.38 of full load), so the top quartile of T_e, the
+#: class before, diluted a droop with part-load samples: its full-load droop cases pg46/47
+#: scored 1.1 and 2.2 ("unclassified" instead), 10.2 and 11.9 with this class, the null cases
+#: at most 2.0 (thresholds.py, twenty-second change)
+DROOP_HIGH_LOAD_FRACTION = 0.5
+#: Fewest high-load samples for that class; fewer (a campaign that never runs above half load):
+#: the top quartile of T_e, the part-load speed dependence, is tested instead
+DROOP_MIN_HIGH_LOAD_SAMPLES = 20
 
 KINDS = ("clutch_order_ripple", "engine_order_ripple", "judder_band", "torque_reversal_lash",
          "engine_speed_torque_droop", "open_clutch_drag", "slip_speed_dependence",
@@ -927,6 +941,24 @@ def _clutch_terms(rec: _Rec, sgn: np.ndarray, clutch_side: np.ndarray | None = N
     return [(-sgn / (rec.j_ch[0] * rec.sigma[0]), 0), (gain_c, 1)]
 
 
+def _high_load(mode, we, te, load, high_class: str, threshold: float) -> np.ndarray:
+    """Locked running in the droop test's high-load class: ``"full_load"`` (``load`` >=
+    ``threshold``) or ``"top_quartile"`` (``te`` >= ``threshold`` N m)."""
+    base = (mode == LOCKED) & (we > ENGINE_RUNNING_RAD_S) & (te > 0)
+    return base & ((load >= threshold) if high_class == "full_load" else (te >= threshold))
+
+
+def droop_high_load(d: Prepared, evidence: dict) -> np.ndarray:
+    """The samples of ``d`` in the high-load class of an ``engine_speed_torque_droop``
+    candidate (its ``evidence``): where the droop it reports acts."""
+    we = np.asarray(d.channels[_channel_index(d, "omega_e_rad_s")].measured, float)
+    te = np.asarray(d.te, float)
+    flt = _full_load(we, d.pv)
+    load = np.where(flt > 1.0, te / np.maximum(flt, 1.0), 0.0)
+    return _high_load(np.asarray(d.mode), we, te, load, evidence["high_load_class"],
+                      evidence["high_load_threshold"])
+
+
 def _droop(recs: list[_Rec]) -> dict | None:
     # locked only: with the clutch open a drag would pass for an engine error, and slipping
     # mixes in the clutch torque's error
@@ -935,9 +967,14 @@ def _droop(recs: list[_Rec]) -> dict | None:
     if te.size < 50:
         return None
     q75, q50 = np.quantile(te, 0.75), np.quantile(te, 0.5)
+    loads = np.concatenate([rec.load[s] for rec, s in zip(recs, sels, strict=True)])
+    if int(np.sum(loads >= DROOP_HIGH_LOAD_FRACTION)) >= DROOP_MIN_HIGH_LOAD_SAMPLES:
+        high_class, threshold = "full_load", DROOP_HIGH_LOAD_FRACTION
+    else:
+        high_class, threshold = "top_quartile", float(q75)
     classes = []
     for rec, sel in zip(recs, sels, strict=True):
-        hi = sel & (rec.te >= q75) & (rec.te > 0)
+        hi = sel & _high_load(rec.mode, rec.we, rec.te, rec.load, high_class, threshold)
         classes.append((hi, sel & (rec.te <= q50) & ~hi))
     load_hi = np.concatenate([rec.load[h] for rec, (h, _) in zip(recs, classes, strict=True)])
     w_hi = np.concatenate([rec.we[h] for rec, (h, _) in zip(recs, classes, strict=True)])
@@ -964,7 +1001,10 @@ def _droop(recs: list[_Rec]) -> dict | None:
           "low_load_slope_Nm_per_100_rad_s": lo_slope,
           "low_load_slope_se_Nm_per_100_rad_s": lo_se,
           "high_load_mean_error_Nm": hi_mean, "high_load_mean_error_se_Nm": hi_mean_se,
-          "high_load_from_Nm": float(q75), "low_load_below_Nm": float(q50),
+          # the high-load class: T_e >= threshold x full load ("full_load"), or T_e >=
+          # threshold N m ("top_quartile")
+          "high_load_class": high_class, "high_load_threshold": threshold,
+          "low_load_below_Nm": float(q50),
           "high_load_median_fraction_of_full_load": float(np.median(load_hi))
           if load_hi.size else float("nan"),
           "high_load_speed_range_rad_s": [float(w_hi.min()), float(w_hi.max())],

@@ -435,6 +435,24 @@ def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
 
 
+def _high_load_share(a: dict, recs, candidate: dict) -> float | None:
+    """Share of module ``a``'s training gain (squared speed residuals before minus after, as
+    ``_sse_by_mode`` sums them) that lies in the high-load locked running where a torque-curve
+    droop acts (``characterise.droop_high_load``); None when it cannot be measured."""
+    from .characterise import droop_high_load
+
+    before, after = a.get("before_eval"), a["fit"].evaluation
+    by_mode = a.get("sse_by_mode", {})
+    total = sum(max(v["before"] - v["after"], 0.0) for v in by_mode.values())
+    if before is None or recs is None or total <= 0:
+        return None
+    gain = 0.0
+    for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
+        region = droop_high_load(d, candidate["evidence"])
+        gain += float(((r0 ** 2).sum(axis=0) - (r1 ** 2).sum(axis=0))[region].sum())
+    return max(gain, 0.0) / total
+
+
 def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[dict]:
     """Accepted modules that stand in for strong out-of-library physics.
 
@@ -465,6 +483,18 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
                         f"{c['evidence']['frequency_hz']:.1f} Hz: {100 * band:.1f} % of its "
                         f"gain while slipping lies within "
                         f"{T.JUDDER_STAND_IN_HALF_WIDTH_HZ:g} Hz of it")
+                    continue
+            if (share >= T.STAND_IN_SHARE and c["kind"] == "engine_speed_torque_droop"
+                    and recs is not None):
+                # a droop acts at high load only, a small part of the locked running: a
+                # torque-chain gain (the campaign's ECU bias) also lowers the locked residual
+                # wherever the engine pulls
+                high = _high_load_share(a, recs, c)
+                if high is not None and high < T.STAND_IN_SHARE:
+                    a.setdefault("stand_in_checked", []).append(
+                        f"not a stand-in for the engine_speed_torque_droop: "
+                        f"{100 * high:.0f} % of its gain lies in the high-load locked "
+                        f"running where the droop acts ({100 * share:.0f} % while locked)")
                     continue
             if share >= T.STAND_IN_SHARE:
                 a["stand_in"] = (f"{100 * share:.0f} % of its gain lies while "

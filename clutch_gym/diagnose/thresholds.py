@@ -293,6 +293,35 @@ Replica 10, scored blind after the twentieth and twenty-first changes: synth det
 74.2 %, 61.9 %, 85.7 %, 75 %, nulls 0/12, no held-out degradation (its free-run check refused
 five masses, each beside a truth of another family).
 
+Twenty-second change, 2026-12-24 (session 31), of computation, no value: (1) the droop test's
+high-load class (``characterise.DROOP_HIGH_LOAD_FRACTION``) is the upper half of the engine
+map (T_e >= 0.5 x the full-load torque at that speed) where at least 20 locked samples get
+there, the top quartile of T_e otherwise. A full-load curve's error lives near full load; a
+launch and an upshift drive most locked samples at part load (the proving ground's top
+quartile of T_e sat at a median 0.38 of full load), so the quartile diluted a droop. Read
+from the proving ground's pg46/47 (so that suite's candidate kinds are not blind): their
+droop strengths 1.1 / 2.2 -> 10.2 / 11.9, named in place of "unclassified"; on the final
+models of null cases at most 2.0 (proving ground), 1.3 (synth, third party: their campaigns
+seldom run above half load), and beside other physics at most 4.0 (synth 44, a judder),
+under Z_STRONG. (2) A droop's stand-in test reads the share of a module's gain in that
+high-load locked running (``pipeline._high_load_share``), not in all locked running: a
+torque-chain gain lowers the locked residual wherever the engine pulls. On pg46 the ECU-gain
+module's share there is 61 % (63 % while locked): its -2.4 % gain (the key's -1.8 %) stays
+withheld as the droop's stand-in, where it had been accepted beside an "unclassified"
+verdict. Every case of the three suites whose verdict was unexplained (the only ones
+``characterise`` runs on) was re-diagnosed (35 cases): no score changed on any suite
+(pg46's held-out free-run NRMSE gain from the withheld gain, 0.0206 -> 0.0174, is lost).
+
+Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
+(lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
+third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,
+and failed the signature tests as the dead-time variant does; no generator's commands make a
+rate limit show. (2) Keeping the first round's SSE bar (MIN_SSE_REDUCTION) in a round whose
+base holds only the ECU torque gain: on the stored diagnoses 11 null campaigns of the
+batteries and suites had a later-round module failing only on MIN_SSE_REDUCTION_LATER with a
+2.1-5.0 % reduction (the gain's leftover is absorbable by a kiss point, a slip curve, an
+actuator lag), against three small effects it could have found (pg12, synth 15 and 21).
+
 Tried and withdrawn, 2026-12-23 (session 23): judging a finding minor by the practical size of
 the nominal residual (every module minor when the nominal residual is below the practical
 floor; negligible-parameter findings accepted when they take a practical residual below it).
