@@ -605,6 +605,40 @@ def test_a_droop_stand_in_is_judged_by_the_high_load_running_not_by_all_locked_r
     assert _stand_ins([module(np.arange(n) % 2 == 0)], [droop]) != []
 
 
+def test_an_open_clutch_drag_stand_in_is_withheld_whatever_the_verdict(null_recordings,
+                                                                       tmp_path):
+    """A module whose gain lies while the clutch is open stands in for a drag when the model
+    without it leaves a strong open-clutch drag; the check runs on the final model, before
+    the verdict (the module had taken the drag below the practical floor)."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose.pipeline import _open_drag_stand_ins
+
+    drag_root = tmp_path / "drag"
+    synthesize(drag_root, effects=(("open_drag", 0.6),), seed=201, n_launch=3, n_upshift=2)
+
+    def loaded(root):
+        recs = [prepare(r) for r in read_folder(root)[0]]
+        align_inputs(recs)
+        return recs, F.evaluate(recs, [])
+
+    def module(open_share):
+        gain = Lib.BY_NAME["engine_torque_gain_offset"]
+        return {"module": gain.name, "fit": SimpleNamespace(module=gain,
+                                                            values=np.array([1.0, 0.0])),
+                "sse_by_mode": {"open": {"before": open_share, "after": 0.0},
+                                "slipping": {"before": 1.0 - open_share, "after": 0.0}}}
+
+    drag, e_drag = loaded(drag_root)
+    null, e_null = loaded(null_recordings)
+    taken = module(0.9)
+    assert _open_drag_stand_ins([taken], [], drag, e_drag) == [taken]
+    assert "open_clutch_drag" in taken["stand_in"] and "90 % of its gain" in taken["stand_in"]
+    # no drag without it: no stand-in; a gain that lies elsewhere: not this stand-in
+    assert _open_drag_stand_ins([module(0.9)], [], null, e_null) == []
+    assert _open_drag_stand_ins([module(0.3)], [], drag, e_drag) == []
+
+
 def _shift_case(rng, shift_sigma, runs=10, spread_sigma=1.0):
     """Prepared-like recordings with a grade prior and evaluations whose per-run grade
     estimates are a common shift plus run-to-run spread (in prior sigmas)."""

@@ -1220,6 +1220,14 @@ def _unclassified(recs: list[_Rec]) -> dict | None:
 
 
 # ---- entry point -------------------------------------------------------------------------
+def open_clutch_drag(recs: list[Prepared], outputs: list[np.ndarray],
+                     residuals: list[np.ndarray]) -> dict | None:
+    """The ``open_clutch_drag`` candidate alone (see :func:`characterise`), or None."""
+    if not recs:
+        return None
+    return _open_drag(_prepare(recs, outputs, residuals))
+
+
 def characterise(recs: list[Prepared], outputs: list[np.ndarray],
                  residuals: list[np.ndarray]) -> list[dict]:
     """Physical explanations for residual structure that the accepted modules left, with

@@ -505,6 +505,36 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
     return out
 
 
+def _open_drag_stand_ins(accepted: list[dict], minor: list[dict], recs,
+                         e0_all: F.Evaluation) -> list[dict]:
+    """Accepted modules that stand in for an open-clutch drag, whatever the verdict.
+
+    A module whose training gain lies mostly (>= STAND_IN_SHARE) while the clutch is open is
+    a drag's stand-in when the final model without it leaves a strong ``open_clutch_drag``
+    (``characterise``): it took the drag's residual, often below the practical floor, so the
+    unexplained path, where the other kinds' stand-ins are found, is never reached (replica
+    10's synth case 41: an engine delay with 98 % of its gain while open took a 2.9 N m drag;
+    thresholds.py, twenty-third change)."""
+    from .characterise import open_clutch_drag
+
+    out = []
+    for a in accepted:
+        gains = {m: v["before"] - v["after"] for m, v in a.get("sse_by_mode", {}).items()}
+        total = sum(g for g in gains.values() if g > 0)
+        share = max(gains.get("open", 0.0), 0.0) / total if total > 0 else 0.0
+        if share < T.STAND_IN_SHARE:
+            continue
+        others = [(b["fit"].module, b["fit"].values) for b in minor + accepted if b is not a]
+        without = F.evaluate(recs, others, start=e0_all.nuisance)
+        drag = open_clutch_drag(recs, without.outputs, without.residuals)
+        if drag is not None and drag["strong"]:
+            a["stand_in"] = (f"{100 * share:.0f} % of its gain lies while open, where without "
+                             f"it an open_clutch_drag of {drag['evidence']['drag_Nm']:.1f} N m "
+                             f"(strength {drag['strength']:.1f}) acts")
+            out.append(a)
+    return out
+
+
 def _simpler_in_place(stand_ins: list[dict], rows: list[dict], candidates: list[dict],
                       recs) -> dict:
     """For each stand-in, the simpler nested variant of its group (a subset of its
@@ -1072,6 +1102,16 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     accepted = [a for a in accepted if not a["minor"]]
     taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                   e0_all)
+    drag_stand_ins = _open_drag_stand_ins(accepted, minor, recs, e0_all)
+    if drag_stand_ins:
+        accepted = [a for a in accepted if a not in drag_stand_ins]
+        for a in drag_stand_ins:
+            a["accepted"] = False
+            a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
+        taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
+                                                                      e0_all)
+        e_train = _refit(train, taken, e_train, e0_train)
+        e_held = _refit(held, taken, e_held, e0_held)
     matters1, why1 = PR.matters(size1)
     size0 = PR.size(recs, e0_all, structure0)
     matters0, why0 = PR.matters(size0)
@@ -1094,17 +1134,18 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     else:
         verdict = "unexplained"
     candidates = []
-    stand_ins: list[dict] = []
+    stand_ins: list[dict] = list(drag_stand_ins)
     if verdict == "unexplained":
         from .characterise import characterise
 
         candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
-        stand_ins = _stand_ins(accepted, candidates, train)
-        if stand_ins:
-            simpler = _simpler_in_place(stand_ins, ranked + later, candidates, train)
+        found = _stand_ins(accepted, candidates, train)
+        stand_ins += found
+        if found:
+            simpler = _simpler_in_place(found, ranked + later, candidates, train)
             accepted = [simpler.get(id(a), a) for a in accepted
-                        if a not in stand_ins or id(a) in simpler]
-            for a in stand_ins:   # the ranked row says why it is out after all
+                        if a not in found or id(a) in simpler]
+            for a in found:   # the ranked row says why it is out after all
                 a["accepted"] = False
                 a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
             taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,

@@ -312,6 +312,20 @@ verdict. Every case of the three suites whose verdict was unexplained (the only 
 ``characterise`` runs on) was re-diagnosed (35 cases): no score changed on any suite
 (pg46's held-out free-run NRMSE gain from the withheld gain, 0.0206 -> 0.0174, is lost).
 
+Twenty-third change, 2026-12-24 (session 31), of computation, no value: an accepted module
+with at least STAND_IN_SHARE of its training gain while the clutch is open is an open-clutch
+drag's stand-in when the final model without it leaves a strong ``open_clutch_drag``
+(``pipeline._open_drag_stand_ins``), checked before the verdict: the module takes the drag's
+residual below the practical floor, so the unexplained path, where the other kinds'
+stand-ins are found, was never reached. Read from replica 10's synth 41 (an engine delay
+with 98 % of its gain while open beside a 2.9 N m drag) and pg49 (an ECU gain with 79 %), so
+replica 10 is no longer blind there: both turn "unexplained" with the drag named (strength
+16.7, 9.7), the gain withheld. Across every stored diagnosis of this project (all replicas
+and batteries since session 14) a module with >= 60 % of its gain while open was accepted
+only in drag cases (synth 41, pg48, pg49) and in three third-party cases (c09 an engine lag,
+c11 and c16 the campaign's ECU gain: its torque cut while open), where the model without it
+leaves no strong drag: re-diagnosed, they are unchanged. No case of the three suites changes.
+
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
 third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,
