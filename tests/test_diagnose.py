@@ -570,6 +570,36 @@ def test_a_full_load_droop_is_named_in_the_upper_half_of_the_engine_map(proving_
     assert {a["family"] for a in result["accepted"]} <= {"engine_torque_error"}
 
 
+def test_a_full_load_droop_gets_a_proposed_correction_that_fits_it(proving_ground_cases):
+    """Named outside the library, the droop is also modelled: a generic correction (the
+    delivered torque short of the logged above an onset speed, from half load up) fitted on
+    top of the final model, reported under "proposed", never accepted."""
+    result = proving_ground_cases["fullload_droop"]
+    key = proving_ground_cases["answer_keys"]["fullload_droop"]["effects"][0]["params"]
+    proposed = {p["kind"]: p for p in result["proposed"]}
+    droop = proposed["engine_speed_torque_droop"]
+    assert droop["module"] not in [a["module"] for a in result["accepted"]]
+    onset = droop["params"]["onset_rad_s"]["value"]
+    assert abs(onset - key["onset_rad_s"]) < 30.0
+    assert droop["params"]["droop_Nm_per_100_rad_s"]["value"] > 0      # short of the log
+    assert droop["train_sse_reduction"] > 0.3
+
+
+def test_the_proposed_droop_acts_at_full_load_above_its_onset_only():
+    from clutch_gym.diagnose import replay as R
+    from clutch_gym.physics.engine import full_load_torque
+
+    pv = pack(ClutchParams())
+    cv = R.NEUTRAL.copy()
+    Lib.PROPOSED["engine_speed_torque_droop"].apply(pv, cv, np.array([30.0, 250.0]))
+    full = full_load_torque(350.0, pv)
+    assert R.droop_torque(full, 350.0, cv, pv) == pytest.approx(30.0)       # 100 rad/s above
+    assert R.droop_torque(0.75 * full, 350.0, cv, pv) == pytest.approx(15.0)  # half-way up
+    assert R.droop_torque(0.4 * full, 350.0, cv, pv) == 0.0                 # part load
+    assert R.droop_torque(full, 240.0, cv, pv) == 0.0                       # below the onset
+    assert R.droop_torque(-20.0, 350.0, cv, pv) == 0.0                      # engine braking
+
+
 def test_a_droop_stand_in_is_judged_by_the_high_load_running_not_by_all_locked_running():
     """A torque-chain gain lowers the locked residual wherever the engine pulls: it stands
     in for a droop only when its gain lies in the high-load running where the droop acts."""
@@ -637,6 +667,27 @@ def test_an_open_clutch_drag_stand_in_is_withheld_whatever_the_verdict(null_reco
     # no drag without it: no stand-in; a gain that lies elsewhere: not this stand-in
     assert _open_drag_stand_ins([module(0.9)], [], null, e_null) == []
     assert _open_drag_stand_ins([module(0.3)], [], drag, e_drag) == []
+
+
+def test_an_open_clutch_drag_is_named_and_its_proposed_correction_improves_the_held_out_fit(
+        tmp_path):
+    """The synth generator's drag across the open clutch: named by characterise, modelled by
+    the proposed correction (engine -> clutch shaft, d0 + d1 |slip|) with a held-out gain,
+    and kept out of the accepted modules and of the parameter file."""
+    rec = tmp_path / "rec"
+    synthesize(rec, effects=(("open_drag", 0.6),), seed=201, n_launch=3, n_upshift=2)
+    result = diagnose(rec, tmp_path / "out", progress=False, plots=False)
+    assert result["verdict"] == "unexplained"
+    assert result["unexplained"][0]["candidates"][0]["kind"] == "open_clutch_drag"
+    drag = {p["kind"]: p for p in result["proposed"]}["open_clutch_drag"]
+    assert drag["params"]["drag_Nm"]["value"] > 0.5
+    assert drag["heldout_gain"] > 10.0
+    assert drag["heldout_free_nrmse"]["after"] < drag["heldout_free_nrmse"]["before"]
+    assert "open_clutch_drag" not in [a["module"] for a in result["accepted"]]
+    if not result["accepted"]:
+        assert ClutchParams.from_toml(tmp_path / "out" / "fitted_params.toml") == ClutchParams()
+    assert "Proposed correction for open_clutch_drag" in (tmp_path / "out" /
+                                                          "report.md").read_text()
 
 
 def _shift_case(rng, shift_sigma, runs=10, spread_sigma=1.0):

@@ -743,6 +743,53 @@ MODULES = tuple(dataclasses.replace(m, signature_tests=SIGNATURE_TESTS[m.name])
 BY_NAME = {m.name: m for m in MODULES}
 
 
+# ---- proposed corrections: physics outside the named families -----------------------------
+def _drag_apply(pv, cv, v):
+    cv[R.CV_DRAG] = v[0]
+    cv[R.CV_DRAG_SLOPE] = v[1]
+
+
+def _droop_apply(pv, cv, v):
+    from .characterise import DROOP_HIGH_LOAD_FRACTION
+
+    cv[R.CV_DROOP] = v[0]
+    cv[R.CV_DROOP_ONSET] = v[1]
+    # from where the droop test's high-load class starts (the upper half of the engine map)
+    cv[R.CV_DROOP_FROM_LOAD] = DROOP_HIGH_LOAD_FRACTION
+
+
+#: Generic corrections for what ``characterise`` names outside the library, keyed by its
+#: candidate kind. When such a kind is strong the pipeline fits its correction on top of the
+#: final model and reports it under ``proposed`` with its held-out gain: a model of the
+#: missing physics and how much it improves the fit, never accepted, never written to
+#: ``fitted_params.toml`` (its family ``"proposed"`` is none of :data:`FAMILIES`).
+PROPOSED = {
+    "open_clutch_drag": Module(
+        "open_clutch_drag", "proposed",
+        "a drag across the open clutch (a disc not fully released, viscous drag in the gap)",
+        "clutch open, engine running: the engine loses torque in the direction of slip",
+        ("open", "shifting"),
+        (Parameter("drag_Nm", "N m", 0.0, 20.0, (1.0, 4.0), neutral=0.0),
+         Parameter("drag_slope_Nm_per_100_rad_s", "N m", -5.0, 20.0, (0.0,), neutral=0.0)),
+        _drag_apply, _not_in_plant(lambda v: "open-clutch drag: not in the parameter file"),
+        lambda v: (f"with the clutch open the engine passes {v[0]:.2f} N m "
+                   f"{v[1]:+.2f} N m per 100 rad/s of slip to the clutch shaft")),
+    "engine_speed_torque_droop": Module(
+        "full_load_droop", "proposed",
+        "the engine's delivered torque falls short of the logged one above a speed at high load",
+        "locked or slipping at high load: the engine short of torque growing with its speed",
+        ALL_MODES,
+        (Parameter("droop_Nm_per_100_rad_s", "N m", -50.0, 150.0, (10.0, 40.0), neutral=0.0),
+         Parameter("onset_rad_s", "rad/s", 100.0, 600.0, (200.0, 300.0), neutral=np.nan)),
+        _droop_apply,
+        _not_in_plant(lambda v: "full-load droop: not in the parameter file (its full-load "
+                                "curve, engine.full_load_torque_Nm, caps the torque, it does "
+                                "not scale a logged one)"),
+        lambda v: (f"at full load the engine delivers {v[0]:.1f} N m per 100 rad/s above "
+                   f"{v[1]:.0f} rad/s less than it reports (nothing below half load)")),
+}
+
+
 def apply_modules(pv: np.ndarray, fitted: list[tuple[Module, np.ndarray]],
                   cv: np.ndarray | None = None):
     """(pv', cv') for the base row ``pv`` (and base corrections ``cv``, default

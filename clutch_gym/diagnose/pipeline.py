@@ -3,7 +3,8 @@
 ``diagnose(recordings_dir, out_dir)`` writes
 
 * ``diagnosis.json``: ``verdict``, ``located``, ``ranked``, ``accepted``, ``groups``,
-  ``unexplained``, ``nrmse`` and the statistics behind them. Verdicts:
+  ``unexplained``, ``nrmse`` and the statistics behind them (``proposed``: generic corrections
+  fitted for strong out-of-library candidates, ``library.PROPOSED``, reported only). Verdicts:
 
   ==========================  ==============================================================
   ``no_significant_mismatch``  the nominal simulator explains the recordings to the noise (or
@@ -532,6 +533,38 @@ def _open_drag_stand_ins(accepted: list[dict], minor: list[dict], recs,
                              f"it an open_clutch_drag of {drag['evidence']['drag_Nm']:.1f} N m "
                              f"(strength {drag['strength']:.1f}) acts")
             out.append(a)
+    return out
+
+
+def _proposed(candidates: list[dict], train, held, taken: list, e_train: F.Evaluation,
+              e_held: F.Evaluation) -> list[dict]:
+    """A generic correction (``library.PROPOSED``) for each strong out-of-library candidate
+    that has one, fitted on the training recordings on top of the final model (``taken``),
+    with its held-out gain and NRMSE (windowed and run free): what modelling the missing
+    physics would win. Reported only: never accepted, never in ``fitted_params.toml``."""
+    from .library import PROPOSED
+
+    out = []
+    for c in candidates:
+        module = PROPOSED.get(c["kind"])
+        if module is None or not c.get("strong") or not train:
+            continue
+        fr = F.fit_module(train, module, taken, start_nuisance=e_train.nuisance)
+        row = {"kind": c["kind"], "module": module.name,
+               "statement": module.statement(fr.values), "params": _params_dict(fr),
+               "train_sse_reduction": (1.0 - fr.evaluation.total / e_train.total
+                                       if e_train.total > 0 else 0.0),
+               "note": "a generic correction for physics outside the named families: "
+                       "reported, not accepted, not written to fitted_params.toml"}
+        if held:
+            after = F.evaluate(held, taken + [(module, fr.values)], start=e_held.nuisance)
+            row["heldout_gain"] = F.heldout_test(e_held, after)[0]
+            row["heldout_nrmse"] = {"before": F.nrmse(held, e_held),
+                                    "after": F.nrmse(held, after)}
+            row["heldout_free_nrmse"] = {
+                "before": _free_nrmse(held, taken, e_held),
+                "after": _free_nrmse(held, taken + [(module, fr.values)], after)}
+        out.append(row)
     return out
 
 
@@ -1168,7 +1201,9 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     if practical_note:
         located["note"] = practical_note
     unexplained = []
+    proposed = []
     if verdict == "unexplained":
+        proposed = _proposed(candidates, train, held, taken, e_train, e_held)
         unexplained = [{"summary": locate.describe(mmap1, structure1),
                         "structure": structure1,
                         "size": size1,
@@ -1217,6 +1252,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         "encompassing": encompassing,
         "later_rounds": [_public(r) for r in later],
         "unexplained": unexplained,
+        "proposed": proposed,
         "stand_ins": [{"family": a["family"], "module": a["module"],
                        "statement": a["fit"].module.statement(a["fit"].values),
                        "why": a["stand_in"]} for a in stand_ins],
@@ -1289,7 +1325,7 @@ def _insufficient_excitation(out, recordings, others, warnings, long_info, recor
         "located": {"summary": [why]},
         "ranked": [], "accepted": [], "groups": [], "encompassing": [], "later_rounds": [],
         "unexplained": [],
-        "stand_ins": [], "minor": [], "nuisance": {},
+        "stand_ins": [], "proposed": [], "minor": [], "nuisance": {},
         "nrmse": {"train_before": None, "train_after": None,
                   "heldout_before": None, "heldout_after": None},
         "recordings": {"train": [], "heldout": [], "split": "none: nothing to fit",

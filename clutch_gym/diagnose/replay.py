@@ -43,7 +43,7 @@ from clutch_gym.physics.driveline import (
     road_load_torque,
     total_ratio,
 )
-from clutch_gym.physics.engine import delivered_torque
+from clutch_gym.physics.engine import delivered_torque, full_load_torque
 from clutch_gym.physics.friction import temperature_factor
 from clutch_gym.physics.thermal import (
     cushion_steady_state_C,
@@ -72,11 +72,19 @@ CV_NAMES = (
     #                             between the position sensor and the release bearing
     "engine_lag_s",             # delivered torque follows the recorded torque through a
     #                             first-order lag with this time constant, s
+    # proposed corrections for physics outside the library (library.PROPOSED; never accepted)
+    "open_drag_Nm",             # drag across the open clutch, engine -> clutch shaft, N m
+    "open_drag_slope_Nm",       # ... growing by this per 100 rad/s of slip, N m
+    "droop_Nm",                 # full-load torque short of the logged by this per 100 rad/s
+    #                             above the onset, at full load
+    "droop_onset_rad_s",        # engine speed the droop starts at, rad/s
+    "droop_from_load",          # load (T_e / full load) the droop starts at, ramping to 1
 )
 N_CV = len(CV_NAMES)
 (CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
  CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN, CV_THETA_CM0_OFFSET, CV_HEAT_SHARE,
- CV_THETA_FUSION, CV_SPEED_AVERAGE, CV_LINK_TAU, CV_LINK_PLAY, CV_ENGINE_LAG) = range(N_CV)
+ CV_THETA_FUSION, CV_SPEED_AVERAGE, CV_LINK_TAU, CV_LINK_PLAY, CV_ENGINE_LAG,
+ CV_DRAG, CV_DRAG_SLOPE, CV_DROOP, CV_DROOP_ONSET, CV_DROOP_FROM_LOAD) = range(N_CV)
 
 OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
 N_OUT = len(OUT_NAMES)
@@ -92,7 +100,7 @@ TEMPERATURE_FUSION_S = 5.0
 LOCK_TOLERANCE_RAD_S = 1.5
 
 NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    TEMPERATURE_FUSION_S, 0.0, 0.0, 0.0, 0.0])
+                    TEMPERATURE_FUSION_S, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 #: ``cv[CV_THETA_FUSION]`` that switches the pull to the log off: the facing temperature is
 #: then a state of the heat balance (per-run nuisance estimation, ``nuisance.py``)
 NO_FUSION = np.inf
@@ -126,6 +134,42 @@ def fade_extra(theta_cm, cv):
     """Extra fade factor of the linear-hinge module: 1 - slope * max(theta - onset, 0) / 100."""
     f = 1.0 - cv[CV_FADE_SLOPE] * max(theta_cm - cv[CV_FADE_ONSET], 0.0) / 100.0
     return min(max(f, 0.0), 2.0)
+
+
+@njit
+def droop_torque(te, omega_e, cv, pv):
+    """The delivered torque's shortfall of a full-load droop (proposed correction,
+    ``library.PROPOSED``): ``cv[CV_DROOP]`` N m per 100 rad/s above ``cv[CV_DROOP_ONSET]``
+    at full load, ramping in from the load ``cv[CV_DROOP_FROM_LOAD]`` (a full-load curve's
+    error: nothing at part load), N m."""
+    full = full_load_torque(omega_e, pv)
+    start = cv[CV_DROOP_FROM_LOAD]
+    if te <= 0.0 or full <= 1.0 or start >= 1.0:
+        return 0.0
+    weight = min(max((te / full - start) / (1.0 - start), 0.0), 1.0)
+    return cv[CV_DROOP] * max(omega_e - cv[CV_DROOP_ONSET], 0.0) / 100.0 * weight
+
+
+@njit
+def open_drag_step(s, cv, pv, h):
+    """A drag across the open clutch over h seconds (proposed correction,
+    ``library.PROPOSED``): d0 + d1 |slip| / 100 N m from the engine to the clutch shaft, in
+    the direction of slip. In neutral the primary shaft takes it; in gear the vehicle behind
+    the shaft does, a negligible speed change there. Applied after the substep (operator
+    splitting), limited so that it never reverses the slip."""
+    slip = s[P.OMEGA_E] - s[P.OMEGA_C]
+    torque = max(cv[CV_DRAG] + cv[CV_DRAG_SLOPE] * abs(slip) / 100.0, 0.0)
+    if slip == 0.0 or torque == 0.0:
+        return
+    j_e = engine_inertia(pv)
+    j_c = primary_side_inertia(pv) if s[P.GEAR] < 0.5 else np.inf
+    closing = torque * h * (1.0 / j_e + 1.0 / j_c)
+    if closing > abs(slip):
+        torque *= abs(slip) / closing
+    sign = 1.0 if slip > 0.0 else -1.0
+    s[P.OMEGA_E] -= sign * torque * h / j_e
+    if s[P.GEAR] < 0.5:
+        s[P.OMEGA_C] += sign * torque * h / j_c
 
 
 @njit
@@ -163,6 +207,7 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     # the engine's torque lag (module engine_torque_lag): a state across window restarts
     te_lag = te[0]
     k_shaft = cv[CV_SHAFT_K]     # > 0: the drive_shaft module is on (pv holds k and c)
+    drag = cv[CV_DRAG] != 0.0 or cv[CV_DRAG_SLOPE] != 0.0
     we_gain = 1.0 + cv[CV_WE_GAIN]
     wc_gain = 1.0 + cv[CV_WC_GAIN]
     hint_te = 0
@@ -255,6 +300,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 te_lag = lag_step(te_lag, te_j, h, cv[CV_ENGINE_LAG])
                 te_j = te_lag
             t_crank = delivered_torque(te_j, pv)
+            if cv[CV_DROOP] != 0.0:
+                t_crank -= droop_torque(te_j, s[P.OMEGA_E], cv, pv)
             # the actuator model runs on the command (dead time, play, first-order lag)
             if has_ref:
                 ref, hint_ref = _held_at(t, x_ref, t_mid - cv[CV_ACT_DEAD_TIME], h, hint_ref)
@@ -278,6 +325,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 P._substep(s, pv, t_crank, fade, h)
             friction_work += abs(s[P.T_FC]) * abs(
                 0.5 * (slip_before + s[P.OMEGA_E] - s[P.OMEGA_C])) * h
+            if drag and s[P.LOCKED] < 0.5 and s[P.T_FC] == 0.0:
+                open_drag_step(s, cv, pv, h)
             we_mean += s[P.OMEGA_E] / n_sub
             wc_mean += s[P.OMEGA_C] / n_sub
             if s[P.GEAR] < 0.5:

@@ -180,6 +180,17 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
             for c in candidates[:5]:
                 lines.append(f"- {'**strong** ' if c['strong'] else ''}{c['kind']} "
                              f"(strength {c['strength']:.1f}): {c['physics']}")
+        for p in result.get("proposed", []):
+            lines += ["", f"Proposed correction for {p['kind']} (not one of the named "
+                          f"families; not accepted, not in the parameter file): {p['statement']}"]
+            if "heldout_nrmse" in p:
+                lines.append(
+                    f"on the held-out recordings it would take the NRMSE "
+                    f"{_fmt(p['heldout_nrmse']['before'])} -> "
+                    f"{_fmt(p['heldout_nrmse']['after'])} (run free "
+                    f"{_fmt(p['heldout_free_nrmse']['before'])} -> "
+                    f"{_fmt(p['heldout_free_nrmse']['after'])}; log-likelihood gain "
+                    f"{p['heldout_gain']:.0f}).")
     nuisance = result.get("nuisance", {})
     if nuisance:
         lines += ["", "## Per-run nuisance (not in the parameter file)", "",
