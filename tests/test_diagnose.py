@@ -585,6 +585,24 @@ def test_a_full_load_droop_gets_a_proposed_correction_that_fits_it(proving_groun
     assert droop["train_sse_reduction"] > 0.3
 
 
+def test_a_torque_ripple_gets_a_proposed_correction_at_its_order_with_each_runs_phase(
+        proving_ground_cases):
+    """Facing runout (the clutch torque modulated at order 1 of the disc's angle, a phase of
+    its own in every recording) is named, then modelled: one amplitude and phase offset for
+    the campaign at each run's phase from its residual, with a held-out gain. The key's
+    amplitude is recovered within -50/+20 %."""
+    result = proving_ground_cases["torque_ripple"]
+    key = proving_ground_cases["answer_keys"]["torque_ripple"]["effects"][0]["params"]
+    ripple = {p["kind"]: p for p in result["proposed"]}["clutch_order_ripple"]
+    amplitude = ripple["params"]["amplitude"]["value"]
+    assert 0.5 * key["amplitude"] < amplitude < 1.2 * key["amplitude"]
+    # on the windowed replay, which the phases were read from; run free over a whole launch a
+    # phase off by a little adds up (this case's one held-out launch: 0.020 -> 0.025)
+    assert ripple["heldout_nrmse"]["after"] < 0.9 * ripple["heldout_nrmse"]["before"]
+    assert ripple["heldout_gain"] > 10.0
+    assert not result["accepted"]
+
+
 def test_the_proposed_droop_acts_at_full_load_above_its_onset_only():
     from clutch_gym.diagnose import replay as R
     from clutch_gym.physics.engine import full_load_torque

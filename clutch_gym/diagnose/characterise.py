@@ -1220,6 +1220,24 @@ def _unclassified(recs: list[_Rec]) -> dict | None:
 
 
 # ---- entry point -------------------------------------------------------------------------
+def order_phases(recs: list[Prepared], outputs: list[np.ndarray], residuals: list[np.ndarray],
+                 evidence: dict) -> list[float]:
+    """Each recording's phase (rad) of the order ripple a ``clutch_order_ripple`` candidate
+    (its ``evidence``: order, angle, channel) reports: the argument of the slipping residual's
+    projection on exp(-i k angle), the angle integrated from the measured speeds from the
+    recording's first sample (0 where it has no slipping samples). A disc's angle at the
+    start differs run to run; a campaign's ripple is one amplitude at each run's phase."""
+    rs = _prepare(recs, outputs, residuals)
+    ch = 0 if evidence["channel"] == "omega_e_rad_s" else 1
+    out = []
+    for rec in rs:
+        theta, _ = _angle(rec, evidence["angle"])
+        sel = (rec.mode == SLIPPING) & rec.use[ch] & ~rec.fresh
+        c = np.sum(rec.rd[ch][sel] * np.exp(-1j * evidence["order"] * theta[sel]))
+        out.append(float(np.angle(c)) if sel.any() else 0.0)
+    return out
+
+
 def open_clutch_drag(recs: list[Prepared], outputs: list[np.ndarray],
                      residuals: list[np.ndarray]) -> dict | None:
     """The ``open_clutch_drag`` candidate alone (see :func:`characterise`), or None."""

@@ -758,6 +758,30 @@ def _droop_apply(pv, cv, v):
     cv[R.CV_DROOP_FROM_LOAD] = DROOP_HIGH_LOAD_FRACTION
 
 
+def proposed_ripple(order: float, angle: str) -> Module:
+    """The proposed correction of a ``clutch_order_ripple`` (facing runout, disc wobble):
+    the clutch torque x (1 + a cos(k angle + phase + offset)) at the candidate's order k of
+    the disc's (``"clutch"``) or the slip (``"slip"``) angle; each recording's own phase is
+    in its correction vector (``characterise.order_phases``), a and the offset are fitted."""
+    def apply(pv, cv, v):
+        cv[R.CV_RIPPLE_AMP] = v[0]
+        cv[R.CV_RIPPLE_OFFSET] = v[1]
+        cv[R.CV_RIPPLE_ORDER] = order
+        cv[R.CV_RIPPLE_ANGLE] = 0.0 if angle == "clutch" else 1.0
+
+    where = "the disc's angle" if angle == "clutch" else "the slip angle"
+    return Module(
+        "clutch_order_ripple", "proposed",
+        f"the clutch torque modulated at order {order:g} of {where} (runout, wobble)",
+        "slipping: a speed ripple at that order", ("slipping",),
+        (Parameter("amplitude", "-", 0.0, 0.3, (0.02, 0.08), neutral=0.0),
+         Parameter("phase_offset_rad", "rad", -2 * np.pi, 2 * np.pi,
+                   (-np.pi / 2, 0.0, np.pi / 2, np.pi), neutral=np.nan)),
+        apply, _not_in_plant(lambda v: "clutch torque ripple: not in the parameter file"),
+        lambda v: (f"the clutch torque varies by +-{100 * v[0]:.1f} % at order {order:g} of "
+                   f"{where}"))
+
+
 #: Generic corrections for what ``characterise`` names outside the library, keyed by its
 #: candidate kind. When such a kind is strong the pipeline fits its correction on top of the
 #: final model and reports it under ``proposed`` with its held-out gain: a model of the

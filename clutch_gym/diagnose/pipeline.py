@@ -542,12 +542,23 @@ def _proposed(candidates: list[dict], train, held, taken: list, e_train: F.Evalu
     that has one, fitted on the training recordings on top of the final model (``taken``),
     with its held-out gain and NRMSE (windowed and run free): what modelling the missing
     physics would win. Reported only: never accepted, never in ``fitted_params.toml``."""
-    from .library import PROPOSED
+    from .characterise import order_phases
+    from .library import PROPOSED, proposed_ripple
 
     out = []
     for c in candidates:
+        if not c.get("strong") or not train:
+            continue
         module = PROPOSED.get(c["kind"])
-        if module is None or not c.get("strong") or not train:
+        if c["kind"] == "clutch_order_ripple":
+            module = proposed_ripple(c["evidence"]["order"], c["evidence"]["angle"])
+            # each run's own phase, from the final model's residual (a per-run quantity, as
+            # the nuisances are: set on the held-out runs from their own residual too)
+            for recs, ev in ((train, e_train), (held, e_held)):
+                for d, phase in zip(recs, order_phases(recs, ev.outputs, ev.residuals,
+                                                       c["evidence"]), strict=True):
+                    d.cv[R.CV_RIPPLE_PHASE] = phase
+        if module is None:
             continue
         fr = F.fit_module(train, module, taken, start_nuisance=e_train.nuisance)
         row = {"kind": c["kind"], "module": module.name,

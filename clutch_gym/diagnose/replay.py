@@ -79,12 +79,19 @@ CV_NAMES = (
     #                             above the onset, at full load
     "droop_onset_rad_s",        # engine speed the droop starts at, rad/s
     "droop_from_load",          # load (T_e / full load) the droop starts at, ramping to 1
+    "ripple_amplitude",         # clutch torque x (1 + a cos(k angle + phase + offset))
+    "ripple_offset_rad",        # ... the campaign's phase offset, rad
+    "ripple_order",             # ... k, per revolution of the angle
+    "ripple_angle",             # ... 0: the clutch disc's angle, 1: the slip angle (from
+    #                             the measured speeds, integrated over the recording)
+    "ripple_phase_rad",         # ... the recording's own phase (its disc's angle at t = 0)
 )
 N_CV = len(CV_NAMES)
 (CV_FADE_SLOPE, CV_FADE_ONSET, CV_ENGINE_DELAY, CV_ACT_DEAD_TIME, CV_ACT_PLAY, CV_SHAFT_K,
  CV_SHAFT_C, CV_WC_GAIN, CV_WE_GAIN, CV_THETA_CM0_OFFSET, CV_HEAT_SHARE,
  CV_THETA_FUSION, CV_SPEED_AVERAGE, CV_LINK_TAU, CV_LINK_PLAY, CV_ENGINE_LAG,
- CV_DRAG, CV_DRAG_SLOPE, CV_DROOP, CV_DROOP_ONSET, CV_DROOP_FROM_LOAD) = range(N_CV)
+ CV_DRAG, CV_DRAG_SLOPE, CV_DROOP, CV_DROOP_ONSET, CV_DROOP_FROM_LOAD, CV_RIPPLE_AMP,
+ CV_RIPPLE_OFFSET, CV_RIPPLE_ORDER, CV_RIPPLE_ANGLE, CV_RIPPLE_PHASE) = range(N_CV)
 
 OUT_NAMES = ("omega_e", "omega_c", "x_to_model", "x_to_used", "locked", "T_fc", "theta_cm")
 N_OUT = len(OUT_NAMES)
@@ -100,7 +107,8 @@ TEMPERATURE_FUSION_S = 5.0
 LOCK_TOLERANCE_RAD_S = 1.5
 
 NEUTRAL = np.array([0.0, 250.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                    TEMPERATURE_FUSION_S, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+                    TEMPERATURE_FUSION_S, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                    0.0, 0.0, 0.0, 0.0, 0.0])
 #: ``cv[CV_THETA_FUSION]`` that switches the pull to the log off: the facing temperature is
 #: then a state of the heat balance (per-run nuisance estimation, ``nuisance.py``)
 NO_FUSION = np.inf
@@ -148,6 +156,14 @@ def droop_torque(te, omega_e, cv, pv):
         return 0.0
     weight = min(max((te / full - start) / (1.0 - start), 0.0), 1.0)
     return cv[CV_DROOP] * max(omega_e - cv[CV_DROOP_ONSET], 0.0) / 100.0 * weight
+
+
+@njit
+def ripple_factor(angle, cv):
+    """The clutch torque's factor of an order ripple (proposed correction,
+    ``library.proposed_ripple``): 1 + a cos(k angle + phase + offset)."""
+    return 1.0 + cv[CV_RIPPLE_AMP] * np.cos(cv[CV_RIPPLE_ORDER] * angle + cv[CV_RIPPLE_PHASE]
+                                            + cv[CV_RIPPLE_OFFSET])
 
 
 @njit
@@ -208,6 +224,9 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
     te_lag = te[0]
     k_shaft = cv[CV_SHAFT_K]     # > 0: the drive_shaft module is on (pv holds k and c)
     drag = cv[CV_DRAG] != 0.0 or cv[CV_DRAG_SLOPE] != 0.0
+    ripple = cv[CV_RIPPLE_AMP] != 0.0
+    angle = 0.0       # the ripple's angle at sample k, from the measured speeds
+    w_angle = 0.0
     we_gain = 1.0 + cv[CV_WE_GAIN]
     wc_gain = 1.0 + cv[CV_WC_GAIN]
     hint_te = 0
@@ -287,6 +306,9 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
         dt = t[k + 1] - t[k]
         h = dt / n_sub
         fade = temperature_factor(s[P.THETA_CM], pv) * fade_extra(s[P.THETA_CM], cv)
+        if ripple:
+            # the measured speed that turns the ripple's angle over this sample period
+            w_angle = wc_init[k] if cv[CV_RIPPLE_ANGLE] < 0.5 else we_init[k] - wc_init[k]
         friction_work = 0.0
         x_used_mean = 0.0
         we_mean = 0.0
@@ -318,11 +340,14 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.X_TO] = x_model
             x_used_mean += s[P.X_TO] / n_sub
             slip_before = s[P.OMEGA_E] - s[P.OMEGA_C]
+            friction = fade
+            if ripple:
+                friction = fade * ripple_factor(angle + w_angle * (j + 0.5) * h, cv)
             if k_shaft > 0.0 and s[P.GEAR] > 0.5:
                 # the vehicle-fidelity plant's own compliant driveline (damper and shafts)
-                P._substep_compliant(s, pv, t_crank, fade, h)
+                P._substep_compliant(s, pv, t_crank, friction, h)
             else:
-                P._substep(s, pv, t_crank, fade, h)
+                P._substep(s, pv, t_crank, friction, h)
             friction_work += abs(s[P.T_FC]) * abs(
                 0.5 * (slip_before + s[P.OMEGA_E] - s[P.OMEGA_C])) * h
             if drag and s[P.LOCKED] < 0.5 and s[P.T_FC] == 0.0:
@@ -337,6 +362,8 @@ def replay(pv, cv, t, te, x_meas, x_ref, gear, next_gear, neutral_elapsed, theta
                 s[P.OMEGA_W] = 0.0
                 s[P.OMEGA_C] = max(s[P.OMEGA_C], 0.0)
         out[k, O_X_USED] = x_used_mean
+        if ripple:
+            angle += w_angle * dt
         # temperatures: the heat balances on the replay's own slip power, pulled towards
         # the logged estimates (complementary filter): a noisy, lagging TCU estimate must not
         # put its noise into a steep fade curve, and the balance must not drift away
