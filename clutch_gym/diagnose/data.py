@@ -133,6 +133,9 @@ class Channel:
     measured: np.ndarray
     sigma: float
     use: np.ndarray | None = None   # samples that enter the statistics (set by the labelling)
+    #: per-sample factor >= 1 on sigma for what an uncertain input adds (None: 1 everywhere;
+    #: :func:`input_uncertainty`)
+    scale: np.ndarray | None = None
 
 
 @dataclass
@@ -168,6 +171,8 @@ class Prepared:
     #: logged facing temperature as a measurement (None when not logged)
     nu_sigma: np.ndarray = field(default_factory=lambda: np.zeros(NU.N_NU))
     theta_log: NU.TemperatureLog | None = None
+    #: samples of the bearing command read as stale (:func:`stale_command_samples`)
+    stale_commands: int = 0
 
     @property
     def name(self) -> str:
@@ -202,6 +207,8 @@ class Prepared:
             r = (ch.measured - out[:, ch.out_col]) / ch.sigma
             if windowed:
                 r = r - _window_means(r, self.window_id, use)
+            if ch.scale is not None:
+                r = r / ch.scale
             res[i] = np.where(use, r, 0.0)
         return res
 
@@ -373,6 +380,97 @@ def prepare(rec: Recording, window_s: float = WINDOW_S, nuisance: bool = True) -
     return prepared
 
 
+#: Stale command samples (:func:`stale_command_samples`): the neighbourhood (samples each
+#: side) in which the command must change at (nearly) every sample, and that share
+STALE_NEIGHBOURHOOD = 5
+STALE_ACTIVE_SHARE = 0.9
+#: ... and the most of a recording's changing samples that may be read as stale: a command
+#: that holds every second sample (a controller slower than the logger) is not stale
+STALE_MAX_SHARE = 0.35
+#: Random-sign draws of the stale samples' error whose replays give the input's variance
+INPUT_UNCERTAINTY_DRAWS = 8
+
+
+def stale_command_samples(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Samples of a logged command that repeat the previous sample between two changes,
+    inside a stretch where the command otherwise changes at every sample, and the size of
+    each one's error (mm): the RMS of the nonzero sample-to-sample changes around it.
+
+    A controller that updates its command every cycle, logged by a logger that samples
+    asynchronously to it, is sometimes read just before the update: the sample holds the
+    previous cycle's value and the next one jumps two cycles (CAN logging of a TCU signal;
+    the logged instant is the logger's, not the controller's). The value it should have
+    logged is lost; what the replay can know is how large the error is, which
+    :func:`input_uncertainty` carries into the residuals' sigma. A command that holds
+    between steps, or a slower controller's staircase (more than STALE_MAX_SHARE of its
+    changing samples would be flagged), has nothing flagged.
+    """
+    x = np.asarray(x, float)
+    n = x.size
+    flagged = np.zeros(n, bool)
+    size = np.zeros(n)
+    if n < 2 * STALE_NEIGHBOURHOOD + 3 or np.isnan(x).any():
+        return flagged, size
+    dx = np.diff(x)
+    moved = dx != 0.0
+    cand = np.zeros(n, bool)
+    cand[2:-1] = ~moved[1:-1] & moved[:-2] & moved[2:]
+    # the command moves (or repeats once) at nearly every sample around it
+    active_step = np.r_[False, moved] | cand
+    w = 2 * STALE_NEIGHBOURHOOD + 1
+    activity = np.convolve(active_step.astype(float), np.ones(w) / w, mode="same")
+    flagged = cand & (activity >= STALE_ACTIVE_SHARE)
+    busy = int((activity >= STALE_ACTIVE_SHARE).sum())
+    if not flagged.any() or flagged.sum() > STALE_MAX_SHARE * max(busy, 1):
+        return np.zeros(n, bool), size
+    steps = np.r_[0.0, np.abs(dx)]
+    for k in np.flatnonzero(flagged):
+        a, b = max(k - STALE_NEIGHBOURHOOD, 1), min(k + STALE_NEIGHBOURHOOD + 1, n)
+        local = steps[a:b][steps[a:b] > 0.0]
+        size[k] = float(np.sqrt(np.mean(local ** 2))) if local.size else 0.0
+    return flagged, size
+
+
+def input_uncertainty(d: Prepared) -> None:
+    """Each channel's per-sample sigma factor (``Channel.scale``) for the stale samples of
+    the bearing command (:func:`stale_command_samples`): the nominal replay is run with each
+    stale sample moved by its error size, in random directions (INPUT_UNCERTAINTY_DRAWS
+    draws, a fixed seed), and the variance the moves give each channel, per-window means
+    removed as in the residuals, is added to the sensor noise's. Errors in variables: where
+    the replay's input is not known, a residual there is not evidence of a model error (a
+    null campaign whose logger read 20 % of the commands a cycle stale left 1.2 noise sigmas
+    of engine-speed structure while slipping without it; thresholds.py, twenty-fourth
+    change)."""
+    for ch in d.channels:
+        ch.scale = None
+    d.stale_commands = 0
+    if np.isnan(d.x_ref).all():
+        return
+    flagged, size = stale_command_samples(d.x_ref)
+    if not flagged.any():
+        return
+    d.stale_commands = int(flagged.sum())
+    nominal = d.run(d.pv, d.cv, windowed=True)
+    rng = np.random.default_rng(20261224)
+    var = np.zeros((len(d.channels), d.n))
+    x_log = d.x_ref
+    try:
+        for _ in range(INPUT_UNCERTAINTY_DRAWS):
+            d.x_ref = x_log.copy()
+            d.x_ref[flagged] += size[flagged] * rng.choice((-1.0, 1.0), int(flagged.sum()))
+            moved = d.run(d.pv, d.cv, windowed=True)
+            for i, ch in enumerate(d.channels):
+                use = ch.use if ch.use is not None else np.ones(d.n, bool)
+                delta = (moved[:, ch.out_col] - nominal[:, ch.out_col]) / ch.sigma
+                delta = delta - _window_means(delta, d.window_id, use)
+                var[i] += delta ** 2 / INPUT_UNCERTAINTY_DRAWS
+    finally:
+        d.x_ref = x_log
+    for i, ch in enumerate(d.channels):
+        if var[i].max() > 0.0:
+            ch.scale = np.sqrt(1.0 + var[i])
+
+
 def label_modes(d: Prepared) -> None:
     """Label every sample open / slipping / locked / shifting (with the recording's current
     input alignment) and set which samples each channel contributes."""
@@ -404,6 +502,7 @@ def label_modes(d: Prepared) -> None:
         ch.use = np.ones(d.n, bool)
         if ch.name == "omega_c_rad_s":
             ch.use = (mode != SHIFTING) & (np.abs(ch.measured) >= MIN_SENSOR_SPEED_RAD_S)
+    input_uncertainty(d)
 
 
 def effective_samples(r: np.ndarray) -> float:

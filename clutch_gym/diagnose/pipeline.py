@@ -258,6 +258,14 @@ def align_inputs(recs: list[Prepared]) -> dict:
         result["theta_cm_C"] = logs
     for d in recs:
         label_modes(d)
+    stale = {d.name: d.stale_commands for d in recs if d.stale_commands}
+    if stale:
+        result["x_to_ref_mm_stale"] = {
+            "samples": stale,
+            "meaning": ("logged command samples that repeat the previous one between two "
+                        "changes while the command changes every cycle (a logger reading it "
+                        "before the controller's update): their error is carried into the "
+                        "residuals' sigma (data.input_uncertainty)")}
     return result
 
 

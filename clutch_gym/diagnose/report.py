@@ -205,6 +205,10 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
             lines += ["", f"The facing temperature is a state of the heat balance; "
                           f"{log['meaning']} (from {log['updates']} updates of "
                           f"{log['recordings']} recordings)."]
+    stale = (result.get("input_alignment") or {}).get("x_to_ref_mm_stale")
+    if stale:
+        lines += ["", f"Stale command samples ({sum(stale['samples'].values())} in "
+                      f"{len(stale['samples'])} recordings): {stale['meaning']}."]
     n = result["nrmse"]
     lines += ["", "## Fit", "", "| NRMSE | before | after |", "|---|---|---|",
               f"| training | {_fmt(n['train_before'])} | {_fmt(n['train_after'])} |",

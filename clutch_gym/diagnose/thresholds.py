@@ -326,6 +326,25 @@ only in drag cases (synth 41, pg48, pg49) and in three third-party cases (c09 an
 c11 and c16 the campaign's ECU gain: its torque cut while open), where the model without it
 leaves no strong drag: re-diagnosed, they are unchanged. No case of the three suites changes.
 
+Twenty-fourth change, 2026-12-24 (session 32), of the noise model, three values: a logged
+bearing command is an input the replay trusts, but a logger that samples asynchronously to
+the TCU sometimes reads it before the controller's update and logs the previous cycle's value.
+Where the command changes at nearly every sample (a slip controller's), such a read shows as a
+single repeat between two changes (``data.stale_command_samples``: STALE_ACTIVE_SHARE 0.9 of
+the samples within STALE_NEIGHBOURHOOD 5 changing; nothing flagged in a recording where the
+repeats would exceed STALE_MAX_SHARE 0.35 of those samples, a slower controller's staircase);
+the value it should have logged is lost, its error is about the command's own
+sample-to-sample change. ``data.input_uncertainty`` replays the nominal model with each such
+sample moved by that size in random directions (8 draws) and adds the variance this gives
+each channel to its noise: errors in variables, as the facing temperature's uncertainty is
+carried. Read from the third-party suite, which is therefore not blind to it: its null c25
+(no position sensor, 20 % of the command reads stale) said "unexplained" for 1.2 noise sigmas
+of engine-speed structure while slipping; regenerated with the command logged on time it read
+no_significant_mismatch, so the structure was the log's, not physics. Flagged shares of the
+busy samples: third-party 10-20 %, proving ground 3-5 %, synth 0-3 % (exact repeats of a
+command logged to 1 um). The three values are judgements of what "changes at every sample"
+means, not fitted to a suite.
+
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
 third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,
