@@ -26,24 +26,27 @@ def test_stale_reads_of_a_per_cycle_command_are_flagged_with_their_size():
     stale[:2] = False
     logged = truth.copy()
     logged[stale] = truth[np.flatnonzero(stale) - 1]
-    flagged, size = D.stale_command_samples(logged)
+    reads = D.stale_command_samples(logged)
+    flagged, size = reads.flagged, reads.size
     # a flagged sample is a stale one (a read that repeats the sample before it) ...
     assert flagged.sum() > 0.5 * stale.sum()
     assert np.all(stale[flagged])
     # ... and its error size is the command's own sample-to-sample change (~0.28 mm here)
     err = np.abs(truth - logged)[flagged]
     assert 0.5 < np.sqrt(np.mean(err ** 2)) / np.sqrt(np.mean(size[flagged] ** 2)) < 2.0
-    # the same command logged on time has (almost) nothing flagged
-    assert D.stale_command_samples(truth)[0].sum() <= 2
+    # far more than the command's resolution makes by coincidence ...
+    assert flagged.sum() > 20 * reads.coincidences
+    # ... while the same command logged on time has (almost) nothing flagged
+    assert D.stale_command_samples(truth).flagged.sum() <= 2
 
 
 def test_held_steps_and_a_slower_controllers_staircase_are_not_stale():
     steps = np.repeat([1.0, 3.0, 5.5, 7.0, 4.0], 60)
-    assert not D.stale_command_samples(steps)[0].any()
+    assert not D.stale_command_samples(steps).flagged.any()
     # a controller updating every 20 ms logged at 10 ms: every change follows a repeat
     rng = np.random.default_rng(4)
     staircase = np.repeat(_jittery_command(300, rng), 2)
-    assert not D.stale_command_samples(staircase)[0].any()
+    assert not D.stale_command_samples(staircase).flagged.any()
 
 
 @pytest.fixture(scope="module")

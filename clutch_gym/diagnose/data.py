@@ -171,7 +171,9 @@ class Prepared:
     #: logged facing temperature as a measurement (None when not logged)
     nu_sigma: np.ndarray = field(default_factory=lambda: np.zeros(NU.N_NU))
     theta_log: NU.TemperatureLog | None = None
-    #: samples of the bearing command read as stale (:func:`stale_command_samples`)
+    #: the campaign's share of stale command reads (:func:`stale_read_rate`; 0: none) and
+    #: this recording's flagged stale reads
+    stale_rate: float = 0.0
     stale_commands: int = 0
 
     @property
@@ -380,84 +382,131 @@ def prepare(rec: Recording, window_s: float = WINDOW_S, nuisance: bool = True) -
     return prepared
 
 
-#: Stale command samples (:func:`stale_command_samples`): the neighbourhood (samples each
+#: Stale command reads (:func:`stale_command_samples`): the neighbourhood (samples each
 #: side) in which the command must change at (nearly) every sample, and that share
 STALE_NEIGHBOURHOOD = 5
 STALE_ACTIVE_SHARE = 0.9
 #: ... and the most of a recording's changing samples that may be read as stale: a command
 #: that holds every second sample (a controller slower than the logger) is not stale
 STALE_MAX_SHARE = 0.35
-#: Random-sign draws of the stale samples' error whose replays give the input's variance
+#: A campaign's logger reads stale when its single repeats exceed the coincidences the
+#: command's resolution gives by this many Poisson sigmas (:func:`stale_read_rate`)
+STALE_MIN_Z = 5.0
+#: Random-sign draws of the uncertain samples' errors whose replays give the input's variance
 INPUT_UNCERTAINTY_DRAWS = 8
 
 
-def stale_command_samples(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+@dataclass
+class CommandReads:
+    """What a logged command's samples say about how it was read (:func:`stale_command_samples`)."""
+
+    flagged: np.ndarray        # single repeats between two changes inside busy stretches
+    size: np.ndarray           # each flagged sample's error size (mm)
+    busy: np.ndarray           # samples where the command changes at (nearly) every sample
+    coincidences: float        # expected repeats in the busy stretches from the resolution
+
+
+def stale_command_samples(x: np.ndarray) -> CommandReads:
     """Samples of a logged command that repeat the previous sample between two changes,
-    inside a stretch where the command otherwise changes at every sample, and the size of
-    each one's error (mm): the RMS of the nonzero sample-to-sample changes around it.
+    inside a stretch where the command otherwise changes at every sample (``busy``), and the
+    size of each one's error (mm): the RMS of the nonzero sample-to-sample changes around it.
 
     A controller that updates its command every cycle, logged by a logger that samples
     asynchronously to it, is sometimes read just before the update: the sample holds the
     previous cycle's value and the next one jumps two cycles (CAN logging of a TCU signal;
     the logged instant is the logger's, not the controller's). The value it should have
     logged is lost; what the replay can know is how large the error is, which
-    :func:`input_uncertainty` carries into the residuals' sigma. A command that holds
+    :func:`input_uncertainty` carries into the residuals' sigma. A repeat can also be a
+    coincidence of the command's resolution (the smallest logged change): ``coincidences``
+    is how many the busy stretches should have, from how often a change of one to three
+    resolution steps occurs there (the density of changes near zero). A command that holds
     between steps, or a slower controller's staircase (more than STALE_MAX_SHARE of its
     changing samples would be flagged), has nothing flagged.
     """
     x = np.asarray(x, float)
     n = x.size
-    flagged = np.zeros(n, bool)
-    size = np.zeros(n)
+    none = CommandReads(np.zeros(n, bool), np.zeros(n), np.zeros(n, bool), 0.0)
     if n < 2 * STALE_NEIGHBOURHOOD + 3 or np.isnan(x).any():
-        return flagged, size
+        return none
     dx = np.diff(x)
     moved = dx != 0.0
+    if not moved.any():
+        return none
     cand = np.zeros(n, bool)
     cand[2:-1] = ~moved[1:-1] & moved[:-2] & moved[2:]
     # the command moves (or repeats once) at nearly every sample around it
     active_step = np.r_[False, moved] | cand
     w = 2 * STALE_NEIGHBOURHOOD + 1
-    activity = np.convolve(active_step.astype(float), np.ones(w) / w, mode="same")
-    flagged = cand & (activity >= STALE_ACTIVE_SHARE)
-    busy = int((activity >= STALE_ACTIVE_SHARE).sum())
-    if not flagged.any() or flagged.sum() > STALE_MAX_SHARE * max(busy, 1):
-        return np.zeros(n, bool), size
+    busy = np.convolve(active_step.astype(float), np.ones(w) / w, mode="same") \
+        >= STALE_ACTIVE_SHARE
+    flagged = cand & busy
+    if not flagged.any() or flagged.sum() > STALE_MAX_SHARE * max(int(busy.sum()), 1):
+        return CommandReads(np.zeros(n, bool), np.zeros(n), busy, 0.0)
     steps = np.r_[0.0, np.abs(dx)]
+    resolution = float(steps[steps > 0.0].min())
+    near_zero = int(((steps > 0.0) & (steps <= 3.0001 * resolution) & busy).sum())
+    size = np.zeros(n)
     for k in np.flatnonzero(flagged):
         a, b = max(k - STALE_NEIGHBOURHOOD, 1), min(k + STALE_NEIGHBOURHOOD + 1, n)
         local = steps[a:b][steps[a:b] > 0.0]
         size[k] = float(np.sqrt(np.mean(local ** 2))) if local.size else 0.0
-    return flagged, size
+    # six lattice points (+-1..3 resolution steps) around the one a repeat falls on
+    return CommandReads(flagged, size, busy, near_zero / 6.0)
+
+
+def stale_read_rate(recs: list[Prepared]) -> dict | None:
+    """The campaign's share of command reads that are a cycle stale (one logger), set as each
+    recording's ``stale_rate``: the single repeats in the busy stretches beyond the
+    coincidences the command's resolution gives, over the busy samples, when that excess is
+    more than STALE_MIN_Z Poisson sigmas; else 0 and None (nothing to carry)."""
+    reads = [stale_command_samples(d.x_ref) for d in recs]
+    found = sum(int(r.flagged.sum()) for r in reads)
+    expected = sum(r.coincidences for r in reads)
+    busy = sum(int(r.busy.sum()) for r in reads)
+    z = (found - expected) / np.sqrt(expected + 1.0)
+    rate = (found - expected) / busy if busy and z > STALE_MIN_Z else 0.0
+    for d, r in zip(recs, reads, strict=True):
+        d.stale_rate = float(rate)
+        d.stale_commands = int(r.flagged.sum()) if rate > 0.0 else 0
+    if rate <= 0.0:
+        return None
+    return {"share": float(rate), "repeats": found, "coincidences_expected": float(expected),
+            "busy_samples": busy, "z": float(z)}
 
 
 def input_uncertainty(d: Prepared) -> None:
-    """Each channel's per-sample sigma factor (``Channel.scale``) for the stale samples of
-    the bearing command (:func:`stale_command_samples`): the nominal replay is run with each
-    stale sample moved by its error size, in random directions (INPUT_UNCERTAINTY_DRAWS
-    draws, a fixed seed), and the variance the moves give each channel, per-window means
-    removed as in the residuals, is added to the sensor noise's. Errors in variables: where
-    the replay's input is not known, a residual there is not evidence of a model error (a
-    null campaign whose logger read 20 % of the commands a cycle stale left 1.2 noise sigmas
-    of engine-speed structure while slipping without it; thresholds.py, twenty-fourth
-    change)."""
+    """Each channel's per-sample sigma factor (``Channel.scale``) for a command logged by a
+    logger that reads it stale (``d.stale_rate`` > 0, :func:`stale_read_rate`): where it
+    changes at every sample, the repeats it logged (error: the command's own
+    sample-to-sample change there); elsewhere each logged change may have happened a sample
+    earlier, its read hidden by the hold before it (error: the change, with probability
+    ``stale_rate``). The nominal replay is run with each such sample moved by its error in
+    random directions (INPUT_UNCERTAINTY_DRAWS draws, a fixed seed), and the variance the
+    moves give each channel, per-window means removed as in the residuals, is added to the
+    sensor noise's. Errors in variables: where the replay's input is not known, a residual
+    there is not evidence of a model error (a null campaign whose logger read 16 % of the
+    commands a cycle stale left 1.2 noise sigmas of engine-speed structure while slipping
+    without it; thresholds.py, twenty-fourth change)."""
     for ch in d.channels:
         ch.scale = None
-    d.stale_commands = 0
-    if np.isnan(d.x_ref).all():
+    if d.stale_rate <= 0.0 or np.isnan(d.x_ref).all():
         return
-    flagged, size = stale_command_samples(d.x_ref)
-    if not flagged.any():
+    reads = stale_command_samples(d.x_ref)
+    x_log = d.x_ref
+    error = reads.size.copy()
+    changes = np.flatnonzero(np.diff(x_log) != 0.0)
+    hidden = changes[~reads.busy[changes + 1] & ~reads.flagged[changes]]
+    error[hidden] = np.sqrt(d.stale_rate) * np.abs(x_log[hidden + 1] - x_log[hidden])
+    moved_at = np.flatnonzero(error > 0.0)
+    if not moved_at.size:
         return
-    d.stale_commands = int(flagged.sum())
     nominal = d.run(d.pv, d.cv, windowed=True)
     rng = np.random.default_rng(20261224)
     var = np.zeros((len(d.channels), d.n))
-    x_log = d.x_ref
     try:
         for _ in range(INPUT_UNCERTAINTY_DRAWS):
             d.x_ref = x_log.copy()
-            d.x_ref[flagged] += size[flagged] * rng.choice((-1.0, 1.0), int(flagged.sum()))
+            d.x_ref[moved_at] += error[moved_at] * rng.choice((-1.0, 1.0), moved_at.size)
             moved = d.run(d.pv, d.cv, windowed=True)
             for i, ch in enumerate(d.channels):
                 use = ch.use if ch.use is not None else np.ones(d.n, bool)

@@ -54,7 +54,7 @@ from . import practical as PR
 from . import replay as R
 from . import signature as SG
 from . import thresholds as T
-from .data import MODES, WINDOW_S, Prepared, label_modes, prepare
+from .data import MODES, WINDOW_S, Prepared, label_modes, prepare, stale_read_rate
 from .library import MODULES, Module, fitted_params
 from .output import OutputFolder
 from .segments import LONG_SAMPLE_BUDGET, cut_long, excited_windows, too_short
@@ -256,16 +256,19 @@ def align_inputs(recs: list[Prepared]) -> dict:
     logs = NU.calibrate_logs(recs, outs)
     if logs is not None:
         result["theta_cm_C"] = logs
+    stale = stale_read_rate(recs)
     for d in recs:
         label_modes(d)
-    stale = {d.name: d.stale_commands for d in recs if d.stale_commands}
     if stale:
         result["x_to_ref_mm_stale"] = {
-            "samples": stale,
-            "meaning": ("logged command samples that repeat the previous one between two "
-                        "changes while the command changes every cycle (a logger reading it "
-                        "before the controller's update): their error is carried into the "
-                        "residuals' sigma (data.input_uncertainty)")}
+            **stale, "samples": {d.name: d.stale_commands for d in recs},
+            "meaning": (f"{100 * stale['share']:.0f} % of the command reads are a cycle "
+                        f"stale ({stale['repeats']} single repeats between two changes where "
+                        f"it changes every cycle, {stale['coincidences_expected']:.0f} "
+                        f"expected from its resolution): the logger reads it before the "
+                        f"controller's update; the error of those reads and the timing of "
+                        f"its other changes are carried into the residuals' sigma "
+                        f"(data.input_uncertainty)")}
     return result
 
 

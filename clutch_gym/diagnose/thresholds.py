@@ -326,24 +326,32 @@ only in drag cases (synth 41, pg48, pg49) and in three third-party cases (c09 an
 c11 and c16 the campaign's ECU gain: its torque cut while open), where the model without it
 leaves no strong drag: re-diagnosed, they are unchanged. No case of the three suites changes.
 
-Twenty-fourth change, 2026-12-24 (session 32), of the noise model, three values: a logged
+Twenty-fourth change, 2026-12-24 (session 32), of the noise model, four values: a logged
 bearing command is an input the replay trusts, but a logger that samples asynchronously to
 the TCU sometimes reads it before the controller's update and logs the previous cycle's value.
 Where the command changes at nearly every sample (a slip controller's), such a read shows as a
 single repeat between two changes (``data.stale_command_samples``: STALE_ACTIVE_SHARE 0.9 of
 the samples within STALE_NEIGHBOURHOOD 5 changing; nothing flagged in a recording where the
-repeats would exceed STALE_MAX_SHARE 0.35 of those samples, a slower controller's staircase);
-the value it should have logged is lost, its error is about the command's own
-sample-to-sample change. ``data.input_uncertainty`` replays the nominal model with each such
-sample moved by that size in random directions (8 draws) and adds the variance this gives
-each channel to its noise: errors in variables, as the facing temperature's uncertainty is
-carried. Read from the third-party suite, which is therefore not blind to it: its null c25
-(no position sensor, 20 % of the command reads stale) said "unexplained" for 1.2 noise sigmas
-of engine-speed structure while slipping; regenerated with the command logged on time it read
-no_significant_mismatch, so the structure was the log's, not physics. Flagged shares of the
-busy samples: third-party 10-20 %, proving ground 3-5 %, synth 0-3 % (exact repeats of a
-command logged to 1 um). The three values are judgements of what "changes at every sample"
-means, not fitted to a suite.
+repeats would exceed STALE_MAX_SHARE 0.35 of those samples, a slower controller's staircase).
+A repeat can also be a coincidence of the command's resolution; a campaign's logger reads
+stale when its repeats exceed the coincidences (from how often a change of 1-3 resolution
+steps occurs) by more than STALE_MIN_Z 5 Poisson sigmas (``data.stale_read_rate``), and the
+excess over the busy samples is its stale share. Then ``data.input_uncertainty`` replays the
+nominal model with each uncertain sample moved in random directions (8 draws) and adds the
+variance this gives each channel to its noise (errors in variables, as the facing
+temperature's uncertainty is carried): a flagged repeat by the command's own
+sample-to-sample change there (its true value is lost), and, where the command holds, each
+logged change a sample early by sqrt(share) of the change (a stale read hides behind the hold,
+so every step's timing is uncertain by a sample with that probability; at the upshift's 4-6
+mm steps these errors are most of the input's). Read from the third-party suite, which is
+therefore not blind to it: its null c25 (no position sensor; 20 % of its reads stale by
+construction, 16 % estimated) said "unexplained" for 1.2 noise sigmas of engine-speed
+structure while slipping; regenerated with the command logged on time it read
+no_significant_mismatch, so the structure was the log's. On c25 the mean-square standardised
+residual near the flagged reads is 7.0 unscaled, 1.2 scaled, 1.4 with the command logged on
+time; near the steps 6.2, 1.8, 2.2. Stale shares: third-party 15.5-16 % (z ~ 90); every
+synth and proving-ground suite campaign below the test (z < 1; their repeats are what a
+command logged to 1 um gives by coincidence), where nothing changes.
 
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
