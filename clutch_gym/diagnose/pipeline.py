@@ -590,6 +590,41 @@ def _proposed(candidates: list[dict], train, held, taken: list, e_train: F.Evalu
     return out
 
 
+def _rejudged_on_top(withheld: list[dict], accepted: list[dict], minor: list[dict], train,
+                     held, e0_train: F.Evaluation, e0_held: F.Evaluation,
+                     cache: FitCache) -> list[dict]:
+    """Accepted modules taken in a round after a module now withheld as a stand-in, that no
+    longer pass every acceptance test fitted on the model without it (marked, with why).
+
+    A later round's module was judged on top of the stand-in: what it explained there may be
+    what the stand-in's fit left (the third-party c20: an engine delay took an open-clutch
+    drag in round 1, a slip curve passed on top of it in round 2 and stayed accepted when the
+    delay was withheld; thresholds.py, twenty-fifth change). Only for an open-clutch drag's
+    stand-ins, which are withheld for a strong drag the model without them leaves: a stand-in
+    of the unexplained path is judged on weaker evidence, and may be an effect's own family
+    (synth case 46: an engine lag withheld beside an engine-torque delay; re-judged without
+    it, its real drive shaft failed)."""
+    first = min((a.get("round") or 1) for a in withheld)
+    out = []
+    for a in accepted:
+        if (a.get("round") or 1) <= first:
+            continue
+        base = [b for b in minor + accepted if b is not a and b not in out]
+        taken = [(b["fit"].module, b["fit"].values) for b in base]
+        e_train = _refit(train, taken, e0_train)
+        e_held = _refit(held, taken, e0_held)
+        row = _candidate(train, held, a["fit"].module, base, e_train, e_held,
+                         F.nrmse(held, e_held), later_round=True, cache=cache)
+        if not row["passed"]:
+            a["accepted"] = False
+            names = ", ".join(w["module"] for w in withheld)
+            a.setdefault("reasons", []).append(
+                f"accepted on top of {names}, withheld as a stand-in; without it: "
+                + "; ".join(row["reasons"] or ["it does not pass"]))
+            out.append(a)
+    return out
+
+
 def _simpler_in_place(stand_ins: list[dict], rows: list[dict], candidates: list[dict],
                       recs) -> dict:
     """For each stand-in, the simpler nested variant of its group (a subset of its
@@ -1163,6 +1198,9 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         for a in drag_stand_ins:
             a["accepted"] = False
             a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
+        on_top = _rejudged_on_top(drag_stand_ins, accepted, minor, train, held, e0_train,
+                                  e0_held, cache)
+        accepted = [a for a in accepted if a not in on_top]
         taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                       e0_all)
         e_train = _refit(train, taken, e_train, e0_train)

@@ -353,6 +353,18 @@ time; near the steps 6.2, 1.8, 2.2. Stale shares: third-party 15.5-16 % (z ~ 90)
 synth and proving-ground suite campaign below the test (z < 1; their repeats are what a
 command logged to 1 um gives by coincidence), where nothing changes.
 
+Twenty-fifth change, 2026-12-24 (session 32), of computation, no value: a module accepted in
+a round after a module that is then withheld as an open-clutch drag's stand-in is fitted and
+judged again on the model without the stand-in (``pipeline._rejudged_on_top``, every
+acceptance test of a later round), and withheld if it fails: it was judged on top of what the
+stand-in's fit left. Read from the third-party c20 (a drag; an engine delay took it in round
+1, a slip curve passed in round 2 and stayed accepted when the delay was withheld; without
+the delay its signature removes 2 % of the slip-speed structure). Only for the drag path:
+applied to the unexplained path's stand-ins too, it withdrew the real drive shaft of synth
+case 46 (an engine lag withheld there beside an engine-torque delay, the shaft's SSE
+reduction in its modes 4.5 % without it). In the stored suite diagnoses no other case has a
+module on top of a drag stand-in; the suites do not change.
+
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
 third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,

@@ -1,6 +1,8 @@
-"""A logger that reads the bearing command asynchronously to the TCU logs some samples a
-cycle stale; the diagnosis carries that input error into the residuals' sigma
-(``data.input_uncertainty``, thresholds.py twenty-fourth change)."""
+"""Cases of the third-party generator (validation/third_party_generator, written blind to the
+tool), made by its own functions: a logger that reads the bearing command asynchronously to
+the TCU logs some samples a cycle stale, which the diagnosis carries into the residuals'
+sigma (``data.input_uncertainty``, thresholds.py twenty-fourth change); a module accepted on
+top of an open-clutch drag's stand-in is judged again without it (twenty-fifth change)."""
 
 import sys
 from pathlib import Path
@@ -50,33 +52,42 @@ def test_held_steps_and_a_slower_controllers_staircase_are_not_stale():
 
 
 @pytest.fixture(scope="module")
-def third_party_null(tmp_path_factory) -> Path:
-    """The third-party generator's null campaign c25 (no position sensor; its logger reads
-    the command 0.5 ms early one time in five, i.e. the previous cycle's value), written by
-    the generator's own functions (validation/third_party_generator, not this project's)."""
+def third_party(tmp_path_factory) -> dict[int, Path]:
+    """The third-party suite's null c25 (no position sensor; its logger reads the command
+    0.5 ms early one time in five, i.e. the previous cycle's value) and its open-clutch drag
+    c20 (no position sensor either), simulated in one batch by the generator's own
+    functions; {case number: recordings folder}."""
     sys.path.insert(0, str(THIRD_PARTY))
     try:
         import make_suite
         from gen.campaign import draw_campaign, log_campaign, simulate_campaigns, write_recordings
-        from gen.cases import case_seed, omit_temps, omit_x
+        from gen.cases import CASES, case_seed, omit_temps, omit_x
+        from gen.effects import CATALOGUE
         from gen.nominal import Nominal
     finally:
         sys.path.remove(str(THIRD_PARTY))
-    i = 24
     nominal = Nominal()
-    campaign = draw_campaign(case_seed(i), nominal)
-    runs, _ = simulate_campaigns(nominal, [(campaign, [])])
-    logged = log_campaign(campaign, runs[0], *make_suite.gains(campaign, []))
-    folder = tmp_path_factory.mktemp("c25") / "recordings"
-    write_recordings(folder, campaign, logged, nominal, omit_x(i), omit_temps(i))
-    return folder
+    jobs = {}
+    for number in (20, 25):
+        name, _kind, _target, size = CASES[number - 1]
+        effects = [] if name is None else [(CATALOGUE[name], size)]
+        jobs[number] = (draw_campaign(case_seed(number - 1), nominal), effects)
+    runs, _ = simulate_campaigns(nominal, list(jobs.values()))
+    root = tmp_path_factory.mktemp("third_party")
+    folders = {}
+    for (number, (campaign, effects)), run in zip(jobs.items(), runs, strict=True):
+        logged = log_campaign(campaign, run, *make_suite.gains(campaign, effects))
+        folders[number] = root / f"c{number}" / "recordings"
+        write_recordings(folders[number], campaign, logged, nominal, omit_x(number - 1),
+                         omit_temps(number - 1))
+    return folders
 
 
 def test_a_null_campaign_whose_logger_reads_stale_commands_is_not_unexplained(
-        third_party_null, tmp_path):
+        third_party, tmp_path):
     from clutch_gym.diagnose import diagnose
 
-    result = diagnose(third_party_null, tmp_path / "out", progress=False, plots=False)
+    result = diagnose(third_party[25], tmp_path / "out", progress=False, plots=False)
     stale = result["input_alignment"]["x_to_ref_mm_stale"]["samples"]
     assert len(stale) == 10 and sum(stale.values()) > 100
     # without the input's uncertainty this campaign read "unexplained": 1.2 noise sigmas of
@@ -85,3 +96,19 @@ def test_a_null_campaign_whose_logger_reads_stale_commands_is_not_unexplained(
     # a null's only campaign-wide physics is the ECU torque bias it carries
     assert {a["family"] for a in result["accepted"]} <= {"engine_torque_error"}
     assert "Stale command samples" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_a_module_accepted_on_top_of_a_drag_stand_in_is_judged_again_without_it(
+        third_party, tmp_path):
+    from clutch_gym.diagnose import diagnose
+
+    result = diagnose(third_party[20], tmp_path / "out", progress=False, plots=False)
+    assert result["verdict"] == "unexplained"
+    assert result["unexplained"][0]["candidates"][0]["kind"] == "open_clutch_drag"
+    assert [s["module"] for s in result["stand_ins"]] == ["engine_torque_delay"]
+    # the slip curve that passed in round 2 on top of the engine delay fails without it:
+    # nothing is mislabelled beside the drag
+    assert result["accepted"] == []
+    rejudged = [r for r in result["later_rounds"]
+                if any("withheld as a stand-in" in why for why in r.get("reasons", []))]
+    assert [r["module"] for r in rejudged] == ["mu_slip_curve"]
