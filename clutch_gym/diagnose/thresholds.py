@@ -350,8 +350,9 @@ structure while slipping; regenerated with the command logged on time it read
 no_significant_mismatch, so the structure was the log's. On c25 the mean-square standardised
 residual near the flagged reads is 7.0 unscaled, 1.2 scaled, 1.4 with the command logged on
 time; near the steps 6.2, 1.8, 2.2. Stale shares: third-party 15.5-16 % (z ~ 90); every
-synth and proving-ground suite campaign below the test (z < 1; their repeats are what a
-command logged to 1 um gives by coincidence), where nothing changes.
+synth and proving-ground suite campaign below the test (their repeats are what a command
+logged to 1 um gives by coincidence: on ten null-battery campaigns of each, z from -2.2 to
+1.0, as a calibrated statistic should), where nothing changes.
 
 Twenty-fifth change, 2026-12-24 (session 32), of computation, no value: a module accepted in
 a round after a module that is then withheld as an open-clutch drag's stand-in is fitted and
