@@ -829,15 +829,16 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
         row["heldout_eval"] = h_after
         row["reasons"] += _heldout_reasons(gain, row["heldout_nrmse"], nrmse_held,
                                            campaign_shift)
-        if campaign_shift and held:
-            # a mass or grade acts by integration, which the windowed replay restarts away:
-            # its held-out runs are also judged run free (thresholds.py, twenty-first change)
+        if held and not row["reasons"]:
+            # the held-out runs are also judged run free, start to end: a mass or grade acts
+            # by integration, which the windowed replay restarts away (thresholds.py,
+            # twenty-first change), and a module that only fits the windows (an actuator
+            # play for a rate limit) may predict the whole drive worse (twenty-sixth change)
             before = _free_nrmse(held, [(a["fit"].module, a["fit"].values) for a in accepted],
                                  e_held)
             row["heldout_free_nrmse"] = _free_nrmse(held, base + [(module, fr.values)],
                                                     h_after)
-            if row["heldout_free_nrmse"] > before * (
-                    1.0 + T.MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT):
+            if row["heldout_free_nrmse"] > before * (1.0 + T.MAX_HELDOUT_FREE_DEGRADATION):
                 row["reasons"].append(f"held-out NRMSE run free {row['heldout_free_nrmse']:.4g}"
                                       f" worse than {before:.4g}")
     row["passed"] = not row["reasons"]

@@ -366,6 +366,14 @@ case 46 (an engine lag withheld there beside an engine-torque delay, the shaft's
 reduction in its modes 4.5 % without it). In the stored suite diagnoses no other case has a
 module on top of a drag stand-in; the suites do not change.
 
+Twenty-sixth change, 2026-12-24 (session 32), one value's reach: every module, not only one
+accepted on its campaign shift, is refused when the held-out recordings run free (start to
+end) get worse by more than MAX_HELDOUT_FREE_DEGRADATION (2 %, the issue's bound, the footing
+the suites' degradation check reads). Read from replica 12 of the proving ground, scored
+blind once before this change: pg31's actuator linkage (play for a rate limit with
+hysteresis) lowered the windowed held-out NRMSE 0.00649 -> 0.00632 and raised the free run's
+0.00864 -> 0.00925 (+7 %); now refused, the case reads "unexplained" with nothing accepted.
+
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
 third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,
@@ -446,6 +454,9 @@ MAX_HELDOUT_DEGRADATION = 0.0
 #: ... and from a module accepted on its campaign shift (ninth change): the issue's bound on a
 #: held-out degradation (its held-out evidence is the gain with the nuisances' priors)
 MAX_HELDOUT_DEGRADATION_CAMPAIGN_SHIFT = 0.02
+#: Largest tolerated degradation of the held-out runs' NRMSE run free (start to end) from any
+#: module (twenty-sixth change; was for campaign-shift modules only): the issue's bound
+MAX_HELDOUT_FREE_DEGRADATION = 0.02
 #: A parameter within this fraction of its range from a bound is "at the bound"
 BOUND_MARGIN = 0.01
 #: Most modules combined greedily
