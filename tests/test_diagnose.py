@@ -1475,3 +1475,21 @@ def test_a_campaign_mass_is_also_judged_on_the_held_out_runs_run_free(tmp_path, 
     row = candidate()
     assert not row["passed"]
     assert any("held-out NRMSE run free" in r for r in row["reasons"])
+
+
+def test_a_module_that_runs_the_held_out_drives_worse_is_refused(tmp_path):
+    """Proving-ground replica 12's pg31 (a rate limit with linkage hysteresis): the actuator
+    play fitted the windows (held-out windowed NRMSE down) and ran the held-out drives 7 %
+    worse start to end; no module may do that by more than 2 % (twenty-sixth change)."""
+    from clutch_gym.diagnose.proving_ground import synthesize as synthesize_pg
+
+    rec = tmp_path / "rec"
+    synthesize_pg(rec, effects=(("actuator_rate_hysteresis", 0.2),), seed=122031,
+                  temperature_channels=False)
+    result = diagnose(rec, tmp_path / "out", progress=False, plots=False)
+    n = result["nrmse"]
+    assert n["heldout_free_after"] <= 1.02 * n["heldout_free_before"]
+    refused = [r for r in result["ranked"] + result["later_rounds"]
+               if any("run free" in why for why in r.get("reasons", []))]
+    assert any(r["module"] == "actuator_linkage" for r in refused)
+    assert "actuator_linkage" not in [a["module"] for a in result["accepted"]]
