@@ -489,7 +489,7 @@ def input_uncertainty(d: Prepared) -> None:
     without it; thresholds.py, twenty-fourth change)."""
     for ch in d.channels:
         ch.scale = None
-    if d.stale_rate <= 0.0 or np.isnan(d.x_ref).all():
+    if d.stale_rate <= 0.0 or np.isnan(d.x_ref).any():
         return
     reads = stale_command_samples(d.x_ref)
     x_log = d.x_ref
