@@ -447,6 +447,19 @@ def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
 
 
+def _mode_gains(a: dict) -> tuple[dict, float]:
+    """Module ``a``'s training gain per mode (SSE before minus after, ``_sse_by_mode``) and
+    the sum of its positive gains."""
+    gains = {m: v["before"] - v["after"] for m, v in a.get("sse_by_mode", {}).items()}
+    return gains, sum(g for g in gains.values() if g > 0)
+
+
+def _gain_share(a: dict, modes) -> float:
+    """Share of module ``a``'s positive training gain that lies in ``modes`` (0 if none)."""
+    gains, total = _mode_gains(a)
+    return sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0.0
+
+
 def _high_load_share(a: dict, recs, candidate: dict) -> float | None:
     """Share of module ``a``'s training gain (squared speed residuals before minus after, as
     ``_sse_by_mode`` sums them) that lies in the high-load locked running where a torque-curve
@@ -454,8 +467,7 @@ def _high_load_share(a: dict, recs, candidate: dict) -> float | None:
     from .characterise import droop_high_load
 
     before, after = a.get("before_eval"), a["fit"].evaluation
-    by_mode = a.get("sse_by_mode", {})
-    total = sum(max(v["before"] - v["after"], 0.0) for v in by_mode.values())
+    total = _mode_gains(a)[1]
     if before is None or recs is None or total <= 0:
         return None
     gain = 0.0
@@ -477,14 +489,11 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
     strong = [c for c in candidates if c.get("strong") and c["kind"] in OUT_OF_LIBRARY_MODES]
     out = []
     for a in accepted:
-        by_mode = a.get("sse_by_mode", {})
-        gains = {m: v["before"] - v["after"] for m, v in by_mode.items()}
-        total = sum(g for g in gains.values() if g > 0)
         for c in strong:
             if a["module"] in OUT_OF_LIBRARY_RELATIVES.get(c["kind"], ()):
                 continue
             modes = OUT_OF_LIBRARY_MODES[c["kind"]]
-            share = sum(max(gains.get(m, 0.0), 0.0) for m in modes) / total if total > 0 else 0
+            share = _gain_share(a, modes)
             if share >= T.STAND_IN_SHARE and c["kind"] == "judder_band" and recs is not None:
                 # a ringing is stood in for only by a fit that lowers the residual at its
                 # frequency at least as much as an even spread of its gain would
@@ -531,9 +540,7 @@ def _open_drag_stand_ins(accepted: list[dict], minor: list[dict], recs,
 
     out = []
     for a in accepted:
-        gains = {m: v["before"] - v["after"] for m, v in a.get("sse_by_mode", {}).items()}
-        total = sum(g for g in gains.values() if g > 0)
-        share = max(gains.get("open", 0.0), 0.0) / total if total > 0 else 0.0
+        share = _gain_share(a, ("open",))
         if share < T.STAND_IN_SHARE:
             continue
         others = [(b["fit"].module, b["fit"].values) for b in minor + accepted if b is not a]
@@ -587,7 +594,16 @@ def _proposed(candidates: list[dict], train, held, taken: list, e_train: F.Evalu
                 "before": _free_nrmse(held, taken, e_held),
                 "after": _free_nrmse(held, taken + [(module, fr.values)], after)}
         out.append(row)
+    for d in train + held:   # the phases belong to the proposed ripple's fit only
+        d.cv[R.CV_RIPPLE_PHASE] = 0.0
     return out
+
+
+def _withhold(stand_ins: list[dict]) -> None:
+    """Mark accepted modules found to be stand-ins as not accepted; the row says why."""
+    for a in stand_ins:
+        a["accepted"] = False
+        a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
 
 
 def _rejudged_on_top(withheld: list[dict], accepted: list[dict], minor: list[dict], train,
@@ -1196,9 +1212,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     drag_stand_ins = _open_drag_stand_ins(accepted, minor, recs, e0_all)
     if drag_stand_ins:
         accepted = [a for a in accepted if a not in drag_stand_ins]
-        for a in drag_stand_ins:
-            a["accepted"] = False
-            a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
+        _withhold(drag_stand_ins)
         on_top = _rejudged_on_top(drag_stand_ins, accepted, minor, train, held, e0_train,
                                   e0_held, cache)
         accepted = [a for a in accepted if a not in on_top]
@@ -1239,9 +1253,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             simpler = _simpler_in_place(found, ranked + later, candidates, train)
             accepted = [simpler.get(id(a), a) for a in accepted
                         if a not in found or id(a) in simpler]
-            for a in found:   # the ranked row says why it is out after all
-                a["accepted"] = False
-                a.setdefault("reasons", []).append(f"stand-in: {a['stand_in']}")
+            _withhold(found)   # the ranked row says why it is out after all
             taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                           e0_all)
             matters1, why1 = PR.matters(size1)
