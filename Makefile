@@ -36,10 +36,13 @@ bench: install
 
 # the diagnosis scored on a suite a generator blind to it wrote (validation/third_party_generator,
 # ~1 min to generate, ~10 min to diagnose on 2 cores)
+# REPLICA=r (> 0): the same frozen cases on new campaign seeds, nothing read from them
+REPLICA ?= 0
 third-party-check: install
-	$(PY) validation/third_party_generator/make_suite.py $(OUT)/third_party/suite
-	$(PY) -m clutch_gym.cli evaluate-diagnosis --cases $(OUT)/third_party/suite \
-	    --out $(OUT)/third_party/scores
+	$(PY) validation/third_party_generator/make_suite.py $(OUT)/third_party/suite_r$(REPLICA) \
+	    --replica $(REPLICA)
+	$(PY) -m clutch_gym.cli evaluate-diagnosis --cases $(OUT)/third_party/suite_r$(REPLICA) \
+	    --out $(OUT)/third_party/scores_r$(REPLICA)
 
 lint: install
 	$(PY) -m ruff check .

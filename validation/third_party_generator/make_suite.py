@@ -1,5 +1,10 @@
 """Write the indep3 suite: 30 cases of 10 recordings each, answer keys, suite.json, and the
-sanity checks (sanity.json).  Usage: python make_suite.py [OUT_DIR]   (default ./suite)."""
+sanity checks (sanity.json).
+
+    python make_suite.py [OUT_DIR] [--replica R]     (default ./suite, replica 0)
+
+Replica R > 0 keeps every case's frozen effect and size and draws its campaign on new seeds
+(``gen.cases.case_seed``): a check of the diagnosis on campaigns nothing was read from."""
 from __future__ import annotations
 
 import json
@@ -59,10 +64,10 @@ def run_checks(camp, runs):
     return out
 
 
-def main(out_dir: Path):
+def main(out_dir: Path, replica: int = 0):
     t_start = time.time()
     nom = Nominal()
-    camps = [draw_campaign(case_seed(i), nom) for i in range(len(CASES))]
+    camps = [draw_campaign(case_seed(i, replica), nom) for i in range(len(CASES))]
     jobs, where = [], []
     for i, (name, kind, _tgt, size) in enumerate(CASES):
         effs = [] if name is None else [(CATALOGUE[name], size)]
@@ -107,7 +112,8 @@ def main(out_dir: Path):
                 "theta_cm0_sidecar_C": float(camp["th_est"][j]),
                 "theta_a_C": round(float(camp["veh"]["tha"][j]), 2),
                 "manoeuvre": "launch" if camp["veh"]["man"][j] == 0 else "upshift"}
-        key = {"generator": "indep3", "seed": int(camp["seed"]), "tolerances": True,
+        key = {"generator": "indep3", "replica": replica, "seed": int(camp["seed"]),
+               "tolerances": True,
                "ecu_torque_gain": round(camp["gain"], 6), "effects": effects,
                "total_effect_to_noise": round(e2n, 3), "noise": noise_description(sigma),
                "nuisance": nuisance, "columns_omitted": dropped,
@@ -137,7 +143,7 @@ def main(out_dir: Path):
                "null_theta_cm0_range_C": [min(th), max(th)],
                "e2n_single": [t[5] for t in table if t[1] == "single"],
                "e2n_out_of_library": [t[5] for t in table if t[1] == "out_of_library"],
-               "wall_s": round(time.time() - t_start, 1)}
+               "replica": replica, "wall_s": round(time.time() - t_start, 1)}
     (out_dir / "sanity.json").write_text(json.dumps({"summary": summary, "cases": sanity},
                                                     indent=1))
     (out_dir / "case_table.json").write_text(json.dumps(
@@ -147,4 +153,13 @@ def main(out_dir: Path):
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]) if len(sys.argv) > 1 else HERE / "suite")
+    import argparse
+
+    parser = argparse.ArgumentParser(description="write the indep3 suite")
+    parser.add_argument("out_dir", nargs="?", type=Path, default=HERE / "suite")
+    parser.add_argument("--replica", type=int, default=0,
+                        help="0: the frozen suite; R > 0: the same cases on new campaign seeds")
+    args = parser.parse_args()
+    if args.replica < 0:
+        parser.error("--replica must be >= 0")
+    main(args.out_dir, args.replica)

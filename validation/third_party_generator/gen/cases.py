@@ -55,8 +55,14 @@ def case_id(i):
     return f"indep3_c{i + 1:02d}"
 
 
-def case_seed(i):
-    return 3000 + 17 * i
+#: a replica's seeds lie this far from the suite's (replica 0: the frozen suite itself)
+REPLICA_SEED_STRIDE = 10_000
+
+
+def case_seed(i, replica=0):
+    """Case i's campaign seed; replica r > 0 draws new campaigns (masses, grades, temperatures,
+    ECU bias, noise) for the same frozen effects and sizes, on seeds no case used before."""
+    return 3000 + 17 * i + REPLICA_SEED_STRIDE * replica
 
 
 def omit_x(i):          # every 5th case logs no measured position
