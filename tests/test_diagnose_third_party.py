@@ -112,3 +112,26 @@ def test_a_module_accepted_on_top_of_a_drag_stand_in_is_judged_again_without_it(
     rejudged = [r for r in result["later_rounds"]
                 if any("withheld as a stand-in" in why for why in r.get("reasons", []))]
     assert [r["module"] for r in rejudged] == ["mu_slip_curve"]
+
+
+def test_a_replica_of_the_suite_draws_new_campaigns_on_seeds_nothing_else_uses():
+    """``make_suite.py --replica R``: the blind check of the tool on the third-party generator
+    rests on its campaigns being new (not the frozen suite's, not the null battery's)."""
+    sys.path.insert(0, str(THIRD_PARTY))
+    try:
+        from gen.campaign import draw_campaign
+        from gen.cases import CASES, case_seed
+        from gen.nominal import Nominal
+    finally:
+        sys.path.remove(str(THIRD_PARTY))
+    frozen = {case_seed(i) for i in range(len(CASES))}
+    assert case_seed(0) == 3000 and case_seed(4) == 3068      # the frozen suite's seeds
+    nulls = {7000 + 31 * i for i in range(100)}                 # third_party_nulls.py
+    replicas = [{case_seed(i, r) for i in range(len(CASES))} for r in (1, 2, 3)]
+    for seeds in replicas:
+        assert len(seeds) == len(CASES)
+        assert not seeds & frozen and not seeds & nulls
+    assert not replicas[0] & replicas[1] and not replicas[1] & replicas[2]
+    nominal = Nominal()
+    a, b = draw_campaign(case_seed(4), nominal), draw_campaign(case_seed(4, 1), nominal)
+    assert a["gain"] != b["gain"] and not np.allclose(a["veh"]["mass"], b["veh"]["mass"])
