@@ -374,6 +374,29 @@ blind once before this change: pg31's actuator linkage (play for a rate limit wi
 hysteresis) lowered the windowed held-out NRMSE 0.00649 -> 0.00632 and raised the free run's
 0.00864 -> 0.00925 (+7 %); now refused, the case reads "unexplained" with nothing accepted.
 
+Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
+suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
+the later-round modules, and the withheld drag stand-in itself, on top of the generic drag
+correction (``library.PROPOSED``) instead of without the stand-in, restoring a stand-in that
+passes there: the replica's c20 got its ECU gain back (-1.7 %, true -1.3 %) but its slip
+curve passed again on top of the drag (the generator's drag goes on while slipping, as
+D tanh(slip / 20 rad/s), which is the slip curve's shape); synth 41's restored gain, fitted
+beside a drag the final model leaves out, ran the held-out drives 25 % worse (0.0289 ->
+0.0361). (2) Taking the best module before a near-tied torque gain when the gain, fitted on
+top of it, adds no dBIC or only negligible values: the replica's pg19 (a kiss drift on the
+lagged facing temperature, whose -1.3 % gain stood in for it) was detected, but five nulls
+of both generators lost their ECU gain to a minor kiss offset and synth 15 named a kiss
+offset for its slip curve: on these data a small bias and a clutch-torque scaling cannot be
+told apart, and the bias, present a priori, stays first. (3) The encompassing comparisons
+with the not yet accepted torque gain refitted in both models: replica 12's pg23 kept its
+cushion progressivity, pg22 stayed a kiss drift (with the gain still 100 better in total),
+synth 50 (collinear) turned to a slip curve. Analyses, no change: a payload 1.4 times the
+per-run mass tolerance (the replica's c05, t 4.96, dBIC 6.6) lies where the proving ground's
+nulls reach in round 1 (replica 12's pg07: t 5.8, dBIC 6.1); a lash's clunk at the clutch's
+take-up (the replica's c07: residual energy 60 against 5.8 elsewhere while slipping) leaves
+its stand-in kiss module 37 % of its gain near the take-ups, less than real kiss drifts'
+65 %, so no share rule separates them.
+
 Tried and not kept, 2026-12-24 (session 31), none committed: (1) an actuator rate-limit module
 (lag, full-stroke time, play; the vehicle plant's rate limit through a shared step): on the
 third-party c13 (a 50 mm/s limit with play) it fitted a limit of 76 mm/s, which hardly binds,
