@@ -1069,6 +1069,47 @@ def test_a_judders_stand_in_must_take_its_gain_at_the_judders_frequency():
     assert share(ring)[0] > 0.8
 
 
+def test_a_torque_correction_that_also_changes_the_ringing_is_no_judder_stand_in():
+    """pipeline._stand_ins: a module whose gain lies while slipping is a judder's stand-in only
+    when most of it (STAND_IN_SHARE) lies at the judder's frequency. A fade or an ECU gain
+    fitted beside a modelled drive shaft also changes how it rings (the sim-to-real car: 13-16
+    % of their gain at its 8.2 Hz ringing, against ~6 % for an even spread), and is not
+    withheld; a fit that removes the ringing itself is (thresholds.py, twenty-seventh
+    change)."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import pipeline as PL
+    from clutch_gym.diagnose.data import MODES
+
+    t = np.arange(0.0, 3.0, 0.01)
+    mode = np.full(t.size, MODES.index("slipping"))
+    d = SimpleNamespace(t=t, mode=mode, channels=[SimpleNamespace(name="omega_e_rad_s"),
+                                                  SimpleNamespace(name="omega_c_rad_s")])
+    rng = np.random.default_rng(1)
+    noise = rng.normal(0.0, 1.0, (2, t.size))
+    slow = np.vstack([np.zeros(t.size), 3.0 * np.sin(2 * np.pi * 0.7 * t)
+                      + 2.0 * np.sin(2 * np.pi * 2.3 * t)])
+    ring = np.vstack([np.zeros(t.size), 1.8 * np.sin(2 * np.pi * 8.0 * t)])
+    judder = {"kind": "judder_band", "strong": True, "strength": 20.0,
+              "evidence": {"channel": "omega_c_rad_s", "frequency_hz": 8.0}}
+
+    def row(removed):
+        return {"module": "fade_shift", "family": "friction_fade",
+                "sse_by_mode": {"slipping": {"before": 100.0, "after": 10.0},
+                                "locked": {"before": 50.0, "after": 49.0}},
+                "before_eval": SimpleNamespace(residuals=[noise + removed]),
+                "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+
+    mixed = row(slow + ring)
+    band, even = PL._band_share(mixed, [d], judder)
+    assert 2 * even < band < PL.T.STAND_IN_SHARE      # more than an even spread, not most
+    assert PL._stand_ins([mixed], [judder], [d]) == []
+    assert "not a stand-in for the judder_band" in mixed["stand_in_checked"][0]
+    ringing = row(2 * ring)
+    assert PL._stand_ins([ringing], [judder], [d]) == [ringing]
+    assert "judder_band" in ringing["stand_in"]
+
+
 def test_fade_shift_writes_the_table_it_replayed():
     """The fitted_params.toml of a fade_shift is the shifted table the replay used."""
     from clutch_gym.params import pack

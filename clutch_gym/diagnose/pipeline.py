@@ -495,15 +495,19 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
             modes = OUT_OF_LIBRARY_MODES[c["kind"]]
             share = _gain_share(a, modes)
             if share >= T.STAND_IN_SHARE and c["kind"] == "judder_band" and recs is not None:
-                # a ringing is stood in for only by a fit that lowers the residual at its
-                # frequency at least as much as an even spread of its gain would
+                # a ringing is stood in for only by a fit whose gain lies mostly at its
+                # frequency, as any stand-in's lies mostly where the missing physics acts: a
+                # torque correction also changes how the modelled driveline rings, which
+                # puts a part of its gain there (thresholds.py, twenty-seventh change)
                 band, even = _band_share(a, recs, c)
-                if band < even:
+                if band < T.STAND_IN_SHARE:
                     a.setdefault("stand_in_checked", []).append(
                         f"not a stand-in for the judder_band at "
                         f"{c['evidence']['frequency_hz']:.1f} Hz: {100 * band:.1f} % of its "
                         f"gain while slipping lies within "
-                        f"{T.JUDDER_STAND_IN_HALF_WIDTH_HZ:g} Hz of it")
+                        f"{T.JUDDER_STAND_IN_HALF_WIDTH_HZ:g} Hz of it (an even spread would "
+                        f"put {100 * even:.1f} % there; a stand-in's lies mostly there, "
+                        f">= {100 * T.STAND_IN_SHARE:.0f} %)")
                     continue
             if (share >= T.STAND_IN_SHARE and c["kind"] == "engine_speed_torque_droop"
                     and recs is not None):

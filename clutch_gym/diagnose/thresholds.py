@@ -374,6 +374,21 @@ blind once before this change: pg31's actuator linkage (play for a rate limit wi
 hysteresis) lowered the windowed held-out NRMSE 0.00649 -> 0.00632 and raised the free run's
 0.00864 -> 0.00925 (+7 %); now refused, the case reads "unexplained" with nothing accepted.
 
+Twenty-seventh change, 2026-12-24 (session 33), one value's reach: a module is a judder's
+stand-in only when STAND_IN_SHARE of its gain while slipping lies within
+JUDDER_STAND_IN_HALF_WIDTH_HZ of the judder's frequency (was: at least the share an even
+spread would put there, about 6 %), the same rule as every other out-of-library kind's (most
+of the gain where the missing physics acts). A torque correction changes the torque that
+excites the modelled driveline's ringing, so part of its gain lands at the ringing frequency:
+read from the sim-to-real car again (its 8.2 Hz half-shaft ringing), where the fade shift
+(28 K earlier, true 30) and the ECU gain (+2.3 %, true +2 %) had 15.7 % and 13.3 % of their
+gain in the band and were withheld, the seventh change's intent lost to later changes; and
+from the proving ground's replica 13 (pg51, so no longer blind there), whose real actuator
+linkage (8.5 %) was withheld beside its half-shaft. The slip curve there (16.6 %) is now
+accepted beside the "unexplained" verdict (a stand-in for the shafts' joint friction, not for
+the ringing). In the stored outputs of both suites, replicas 12 and 13 and the third-party
+suites no other module was withheld for a judder, so nothing else can change.
+
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
 the later-round modules, and the withheld drag stand-in itself, on top of the generic drag
@@ -529,9 +544,8 @@ NUISANCE_SHIFT_MIN_RUNS = 4
 #: out-of-library finding is a stand-in for it (``pipeline._stand_ins``)
 STAND_IN_SHARE = 0.6
 #: ... and, for a judder (an oscillation at a fixed frequency f0), only a module that took
-#: at least the share of its gain (residual power while slipping) out of f0 +-
-#: JUDDER_STAND_IN_HALF_WIDTH_HZ that a gain spread evenly over 0.5 Hz .. Nyquist would (that
-#: band's width over the whole): a quasi-static correction (a fade, a torque gain) that
-#: lowers the residual below the judder's frequency is not fitting the ringing (seventh
-#: change, module docstring)
+#: at least STAND_IN_SHARE of its gain (residual power while slipping) out of f0 +-
+#: JUDDER_STAND_IN_HALF_WIDTH_HZ: a quasi-static correction (a fade, a torque gain) that
+#: lowers the residual below the judder's frequency, or changes how the modelled driveline
+#: rings, is not fitting the ringing (seventh and twenty-seventh changes, module docstring)
 JUDDER_STAND_IN_HALF_WIDTH_HZ = 1.5
