@@ -19,12 +19,12 @@ from clutch_gym.baselines.estimation import (
     engine_side_clutch_torque,
     load_disturbance_model,
 )
-from clutch_gym.baselines.mpc import SwitchedMPC
+from clutch_gym.baselines.mpc import PAPER_TUNING, SwitchedMPC
 from clutch_gym.baselines.mpc_offset_free import AdaptiveMPC, OffsetFreeMPC
 from clutch_gym.baselines.protocol import Controller
 from clutch_gym.baselines.registry import CONTROLLERS, make
 from clutch_gym.envs.core import N_OBS_BASE
-from clutch_gym.eval.rollout import run_episode
+from clutch_gym.eval.rollout import TRAJECTORY_COLUMNS, run_episode
 from clutch_gym.params import ClutchParams, pack
 from clutch_gym.physics.clutch import clutch_torque
 from clutch_gym.physics.cushion import kiss_point_mm
@@ -132,6 +132,41 @@ def test_vehicle_fidelity_engages_without_stalling(temperatures, launch):
         if launch:
             assert not np.isnan(m["engagement_time_s"]), f"{cls.__name__}: launch"
         assert not np.isnan(m["upshift_time_s"]), f"{cls.__name__}: upshift at {temperatures}"
+
+
+def _locked_first_gear_error(traj, metrics, params):
+    """Largest |omega_e - omega_e_sp| [rad/s] from 0.5 s after the launch locks to the upshift
+    request, and the samples it is taken over."""
+    t, we, we_sp = (traj[:, TRAJECTORY_COLUMNS.index(c)] for c in ("time", "omega_e",
+                                                                    "omega_e_sp"))
+    window = (t > metrics["engagement_time_s"] + 0.5) & (t < params.scenario.upshift_request_s)
+    return float(np.max(np.abs(we - we_sp)[window])), int(window.sum())
+
+
+def test_locked_driveline_has_no_limit_cycle_behind_a_lagging_engine():
+    """On the vehicle plant (compliant driveline; an engine with a 30 ms delay and a 100 ms
+    manifold lag) Table II's dead-beat MPC2 overshoots every lock-up into a limit cycle of
+    the whole car (engine speed 50-100 rad/s off its set-point); the offset-free MPC's locked
+    driveline (OFFSET_FREE_TUNING's rate weight and 1 s horizon, the momentum speed, a slow
+    load estimate) keeps the locked engine on its set-point."""
+    params = ClutchParams()
+    results = {}
+    for label, ctl in (("offset_free", OffsetFreeMPC()), ("adaptive", AdaptiveMPC()),
+                       ("table_ii", OffsetFreeMPC(tuning={"MPC2": PAPER_TUNING["MPC2"]}))):
+        env = gymnasium.make(ENV_ID, temperatures=(200.0, 154.3), action_mode=ctl.action_mode,
+                             observe_temperature=False, fidelity="vehicle", sensor_noise=0.5)
+        traj, info, _ = run_episode(env, ctl, seed=0)
+        env.close()
+        m = info["metrics"]
+        assert not np.isnan(m["engagement_time_s"]), label
+        error, samples = _locked_first_gear_error(traj, m, params)
+        assert samples > 200, label
+        results[label] = (error, m["jerk_rms_m_s3"])
+    for label in ("offset_free", "adaptive"):
+        error, jerk = results[label]
+        assert error < 25.0 and jerk < 20.0, f"{label}: {results[label]}"
+    error, jerk = results["table_ii"]
+    assert error > 50.0 and jerk > 40.0, f"Table II's MPC2 no longer cycles: {results}"
 
 
 def test_momentum_speed_is_the_rigid_models_clutch_speed():

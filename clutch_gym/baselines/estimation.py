@@ -62,7 +62,8 @@ def load_disturbance_model(pv: np.ndarray, gear: int, engaged: bool, dt: float):
     clutch torque alone, so its row is what estimates d_fc; the clutch row then leaves d_w,
     whatever loads the driven side that the rigid model does not know (grade, mass, the
     compliance's transient torque). Engaged, d_fc has no effect (its column is zero; it is
-    held, not observed) and d_w lumps every load error of the locked driveline.
+    held, not observed) and d_w lumps every load error of the locked driveline; a slow
+    random walk on it (the offset-free MPC's) keeps the compliance's ringing out of it.
     A (4, 4), B (4, 2), E (4, 1).
     """
     a, b, _ = discrete_model(pv, gear, engaged=engaged, dt=dt)

@@ -4,8 +4,9 @@ The paper's MPC (:class:`~clutch_gym.baselines.mpc.SwitchedMPC`) feeds the measu
 into its QPs, so 0.5 rad/s of speed noise goes into the torques, and it has no integral action, so a
 clutch weaker than the TCU believes leaves a slip offset it never closes (its launch fails at (350,
 250) C). Production TCUs filter their speed signals and adapt their clutch model online; the two
-controllers here do that, on the same QPs (``CondensedMPC``, OSQP), the same tuning (Tables I-III),
-switching, references and bounds.
+controllers here do that, on the same QPs (``CondensedMPC``, OSQP), the same tuning (Tables I-III)
+but the locked driveline's (:data:`OFFSET_FREE_TUNING`, below), switching, references and
+bounds.
 
 ``OffsetFreeMPC`` (``mpc_offset_free``)
     A Kalman filter (:class:`~clutch_gym.baselines.estimation.DisturbanceKalmanFilter`) on the MPC's
@@ -26,6 +27,43 @@ switching, references and bounds.
 
 Neither reads a temperature: ``observe_temperature`` is False for both.
 
+**The locked driveline** (what differs from the paper beyond the filter). Table II gives the
+engaged controller MPC2 no input and no input-rate weight and a 0.1 s horizon: a dead-beat
+engine-speed loop. Against the paper's rigid driveline and ideal engine that is fine. Against
+a car (the vehicle-fidelity plant: damper and half-shafts, shuffle at 3.5 Hz in 1st; an
+engine with a 30 ms transport delay and a 100 ms manifold lag, as every production engine
+has) it overshoots every lock-up and settles into a limit cycle of the whole car: engine
+speed errors of 50-100 rad/s about its set-point, jerk RMS up to 130 m/s^3 at every
+temperature, for the paper's, the offset-free and the adaptive MPC alike; the rigid-driveline
+filter then also passed the shuffle through its load estimate d_w into the engine torque,
+which kept the shuffle ringing. Three changes, each a production TCU's practice, none read from a
+temperature:
+
+* MPC2 weighs the engine torque's moves (W_du = :data:`ENGAGED_TORQUE_RATE_WEIGHT` per N m
+  and step) and looks :data:`ENGAGED_PREDICTION_HORIZON` steps (1 s) ahead with
+  :data:`ENGAGED_CONTROL_HORIZON` moves (:data:`OFFSET_FREE_TUNING`): with a rate weight
+  and the paper's 0.1 s horizon it cannot see its torque move the car's inertia and acts
+  as an integral controller on a double integrator (a slow +-15 rad/s oscillation); over
+  1 s it sees the speed respond and damps it;
+* MPC2 predicts from the filtered momentum speed of the driven side, which the rigid model
+  describes exactly at either fidelity and which does not carry the shuffle
+  (:meth:`OffsetFreeMPC._initial_state`), not from the engine speed, which does;
+* the load error d_w drifts at most 1 N m (at the wheels) per step, not 5: a grade, a mass
+  or a rolling-resistance error is constant over a run, and a faster d_w follows the
+  shuffle's 3.5 Hz torque instead (``disturbance_process_Nm``).
+
+Measured on the vehicle plant with 0.5 rad/s noise at 80, 275 and 350 C (nominal; engine lag
+40 and 320 ms; actuator dead time 40 ms; mass +-20 %; none of it the benchmark's grid),
+largest engine-speed error locked in 1st: 50-97 rad/s before, 2-29 with the three (jerk RMS
+up to 133 -> at most 14 m/s^3; the dead time is the worst case, its lock-up lurch the
+largest). Leaving one out: without the rate weight errors reach 70 rad/s, with the paper's
+0.1 s horizon 46, with d_w drifting 5 N m per step 59 (at the dead time). W_du over {0.3, 1,
+3, 10} and d_w's step over {1, 0.25} N m all give 26-29 rad/s at most: 3 and 1 are inside
+that plateau, not at its edge. On the paper plant the changes filter the noise the dead-beat
+loop passed on (``benchmarks/bench_baselines.py``: jerk RMS with 0.5 rad/s noise 18.4 -> 4.5
+m/s^3) and move no engagement. ``mpc_paper`` and ``mpc_thermal`` keep Table II. The price:
+the 1 s horizon makes MPC2's QP larger (median act() 112 -> 276 us, p99 < 0.6 ms).
+
 Noise covariances (``speed_noise_rad_s`` = 0.5 rad/s): the env adds independent N(0, sigma)
 noise to omega_e and omega_c (``clutch_gym.envs.core.EnvCore.observations``), and the
 benchmark draws sigma per seed from ``clutch_gym.eval.benchmark.NOISE_RANGE_RAD_S`` =
@@ -44,7 +82,7 @@ from clutch_gym.baselines.estimation import (
     engine_side_clutch_torque,
     load_disturbance_model,
 )
-from clutch_gym.baselines.mpc import _I, CondensedMPC, SwitchedMPC
+from clutch_gym.baselines.mpc import _I, PAPER_TUNING, CondensedMPC, MPCTuning, SwitchedMPC
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.driveline import (
     clutch_side_inertia,
@@ -58,11 +96,27 @@ from clutch_gym.tcu import nominal_torque
 #: Largest speed-sensor noise std [rad/s] the benchmark draws (eval.benchmark.NOISE_RANGE_RAD_S)
 BENCHMARK_SPEED_NOISE_RAD_S = 0.5
 
+#: MPC2's weight on the engine torque's moves [1 / (N m) per step], its prediction and
+#: control horizons [steps] (module docstring)
+ENGAGED_TORQUE_RATE_WEIGHT = 3.0
+ENGAGED_PREDICTION_HORIZON = 100
+ENGAGED_CONTROL_HORIZON = 2
+
+#: Tables I-III with MPC2's engine-torque rate weight and 1 s horizon (module docstring)
+OFFSET_FREE_TUNING = {
+    **PAPER_TUNING,
+    "MPC2": MPCTuning(PAPER_TUNING["MPC2"].input_weight,
+                      (ENGAGED_TORQUE_RATE_WEIGHT, PAPER_TUNING["MPC2"].input_rate_weight[1]),
+                      PAPER_TUNING["MPC2"].output_weight, ENGAGED_PREDICTION_HORIZON,
+                      ENGAGED_CONTROL_HORIZON, PAPER_TUNING["MPC2"].slack_weight),
+}
+
 
 class OffsetFreeMPC(SwitchedMPC):
     """The paper's switched MPC with a disturbance Kalman filter (offset-free, speed-filtered).
 
-    Parameters beyond :class:`SwitchedMPC`'s (``params``, ``overshoot``, ``tuning``, ``eps``):
+    Parameters beyond :class:`SwitchedMPC`'s (``params``, ``overshoot``, ``eps``; ``tuning``
+    goes over :data:`OFFSET_FREE_TUNING` instead of Tables I-III):
     ``speed_noise_rad_s``: std of each speed sensor the filter assumes (R);
     ``speed_process_rad_s``: std per step of what the rigid model misses on the speeds;
     ``neutral_speed_process_rad_s``: the same on omega_c with the gearbox in neutral (the
@@ -76,7 +130,7 @@ class OffsetFreeMPC(SwitchedMPC):
                  tuning: dict | None = None, eps: float = 1e-5,
                  speed_noise_rad_s: float = BENCHMARK_SPEED_NOISE_RAD_S,
                  speed_process_rad_s: float = 0.02, neutral_speed_process_rad_s: float = 10.0,
-                 disturbance_process_Nm=(2.0, 5.0), disturbance_prior_Nm=(50.0, 150.0)):
+                 disturbance_process_Nm=(2.0, 1.0), disturbance_prior_Nm=(50.0, 150.0)):
         p = load_params(params)
         pv = pack(p)
         dt = p.scenario.control_period_s
@@ -92,7 +146,8 @@ class OffsetFreeMPC(SwitchedMPC):
         self._ratio = {g: float(total_ratio(g, pv)) for g in (1, 2)}
         self._alpha = {g: float(primary_side_inertia(pv) / clutch_side_inertia(r, pv))
                        for g, r in self._ratio.items()}
-        super().__init__(p, thermal_tcu=False, overshoot=overshoot, tuning=tuning, eps=eps)
+        super().__init__(p, thermal_tcu=False, overshoot=overshoot,
+                         tuning={**OFFSET_FREE_TUNING, **(tuning or {})}, eps=eps)
         self.name = "mpc_offset_free"
         self.action_mode = "torque"
         self.observe_temperature = False
@@ -179,9 +234,22 @@ class OffsetFreeMPC(SwitchedMPC):
         offset = np.array([0.0, d_fc])[:mpc.n_u]
         return offset, t_w + d_w
 
+    def _initial_state(self, mpc: CondensedMPC, x0):
+        """The speeds ``mpc`` predicts from: x0, the filtered ones; for MPC2 (engaged) the
+        filtered momentum speed w of the driven side (:meth:`_measurement`) for both. Locked,
+        the rigid model's one speed is the whole car's; on a compliant driveline the engine
+        also swings against the damper and the half-shafts (the shuffle, 3.5 Hz in 1st), and
+        fed back through an engine with a transport delay that swing grows (the module
+        docstring); w does not carry it."""
+        if mpc.name == "MPC2":
+            w = float(self.kf.speeds[1])
+            return np.array([w, w])
+        return x0
+
     def _solve(self, mpc: CondensedMPC, x0, u_prev, reference, t_w):
         offset, load = self._offsets(mpc, t_w)
-        return mpc.solve(x0, u_prev, reference, load, input_offset=offset)
+        return mpc.solve(self._initial_state(mpc, x0), u_prev, reference, load,
+                         input_offset=offset)
 
     def _applied(self, u, name, gear, t_w):
         # the filter predicts with the model of the plant's configuration: the engaged model
@@ -269,7 +337,8 @@ class AdaptiveMPC(OffsetFreeMPC):
             self._cap = cap
             u_max = np.array([self.u_max[0], cap])
             return mpc.solve(x0, u_prev, reference, load, input_offset=offset, u_max=u_max)
-        return mpc.solve(x0, u_prev, reference, load, input_offset=offset)
+        return mpc.solve(self._initial_state(mpc, x0), u_prev, reference, load,
+                         input_offset=offset)
 
     def _clutch_action(self, t_fc, o, we, wc):
         pv = self.pv
