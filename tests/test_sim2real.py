@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 
 from clutch_gym import layout as L
+from clutch_gym.baselines.pi import DEFAULT_GAINS
 from clutch_gym.envs.core import OBS_NAMES
 from clutch_gym.eval import real_car as RC
+from clutch_gym.eval import sim2real as S
 from clutch_gym.params import ClutchParams, pack
 from clutch_gym.physics.driveline import engine_inertia
 
@@ -248,6 +250,52 @@ def test_quick_json_shape(quick):
         # taking the whole campaign out changes the car the design drives
         assert costs[c]["none"]["mean_tracking_rmse_rad_s"] != pytest.approx(real, abs=0.05)
     assert "What each concealed effect costs" in md
+
+
+def test_quick_pi_is_designed_on_each_simulator_and_checked_on_the_car(quick):
+    """The PI's gains are chosen on each stage's simulator (design_pi) and the PI that drives
+    the car in that stage has them; every candidate was also driven on the car, and each
+    simulator's agreement with it is reported."""
+    out, data = quick
+    pid = data["pi_design"]
+    assert set(pid["stages"]) == {"nominal", "corrected", "oracle"}
+    n_cand = len(S.pi_candidates())
+    assert len(pid["candidates"]) == n_cand == 27
+    for st, d in pid["stages"].items():
+        sims = [c["simulator"][st] for c in pid["candidates"]]
+        # the choice is the best the simulator saw among the feasible ones: no better
+        # candidate that also engages as often (the hand-set one, index 13, is feasible)
+        assert d["sim_mean_tracking_rmse_rad_s"] == pytest.approx(sims[d["chosen"]])
+        assert d["sim_mean_tracking_rmse_rad_s"] <= sims[n_cand // 2] + 1e-12
+        assert pid["candidates"][d["chosen"]]["gains"] == d["gains"]
+        ag = pid["agreement"]
+        assert -1.0 <= ag["pearson"][st] <= 1.0 and -1.0 <= ag["spearman"][st] <= 1.0
+        assert 1 <= ag["car_rank_of_chosen"][st] <= n_cand
+    assert all(c["car_mean_tracking_rmse_rad_s"] > 0 for c in pid["candidates"])
+    assert "The PI's design on each simulator" in (out / "sim2real.md").read_text()
+
+
+def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
+    """design_pi takes the lowest simulated tracking error only among candidates that stall
+    nowhere, engage as many launches as the hand-set gains and jerk no more: a lower error
+    bought by not engaging, by a stall or with comfort does not win."""
+    cands = S.pi_candidates()
+    hand = len(cands) // 2
+    assert cands[hand] == pytest.approx(DEFAULT_GAINS)
+
+    def fake_drive(controller, params, theta_cm, theta_cs, seed=0):
+        i = next(k for k, g in enumerate(cands) if g["engine_gain"] == controller.engine_gain
+                 and g["slip_gain"] == controller.slip_gain
+                 and g["slip_integral"] == controller.slip_integral)
+        return {"tracking_rmse_rad_s": 10.0 - 0.1 * i, "launch_engaged": i != 26,
+                "stalled": i == 25, "jerk_rms_m_s3": 9.0 if i == 24 else 5.0}
+
+    monkeypatch.setattr(S, "sim_drive", fake_drive)
+    d = S.design_pi(None, [(80.0, 80.0)])
+    # 26 engages fewer, 25 stalls, 24 jerks more than the hand-set gains: all three track
+    # better, all three are refused
+    assert d["chosen"] == 23
+    assert d["gains"] == cands[23]
 
 
 def test_quick_real_car_is_not_the_nominal_simulator(quick):

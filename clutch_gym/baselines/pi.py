@@ -34,6 +34,12 @@ from clutch_gym.tcu import nominal_torque
 _I = {name: k for k, name in enumerate(OBS_NAMES)}
 
 
+#: the hand-set gains (engine-speed loop [N m per rad/s, N m per rad], slip loop [the same]):
+#: ``PISlipController``'s defaults, and the centre of ``eval.sim2real.design_pi``'s search
+DEFAULT_GAINS = {"engine_gain": 2.0, "engine_integral": 4.0, "slip_gain": 1.5,
+                 "slip_integral": 3.0}
+
+
 class PISlipController:
     """PI slip controller with feed-forward; ``act(obs, info) -> action`` in [-1, 1]^2."""
 
@@ -41,9 +47,11 @@ class PISlipController:
     action_mode = "torque"
     observe_temperature = False
 
-    def __init__(self, params: ClutchParams | str | None = None, engine_gain: float = 2.0,
-                 engine_integral: float = 4.0, slip_gain: float = 1.5,
-                 slip_integral: float = 3.0):
+    def __init__(self, params: ClutchParams | str | None = None,
+                 engine_gain: float = DEFAULT_GAINS["engine_gain"],
+                 engine_integral: float = DEFAULT_GAINS["engine_integral"],
+                 slip_gain: float = DEFAULT_GAINS["slip_gain"],
+                 slip_integral: float = DEFAULT_GAINS["slip_integral"]):
         self.params = load_params(params)
         self.pv = pack(self.params)
         self.engine_gain = engine_gain

@@ -14,7 +14,8 @@ real car       :class:`clutch_gym.eval.real_car.RealCar`: the proving ground's t
                +2 % ECU torque, softer half-shafts with joint friction), its sensor chain and
                a per-run mass (+-2 %) and grade (+-0.003 rad) a real campaign has
 nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC and the PI
-               controller, built for the nominal parameters (``ClutchParams()``), drive the
+               controller, built for the nominal parameters (``ClutchParams()``; the PI's
+               gains chosen on the nominal simulator by :func:`design_pi`), drive the
                launch + upshift (the env's ``launch_upshift`` set-points) at each facing /
                cushion temperature pair; each drive is also run in the nominal simulator
                (vehicle fidelity) for comparison; the drives are written as recordings
@@ -25,7 +26,8 @@ nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC
 diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on ``recordings/nominal``
                (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
 re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their models and the
-               TCU's torque map, i.e. the TCU recalibrated); PPO fine-tuned from the shipped
+               TCU's torque map, i.e. the TCU recalibrated), the PI's gains chosen again
+               by :func:`design_pi` on the corrected simulator; PPO fine-tuned from the shipped
                weights on the corrected simulator (vehicle fidelity, the shipped config's
                temperature and vehicle randomisation; ``ppo_finetune/``)
 corrected      the re-designed controllers drive the same runs (same mass, grade, noise
@@ -36,13 +38,19 @@ oracle         the same re-design on the car's true parameters, as far as the pa
                runs (``recordings/oracle``): the most a perfect diagnosis could give each
                design, so that a corrected design that does not help can be told from a design
                that no diagnosis could help (``--no-oracle`` skips it)
+design check   every candidate of the PI's design search drives the car
+               (:func:`design_agreement`): how well the nominal, the corrected and the
+               oracle simulator rank the designs as the car does (Pearson, Spearman), and
+               where each simulator's choice ranks on the car; a check of the simulators,
+               read by no design
 effect costs   the nominal designs on the car with each concealed effect taken out in turn,
                and with none (``effect_costs``): what each effect's physics costs each design
                on the car, which no re-design removes (the car keeps it); beside the oracle's
                gain it tells an effect that hurts from a model error that hurts (skipped with
                the oracle)
 report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
-               whose stages stay "nominal" and "corrected"), ``sim2real.md`` (tables,
+               whose stages stay "nominal" and "corrected"; the PI's design search and its
+               check under ``pi_design``), ``sim2real.md`` (tables,
                diagnosis vs truth, discussion),
                ``speeds_<controller>.png`` (real car, nominal vs corrected design),
                ``summary.png``; the diagnosis' own fit figures in ``diagnosis/``
@@ -104,16 +112,108 @@ class Sim2RealError(ValueError):
 # --------------------------------------------------------------------------------------
 
 
-def build_controller(name: str, params, ppo_policy: str = SHIPPED_PPO):
-    """The controller ``name`` for the parameter set ``params`` (PPO: the policy folder)."""
+def build_controller(name: str, params, ppo_policy: str = SHIPPED_PPO,
+                     pi_gains: dict | None = None):
+    """The controller ``name`` for the parameter set ``params`` (PPO: the policy folder; PI:
+    its gains, from :func:`design_pi`, None for the hand-set ones)."""
     if name == "ppo":
         from clutch_gym.training.agent import PPOAgent
 
         agent = PPOAgent.load(ppo_policy, name="ppo")
         return agent
+    if name == "pi" and pi_gains is not None:
+        from clutch_gym.baselines.pi import PISlipController
+
+        return PISlipController(params, **pi_gains)
     from clutch_gym.baselines.registry import make
 
     return make(name, params)
+
+
+#: the PI's design search: each of (engine loop, slip loop, integral over proportional) at
+#: these multiples of the hand-set gains (``baselines.pi.DEFAULT_GAINS``), 27 candidates
+PI_GAIN_FACTORS = (0.5, 1.0, 2.0)
+
+
+def pi_candidates() -> list[dict]:
+    """The gain sets :func:`design_pi` chooses from; index 13 is the hand-set one."""
+    from clutch_gym.baselines.pi import DEFAULT_GAINS as G
+
+    return [{"engine_gain": G["engine_gain"] * fe,
+             "engine_integral": G["engine_integral"] * fe * fi,
+             "slip_gain": G["slip_gain"] * fs, "slip_integral": G["slip_integral"] * fs * fi}
+            for fe in PI_GAIN_FACTORS for fs in PI_GAIN_FACTORS for fi in PI_GAIN_FACTORS]
+
+
+def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> dict:
+    """The PI designed on the simulator with ``params``: what a calibration engineer does with
+    a PI, whose design is its gains. Every candidate of :func:`pi_candidates` drives the
+    launch + upshift at each temperature pair in the simulator (:func:`sim_drive`); among
+    those that stall nowhere, engage as many launches as the hand-set gains and jerk no
+    more than they do (mean jerk RMS: tracking is not bought with comfort), the lowest mean
+    tracking RMSE wins (ties: the candidate nearest the hand-set one). Returns
+    ``{"gains", "chosen", "candidates": [{"gains", "mean_tracking_rmse_rad_s",
+    "mean_jerk_rms_m_s3", "launches_engaged", "stalls"}]}``. Nothing of the car enters: the
+    simulator, its nominal mass and grade and the env's temperature pairs."""
+    from tqdm import tqdm
+
+    from clutch_gym.baselines.pi import PISlipController
+
+    rows = []
+    cands = pi_candidates()
+    for gains in tqdm(cands, desc=f"sim2real: PI design {stage}".rstrip(), unit="candidate",
+                      disable=not progress, leave=False):
+        sims = [sim_drive(PISlipController(params, **gains), params, cm, cs)
+                for cm, cs in temperatures]
+        rows.append({"gains": gains,
+                     "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"]
+                                                                for m in sims])),
+                     "mean_jerk_rms_m_s3": float(np.mean([m["jerk_rms_m_s3"] for m in sims])),
+                     "launches_engaged": sum(bool(m["launch_engaged"]) for m in sims),
+                     "stalls": sum(bool(m["stalled"]) for m in sims)})
+    hand = len(cands) // 2  # factors (1, 1, 1)
+
+    def distance(i):  # log-factor distance from the hand-set gains
+        return sum(abs(math.log(rows[i]["gains"][k] / rows[hand]["gains"][k]))
+                   for k in rows[i]["gains"])
+
+    feasible = [i for i, r in enumerate(rows) if r["stalls"] == 0
+                and r["launches_engaged"] >= rows[hand]["launches_engaged"]
+                and r["mean_jerk_rms_m_s3"] <= rows[hand]["mean_jerk_rms_m_s3"]] or [hand]
+    chosen = min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], distance(i)))
+    return {"gains": dict(rows[chosen]["gains"]), "chosen": chosen, "candidates": rows}
+
+
+def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = False) -> dict:
+    """How well each simulator ranks the PI's candidate designs as the car does: every
+    candidate drives the car over ``plan``; Pearson and Spearman correlation between the
+    car's mean tracking RMSE and each design simulator's (``designs``: stage ->
+    :func:`design_pi`'s result). A check of the simulators, after the designs were made;
+    no design reads it."""
+    import scipy.stats
+    from tqdm import tqdm
+
+    from clutch_gym.baselines.pi import PISlipController
+
+    stages = list(designs)
+    cands = designs[stages[0]]["candidates"]
+    car_rmse = []
+    for row in tqdm(cands, desc="sim2real: PI candidates on the car", unit="candidate",
+                    disable=not progress, leave=False):
+        ctl = PISlipController(tcu_params, **row["gains"])
+        car_rmse.append(float(np.mean([
+            car.drive(ctl, r["theta_cm"], r["theta_cs"], r["mass_kg"], r["road_grade_rad"],
+                      tcu_params=tcu_params, seed=r["seed"], name="design_check").metrics[
+                "tracking_rmse_rad_s"] for r in plan])))
+    out = {"car_mean_tracking_rmse_rad_s": car_rmse, "pearson": {}, "spearman": {},
+           "car_rank_of_chosen": {}}
+    order = np.argsort(np.argsort(car_rmse))  # 0: the best candidate on the car
+    for st in stages:
+        sim = [c["mean_tracking_rmse_rad_s"] for c in designs[st]["candidates"]]
+        out["pearson"][st] = float(scipy.stats.pearsonr(sim, car_rmse)[0])
+        out["spearman"][st] = float(scipy.stats.spearmanr(sim, car_rmse)[0])
+        out["car_rank_of_chosen"][st] = int(order[designs[st]["chosen"]]) + 1
+    return out
 
 
 def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: bool) -> Path:
@@ -151,6 +251,10 @@ def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: 
 # --------------------------------------------------------------------------------------
 # The nominal simulator's drive (for the sim-vs-real comparison)
 # --------------------------------------------------------------------------------------
+
+
+def _gains(designs: dict, stage: str) -> dict | None:
+    return designs[stage]["gains"] if stage in designs else None
 
 
 def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 0) -> dict:
@@ -350,7 +454,11 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
 
         # ---- 1. nominal designs on the real car
         t0 = time.perf_counter()
-        ctl_nom = {c: build_controller(c, nominal) for c in controllers}
+        pi_designs = {}
+        if "pi" in controllers:
+            pi_designs["nominal"] = design_pi(nominal, temperatures, progress, "nominal")
+        ctl_nom = {c: build_controller(c, nominal, pi_gains=_gains(pi_designs, "nominal"))
+                   for c in controllers}
         rows_nom, drives_nom = _drive_stage(car, "nominal", ctl_nom, nominal, plan, rec_nom,
                                             rec_nom / "vehicle.toml", nominal, progress,
                                             excluded_dir=rec_out)
@@ -383,7 +491,10 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                             "fine-tune" if quick else "full fine-tune")
         if steps == 0:
             finetune["note"] = "skipped (--finetune-steps 0): the corrected PPO is the shipped one"
-        ctl_cor = {c: build_controller(c, corrected, ppo_policy) for c in controllers}
+        if "pi" in controllers:
+            pi_designs["corrected"] = design_pi(corrected, temperatures, progress, "corrected")
+        ctl_cor = {c: build_controller(c, corrected, ppo_policy,
+                                       _gains(pi_designs, "corrected")) for c in controllers}
         timings["redesign_s"] = time.perf_counter() - t0
 
         # ---- 4. re-designed controllers on the real car
@@ -406,7 +517,11 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                        seed, progress)
                 ppo_oracle = str(run_dir / "policy")
                 shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
-            ctl_ora = {c: build_controller(c, oracle_params, ppo_oracle) for c in controllers}
+            if "pi" in controllers:
+                pi_designs["oracle"] = design_pi(oracle_params, temperatures, progress,
+                                                 "oracle")
+            ctl_ora = {c: build_controller(c, oracle_params, ppo_oracle,
+                                           _gains(pi_designs, "oracle")) for c in controllers}
             rows_ora, drives_ora = _drive_stage(car, "oracle", ctl_ora, oracle_params, plan,
                                                 rec_ora, rec_ora / "vehicle.toml",
                                                 oracle_params, progress)
@@ -418,6 +533,29 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             t0 = time.perf_counter()
             costs = effect_costs(ctl_nom, effects, plan, nominal, seed, progress)
             timings["effect_costs_s"] = time.perf_counter() - t0
+        pi_block = None
+        if pi_designs:
+            t0 = time.perf_counter()
+            pi_block = {"procedure": "design_pi: 27 gain sets (engine loop, slip loop, "
+                                     "integral/proportional at 0.5, 1, 2 x the hand-set "
+                                     "gains), lowest mean simulated tracking RMSE among those "
+                                     "that never stall, engage as many launches as the "
+                                     "hand-set gains and jerk no more than they do",
+                        "stages": {st: {"gains": d["gains"], "chosen": d["chosen"],
+                                        "sim_mean_tracking_rmse_rad_s":
+                                            d["candidates"][d["chosen"]][
+                                                "mean_tracking_rmse_rad_s"]}
+                                   for st, d in pi_designs.items()},
+                        "candidates": [{"gains": c["gains"], "simulator": {
+                            st: d["candidates"][i]["mean_tracking_rmse_rad_s"]
+                            for st, d in pi_designs.items()}}
+                            for i, c in enumerate(pi_designs["nominal"]["candidates"])]}
+            agree = design_agreement(car, plan, pi_designs, corrected, progress)
+            for c, v in zip(pi_block["candidates"], agree.pop("car_mean_tracking_rmse_rad_s"),
+                            strict=True):
+                c["car_mean_tracking_rmse_rad_s"] = v
+            pi_block["agreement"] = agree
+            timings["pi_design_check_s"] = time.perf_counter() - t0
 
         data = {
             "truth_effects": car.effects.details(),
@@ -438,6 +576,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             "runs": rows_nom + rows_cor,
             "oracle": oracle_block,
             "effect_costs": costs,
+            "pi_design": pi_block,
             "finetune": finetune,
             "quick": bool(quick),
             "seed": int(seed),
@@ -637,6 +776,22 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         lines += ["", "The oracle's parameter file ([oracle/vehicle.toml](oracle/vehicle.toml)) "
                   "is the nominal one with the concealed campaign written into the fields the "
                   "diagnosis writes; it cannot state: " + "; ".join(ora["not_stated"]) + "."]
+    pid = data.get("pi_design")
+    if pid:
+        lines += ["", "## The PI's design on each simulator, and on the car", "",
+                  f"Procedure: {pid['procedure']}.", "",
+                  "| stage | engine gain | engine integral | slip gain | slip integral | "
+                  "simulator's mean rmse | rank of this design on the car (of "
+                  f"{len(pid['candidates'])}) | simulator vs car over all candidates: "
+                  "Pearson | Spearman |", "|---|---|---|---|---|---|---|---|---|"]
+        ag = pid["agreement"]
+        for st, d in pid["stages"].items():
+            g = d["gains"]
+            lines.append(f"| {st} | {g['engine_gain']:.2f} | {g['engine_integral']:.2f} | "
+                         f"{g['slip_gain']:.2f} | {g['slip_integral']:.2f} | "
+                         f"{d['sim_mean_tracking_rmse_rad_s']:.2f} | "
+                         f"{ag['car_rank_of_chosen'][st]} | {ag['pearson'][st]:.2f} | "
+                         f"{ag['spearman'][st]:.2f} |")
     costs = data.get("effect_costs")
     if costs:
         names = list(costs)
@@ -716,6 +871,21 @@ def discussion(data: dict) -> list[str]:
                        f"(kiss point, cushion); fade, dead time and shaft compliance are not in "
                        f"that model (its disturbance estimate or integral action absorbs "
                        f"them).")
+        pid = data.get("pi_design")
+        if c == "pi" and pid:
+            ag, st = pid["agreement"], pid["stages"]
+            out.append(f"  Its gains are its design, chosen on each simulator "
+                       f"(design_pi); of the {len(pid['candidates'])} candidates the nominal "
+                       f"simulator's choice ranks {ag['car_rank_of_chosen']['nominal']} on the "
+                       f"car, the corrected one's {ag['car_rank_of_chosen']['corrected']}. "
+                       f"Over all candidates the corrected simulator's tracking error "
+                       f"correlates with the car's at Pearson "
+                       f"{ag['pearson']['corrected']:.2f} (Spearman "
+                       f"{ag['spearman']['corrected']:.2f}), the nominal one's at "
+                       f"{ag['pearson']['nominal']:.2f} ({ag['spearman']['nominal']:.2f})"
+                       + (f", the oracle's at {ag['pearson']['oracle']:.2f} "
+                          f"({ag['spearman']['oracle']:.2f})" if "oracle" in st else "")
+                       + ": how far each simulator can be trusted to choose a design.")
         elif c == "mpc_thermal":
             out.append("  mpc_thermal inverts the temperature-aware torque map at the TCU's "
                        "temperature estimate: a fitted fade or cushion change reaches its "
