@@ -272,6 +272,11 @@ def test_quick_pi_is_designed_on_each_simulator_and_checked_on_the_car(quick):
         assert -1.0 <= ag["pearson"][st] <= 1.0 and -1.0 <= ag["spearman"][st] <= 1.0
         assert 1 <= ag["car_rank_of_chosen"][st] <= n_cand
     assert all(c["car_mean_tracking_rmse_rad_s"] > 0 for c in pid["candidates"])
+    for st, d in pid["stages"].items():
+        # the hand-set candidate is always feasible; the chosen one is feasible
+        assert pid["candidates"][n_cand // 2]["feasible"][st]
+        assert pid["candidates"][d["chosen"]]["feasible"][st]
+        assert 0 <= d["better_and_feasible"] <= d["better_than_hand_set"] < n_cand
     assert "The PI's design on each simulator" in (out / "sim2real.md").read_text()
 
 

@@ -153,8 +153,8 @@ def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> 
     more than they do (mean jerk RMS: tracking is not bought with comfort), the lowest mean
     tracking RMSE wins (ties: the candidate nearest the hand-set one). Returns
     ``{"gains", "chosen", "candidates": [{"gains", "mean_tracking_rmse_rad_s",
-    "mean_jerk_rms_m_s3", "launches_engaged", "stalls"}]}``. Nothing of the car enters: the
-    simulator, its nominal mass and grade and the env's temperature pairs."""
+    "mean_jerk_rms_m_s3", "launches_engaged", "stalls", "feasible"}]}``. Nothing of the car
+    enters: the simulator, its nominal mass and grade and the env's temperature pairs."""
     from tqdm import tqdm
 
     from clutch_gym.baselines.pi import PISlipController
@@ -177,11 +177,26 @@ def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> 
         return sum(abs(math.log(rows[i]["gains"][k] / rows[hand]["gains"][k]))
                    for k in rows[i]["gains"])
 
-    feasible = [i for i, r in enumerate(rows) if r["stalls"] == 0
-                and r["launches_engaged"] >= rows[hand]["launches_engaged"]
-                and r["mean_jerk_rms_m_s3"] <= rows[hand]["mean_jerk_rms_m_s3"]] or [hand]
+    for r in rows:
+        r["feasible"] = bool(r["stalls"] == 0
+                             and r["launches_engaged"] >= rows[hand]["launches_engaged"]
+                             and r["mean_jerk_rms_m_s3"] <= rows[hand]["mean_jerk_rms_m_s3"])
+    feasible = [i for i, r in enumerate(rows) if r["feasible"]] or [hand]
     chosen = min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], distance(i)))
     return {"gains": dict(rows[chosen]["gains"]), "chosen": chosen, "candidates": rows}
+
+
+def _design_summary(design: dict) -> dict:
+    """sim2real.json's line for one :func:`design_pi` result: the gains chosen, their
+    simulated error, and how many candidates tracked better than the hand-set gains and how
+    many of those the design could take."""
+    rows = design["candidates"]
+    hand = rows[len(rows) // 2]["mean_tracking_rmse_rad_s"]
+    better = [r for r in rows if r["mean_tracking_rmse_rad_s"] < hand]
+    return {"gains": design["gains"], "chosen": design["chosen"],
+            "sim_mean_tracking_rmse_rad_s": rows[design["chosen"]]["mean_tracking_rmse_rad_s"],
+            "better_than_hand_set": len(better),
+            "better_and_feasible": sum(r["feasible"] for r in better)}
 
 
 def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = False) -> dict:
@@ -541,14 +556,14 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                      "gains), lowest mean simulated tracking RMSE among those "
                                      "that never stall, engage as many launches as the "
                                      "hand-set gains and jerk no more than they do",
-                        "stages": {st: {"gains": d["gains"], "chosen": d["chosen"],
-                                        "sim_mean_tracking_rmse_rad_s":
-                                            d["candidates"][d["chosen"]][
-                                                "mean_tracking_rmse_rad_s"]}
-                                   for st, d in pi_designs.items()},
-                        "candidates": [{"gains": c["gains"], "simulator": {
-                            st: d["candidates"][i]["mean_tracking_rmse_rad_s"]
-                            for st, d in pi_designs.items()}}
+                        "stages": {st: _design_summary(d) for st, d in pi_designs.items()},
+                        "candidates": [{"gains": c["gains"], **{
+                            key: {st: d["candidates"][i][field]
+                                  for st, d in pi_designs.items()}
+                            for key, field in (("simulator", "mean_tracking_rmse_rad_s"),
+                                               ("simulator_jerk_rms_m_s3",
+                                                "mean_jerk_rms_m_s3"),
+                                               ("feasible", "feasible"))}}
                             for i, c in enumerate(pi_designs["nominal"]["candidates"])]}
             agree = design_agreement(car, plan, pi_designs, corrected, progress)
             for c, v in zip(pi_block["candidates"], agree.pop("car_mean_tracking_rmse_rad_s"),
@@ -792,6 +807,11 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                          f"{d['sim_mean_tracking_rmse_rad_s']:.2f} | "
                          f"{ag['car_rank_of_chosen'][st]} | {ag['pearson'][st]:.2f} | "
                          f"{ag['spearman'][st]:.2f} |")
+        lines += ["", "Candidates that track better than the hand-set gains on each "
+                  "simulator, and of those how many the design may take (no stall, as many "
+                  "launches, no more jerk): " + "; ".join(
+                      f"{st} {d['better_than_hand_set']}, {d['better_and_feasible']}"
+                      for st, d in pid["stages"].items()) + "."]
     costs = data.get("effect_costs")
     if costs:
         names = list(costs)
