@@ -282,8 +282,8 @@ def test_quick_pi_is_designed_on_each_simulator_and_checked_on_the_car(quick):
 
 def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
     """design_pi takes the lowest simulated tracking error only among candidates that stall
-    nowhere, engage as many launches as the hand-set gains and jerk no more: a lower error
-    bought by not engaging, by a stall or with comfort does not win."""
+    no more often, engage as many launches and jerk no more than the hand-set gains: a lower
+    error bought by not engaging, by a stall or with comfort does not win."""
     cands = S.pi_candidates()
     hand = len(cands) // 2
     assert cands[hand] == pytest.approx(DEFAULT_GAINS)
@@ -292,15 +292,17 @@ def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
         i = next(k for k, g in enumerate(cands) if g["engine_gain"] == controller.engine_gain
                  and g["slip_gain"] == controller.slip_gain
                  and g["slip_integral"] == controller.slip_integral)
+        hot = theta_cm > 300.0  # every candidate, the hand-set one too, stalls there
         return {"tracking_rmse_rad_s": 10.0 - 0.1 * i, "launch_engaged": i != 26,
-                "stalled": i == 25, "jerk_rms_m_s3": 9.0 if i == 24 else 5.0}
+                "stalled": hot or (i == 25), "jerk_rms_m_s3": 9.0 if i == 24 else 5.0}
 
     monkeypatch.setattr(S, "sim_drive", fake_drive)
-    d = S.design_pi(None, [(80.0, 80.0)])
-    # 26 engages fewer, 25 stalls, 24 jerks more than the hand-set gains: all three track
-    # better, all three are refused
+    d = S.design_pi(None, [(80.0, 80.0), (350.0, 250.0)])
+    # 26 engages fewer, 25 stalls once more, 24 jerks more than the hand-set gains: all
+    # three track better, all three are refused; the stall every candidate shares is not
     assert d["chosen"] == 23
     assert d["gains"] == cands[23]
+    assert d["candidates"][hand]["stalls"] == 1 and d["candidates"][hand]["feasible"]
 
 
 def test_quick_real_car_is_not_the_nominal_simulator(quick):

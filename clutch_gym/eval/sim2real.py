@@ -149,9 +149,11 @@ def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> 
     """The PI designed on the simulator with ``params``: what a calibration engineer does with
     a PI, whose design is its gains. Every candidate of :func:`pi_candidates` drives the
     launch + upshift at each temperature pair in the simulator (:func:`sim_drive`); among
-    those that stall nowhere, engage as many launches as the hand-set gains and jerk no
-    more than they do (mean jerk RMS: tracking is not bought with comfort), the lowest mean
-    tracking RMSE wins (ties: the candidate nearest the hand-set one). Returns
+    those that stall no more often, engage as many launches and jerk no more (mean jerk
+    RMS) than the hand-set gains -- tracking is not bought with a stall, an engagement or
+    comfort; a simulator in which the hand-set gains stall somewhere (a corrected fade at
+    350 C) leaves that case to every candidate --, the lowest mean tracking RMSE wins
+    (ties: the candidate nearest the hand-set one). Returns
     ``{"gains", "chosen", "candidates": [{"gains", "mean_tracking_rmse_rad_s",
     "mean_jerk_rms_m_s3", "launches_engaged", "stalls", "feasible"}]}``. Nothing of the car
     enters: the simulator, its nominal mass and grade and the env's temperature pairs."""
@@ -178,10 +180,10 @@ def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> 
                    for k in rows[i]["gains"])
 
     for r in rows:
-        r["feasible"] = bool(r["stalls"] == 0
+        r["feasible"] = bool(r["stalls"] <= rows[hand]["stalls"]
                              and r["launches_engaged"] >= rows[hand]["launches_engaged"]
                              and r["mean_jerk_rms_m_s3"] <= rows[hand]["mean_jerk_rms_m_s3"])
-    feasible = [i for i, r in enumerate(rows) if r["feasible"]] or [hand]
+    feasible = [i for i, r in enumerate(rows) if r["feasible"]]  # the hand-set one always
     chosen = min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], distance(i)))
     return {"gains": dict(rows[chosen]["gains"]), "chosen": chosen, "candidates": rows}
 
@@ -554,8 +556,8 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             pi_block = {"procedure": "design_pi: 27 gain sets (engine loop, slip loop, "
                                      "integral/proportional at 0.5, 1, 2 x the hand-set "
                                      "gains), lowest mean simulated tracking RMSE among those "
-                                     "that never stall, engage as many launches as the "
-                                     "hand-set gains and jerk no more than they do",
+                                     "that stall no more often, engage as many launches and "
+                                     "jerk no more than the hand-set gains",
                         "stages": {st: _design_summary(d) for st, d in pi_designs.items()},
                         "candidates": [{"gains": c["gains"], **{
                             key: {st: d["candidates"][i][field]
@@ -808,8 +810,8 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                          f"{ag['car_rank_of_chosen'][st]} | {ag['pearson'][st]:.2f} | "
                          f"{ag['spearman'][st]:.2f} |")
         lines += ["", "Candidates that track better than the hand-set gains on each "
-                  "simulator, and of those how many the design may take (no stall, as many "
-                  "launches, no more jerk): " + "; ".join(
+                  "simulator, and of those how many the design may take (no more stalls, as "
+                  "many launches, no more jerk than the hand-set gains): " + "; ".join(
                       f"{st} {d['better_than_hand_set']}, {d['better_and_feasible']}"
                       for st, d in pid["stages"].items()) + "."]
     costs = data.get("effect_costs")
