@@ -280,6 +280,21 @@ def test_quick_pi_is_designed_on_each_simulator_and_checked_on_the_car(quick):
     assert "The PI's design on each simulator" in (out / "sim2real.md").read_text()
 
 
+def test_quick_discussion_says_each_controllers_own_reason_once(quick):
+    """Each controller's bullet in the discussion carries its own explanation: the PPO
+    fine-tune's caveat under PPO only, the rigid-model one under the MPC and the PI."""
+    out, _ = quick
+    md = (out / "sim2real.md").read_text()
+    bullets = {b.split("**")[0]: b.split("\n- ")[0].split("\n\n")[0]
+               for b in md.split("\n- **")[1:]}
+    assert set(bullets) >= {"ppo", "mpc_offset_free", "pi"}
+    assert md.count("the PPO fine-tune is a token one") == 1
+    assert "the PPO fine-tune is a token one" in bullets["ppo"]
+    for c in ("mpc_offset_free", "pi"):
+        assert "rigid 2-state model" in bullets[c] and "PPO" not in bullets[c], c
+    assert "Its gains are its design" in bullets["pi"]
+
+
 def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
     """design_pi takes the lowest simulated tracking error only among candidates that stall
     no more often, engage as many launches and jerk no more than the hand-set gains: a lower

@@ -893,21 +893,21 @@ def discussion(data: dict) -> list[str]:
                        f"(kiss point, cushion); fade, dead time and shaft compliance are not in "
                        f"that model (its disturbance estimate or integral action absorbs "
                        f"them).")
-        pid = data.get("pi_design")
-        if c == "pi" and pid:
-            ag, st = pid["agreement"], pid["stages"]
-            out.append(f"  Its gains are its design, chosen on each simulator "
-                       f"(design_pi); of the {len(pid['candidates'])} candidates the nominal "
-                       f"simulator's choice ranks {ag['car_rank_of_chosen']['nominal']} on the "
-                       f"car, the corrected one's {ag['car_rank_of_chosen']['corrected']}. "
-                       f"Over all candidates the corrected simulator's tracking error "
-                       f"correlates with the car's at Pearson "
-                       f"{ag['pearson']['corrected']:.2f} (Spearman "
-                       f"{ag['spearman']['corrected']:.2f}), the nominal one's at "
-                       f"{ag['pearson']['nominal']:.2f} ({ag['spearman']['nominal']:.2f})"
-                       + (f", the oracle's at {ag['pearson']['oracle']:.2f} "
-                          f"({ag['spearman']['oracle']:.2f})" if "oracle" in st else "")
-                       + ": how far each simulator can be trusted to choose a design.")
+            pid = data.get("pi_design")
+            if c == "pi" and pid:
+                ag, st = pid["agreement"], pid["stages"]
+                out.append(f"  Its gains are its design, chosen on each simulator "
+                           f"(design_pi); of the {len(pid['candidates'])} candidates the nominal "
+                           f"simulator's choice ranks {ag['car_rank_of_chosen']['nominal']} on the "
+                           f"car, the corrected one's {ag['car_rank_of_chosen']['corrected']}. "
+                           f"Over all candidates the corrected simulator's tracking error "
+                           f"correlates with the car's at Pearson "
+                           f"{ag['pearson']['corrected']:.2f} (Spearman "
+                           f"{ag['spearman']['corrected']:.2f}), the nominal one's at "
+                           f"{ag['pearson']['nominal']:.2f} ({ag['spearman']['nominal']:.2f})"
+                           + (f", the oracle's at {ag['pearson']['oracle']:.2f} "
+                              f"({ag['spearman']['oracle']:.2f})" if "oracle" in st else "")
+                           + ": how far each simulator can be trusted to choose a design.")
         elif c == "mpc_thermal":
             out.append("  mpc_thermal inverts the temperature-aware torque map at the TCU's "
                        "temperature estimate: a fitted fade or cushion change reaches its "
