@@ -320,6 +320,54 @@ def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
     assert d["candidates"][hand]["stalls"] == 1 and d["candidates"][hand]["feasible"]
 
 
+def test_ppo_design_keeps_a_fine_tune_only_where_its_simulator_says_it_is_better(
+        monkeypatch):
+    """design_ppo applies the PI's rule with the shipped policy as the reference: a
+    fine-tuned policy that tracks better in the simulator but engages a launch fewer is
+    refused; one that tracks better and gives up nothing is taken; with neither, the shipped
+    policy stays."""
+    class FakeAgent:
+        def __init__(self, path):
+            self.path = path
+
+    monkeypatch.setattr("clutch_gym.training.agent.PPOAgent.load",
+                        classmethod(lambda cls, path, name=None: FakeAgent(path)))
+    figures = {}  # policy -> (tracking, engages the hot launch, jerk)
+
+    def fake_drive(controller, params, theta_cm, theta_cs, seed=0):
+        rmse, hot_engaged, jerk = figures[controller.path]
+        return {"tracking_rmse_rad_s": rmse, "jerk_rms_m_s3": jerk, "stalled": False,
+                "launch_engaged": theta_cm < 300.0 or hot_engaged}
+
+    monkeypatch.setattr(S, "sim_drive", fake_drive)
+    temps = [(80.0, 80.0), (350.0, 250.0)]
+    cands = {"shipped": "A", "fine-tuned, best evaluation": "B", "fine-tuned, final": "C"}
+    figures.update(A=(40.0, True, 5.0), B=(39.0, True, 5.0), C=(35.0, False, 5.0))
+    d = S.design_ppo(None, cands, temps)
+    assert d["label"] == "fine-tuned, best evaluation" and d["policy"] == "B"
+    assert [r["feasible"] for r in d["candidates"]] == [True, True, False]
+    figures.update(B=(41.0, True, 5.0), C=(38.0, True, 5.5))  # worse; better but jerkier
+    d = S.design_ppo(None, cands, temps)
+    assert d["label"] == "shipped" and d["chosen"] == 0
+
+
+def test_quick_ppo_is_chosen_on_the_corrected_simulator(quick):
+    """The corrected PPO is design_ppo's choice among the shipped policy and the fine-tune's
+    policies, and sim2real.json says which one drove the car."""
+    out, data = quick
+    for stage, chosen in (("corrected", data["finetune"]["chosen"]),
+                          ("oracle", data["oracle"]["ppo_policy"])):
+        st = data["ppo_design"]["stages"][stage]
+        labels = [c["label"] for c in st["candidates"]]
+        assert labels[0] == "shipped" and labels[-1] == "fine-tuned, final"
+        assert st["candidates"][0]["feasible"]
+        assert st["policy"] == chosen
+        assert chosen.startswith("shipped:") or (out / chosen / "manifest.json").is_file()
+        final = st["candidates"][-1]["policy"]
+        assert (out / final / "manifest.json").is_file()
+    assert "design_ppo" in (out / "sim2real.md").read_text()
+
+
 def test_quick_real_car_is_not_the_nominal_simulator(quick):
     """The nominal MPC's drive on the real car differs measurably from the same drive in
     the nominal simulator."""

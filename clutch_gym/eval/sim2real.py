@@ -29,7 +29,10 @@ re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their mod
                TCU's torque map, i.e. the TCU recalibrated), the PI's gains chosen again
                by :func:`design_pi` on the corrected simulator; PPO fine-tuned from the shipped
                weights on the corrected simulator (vehicle fidelity, the shipped config's
-               temperature and vehicle randomisation; ``ppo_finetune/``)
+               temperature and vehicle randomisation; ``ppo_finetune/``), then the shipped,
+               the fine-tune's best-evaluated and its final policy compared there by
+               :func:`design_ppo` (the PI's rule, :func:`choose_design`): a fine-tune that
+               does not beat the shipped policy on its own simulator is not used
 corrected      the re-designed controllers drive the same runs (same mass, grade, noise
                seed); recordings in ``recordings/corrected``
 oracle         the same re-design on the car's true parameters, as far as the parameter file
@@ -50,7 +53,8 @@ effect costs   the nominal designs on the car with each concealed effect taken o
                the oracle)
 report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
                whose stages stay "nominal" and "corrected"; the PI's design search and its
-               check under ``pi_design``), ``sim2real.md`` (tables,
+               check under ``pi_design``, the PPO choice under ``ppo_design``),
+               ``sim2real.md`` (tables,
                diagnosis vs truth, discussion),
                ``speeds_<controller>.png`` (real car, nominal vs corrected design),
                ``summary.png``; the diagnosis' own fit figures in ``diagnosis/``
@@ -95,6 +99,8 @@ FULL_TEMPERATURES = ((80.0, 80.0), (144.0, 110.0), (200.0, 154.3), (275.0, 213.0
                      (350.0, 250.0))
 QUICK_TEMPERATURES = ((80.0, 80.0), (275.0, 213.0))
 FULL_FINETUNE_STEPS = 3_000_000
+#: evaluations of the fine-tuned policy over its run (the best is a design candidate)
+FINETUNE_EVALUATIONS = 6
 QUICK_FINETUNE_STEPS = 2048
 MASS_TOL = 0.02
 GRADE_TOL = 0.003
@@ -145,18 +151,42 @@ def pi_candidates() -> list[dict]:
             for fe in PI_GAIN_FACTORS for fs in PI_GAIN_FACTORS for fi in PI_GAIN_FACTORS]
 
 
+def _sim_scores(sims: list[dict]) -> dict:
+    """A candidate design's figures over its simulated drives (:func:`sim_drive`)."""
+    return {"mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"]
+                                                       for m in sims])),
+            "mean_jerk_rms_m_s3": float(np.mean([m["jerk_rms_m_s3"] for m in sims])),
+            "launches_engaged": sum(bool(m["launch_engaged"]) for m in sims),
+            "stalls": sum(bool(m["stalled"]) for m in sims)}
+
+
+def choose_design(rows: list[dict], reference: int, distance=None) -> int:
+    """The design rule every re-design here follows: among the candidates (``rows``, each
+    :func:`_sim_scores` on one simulator) that stall no more often, engage as many launches
+    and jerk no more (mean jerk RMS) than the ``reference`` design -- tracking is not bought
+    with a stall, an engagement or comfort; a stall the reference has too is left to every
+    candidate --, the lowest mean tracking RMSE wins; ties go to the smallest
+    ``distance(i)`` (default: the earlier candidate). Marks each row ``feasible``; the
+    reference always is."""
+    ref = rows[reference]
+    for r in rows:
+        r["feasible"] = bool(r["stalls"] <= ref["stalls"]
+                             and r["launches_engaged"] >= ref["launches_engaged"]
+                             and r["mean_jerk_rms_m_s3"] <= ref["mean_jerk_rms_m_s3"])
+    feasible = [i for i, r in enumerate(rows) if r["feasible"]]
+    key = distance or (lambda i: i)
+    return min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], key(i)))
+
+
 def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> dict:
     """The PI designed on the simulator with ``params``: what a calibration engineer does with
     a PI, whose design is its gains. Every candidate of :func:`pi_candidates` drives the
-    launch + upshift at each temperature pair in the simulator (:func:`sim_drive`); among
-    those that stall no more often, engage as many launches and jerk no more (mean jerk
-    RMS) than the hand-set gains -- tracking is not bought with a stall, an engagement or
-    comfort; a simulator in which the hand-set gains stall somewhere (a corrected fade at
-    350 C) leaves that case to every candidate --, the lowest mean tracking RMSE wins
-    (ties: the candidate nearest the hand-set one). Returns
-    ``{"gains", "chosen", "candidates": [{"gains", "mean_tracking_rmse_rad_s",
-    "mean_jerk_rms_m_s3", "launches_engaged", "stalls", "feasible"}]}``. Nothing of the car
-    enters: the simulator, its nominal mass and grade and the env's temperature pairs."""
+    launch + upshift at each temperature pair in the simulator (:func:`sim_drive`); the
+    hand-set gains are the reference of :func:`choose_design` (ties: the candidate nearest
+    them). Returns ``{"gains", "chosen", "candidates": [{"gains",
+    "mean_tracking_rmse_rad_s", "mean_jerk_rms_m_s3", "launches_engaged", "stalls",
+    "feasible"}]}``. Nothing of the car enters: the simulator, its nominal mass and grade
+    and the env's temperature pairs."""
     from tqdm import tqdm
 
     from clutch_gym.baselines.pi import PISlipController
@@ -167,25 +197,40 @@ def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> 
                       disable=not progress, leave=False):
         sims = [sim_drive(PISlipController(params, **gains), params, cm, cs)
                 for cm, cs in temperatures]
-        rows.append({"gains": gains,
-                     "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"]
-                                                                for m in sims])),
-                     "mean_jerk_rms_m_s3": float(np.mean([m["jerk_rms_m_s3"] for m in sims])),
-                     "launches_engaged": sum(bool(m["launch_engaged"]) for m in sims),
-                     "stalls": sum(bool(m["stalled"]) for m in sims)})
+        rows.append({"gains": gains, **_sim_scores(sims)})
     hand = len(cands) // 2  # factors (1, 1, 1)
 
     def distance(i):  # log-factor distance from the hand-set gains
         return sum(abs(math.log(rows[i]["gains"][k] / rows[hand]["gains"][k]))
                    for k in rows[i]["gains"])
 
-    for r in rows:
-        r["feasible"] = bool(r["stalls"] <= rows[hand]["stalls"]
-                             and r["launches_engaged"] >= rows[hand]["launches_engaged"]
-                             and r["mean_jerk_rms_m_s3"] <= rows[hand]["mean_jerk_rms_m_s3"])
-    feasible = [i for i, r in enumerate(rows) if r["feasible"]]  # the hand-set one always
-    chosen = min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], distance(i)))
+    chosen = choose_design(rows, hand, distance)
     return {"gains": dict(rows[chosen]["gains"]), "chosen": chosen, "candidates": rows}
+
+
+def design_ppo(params, candidates: dict, temperatures, progress: bool = False,
+               stage: str = "") -> dict:
+    """The PPO policy chosen on the simulator with ``params`` from ``candidates`` (label ->
+    policy folder; the first is the reference of :func:`choose_design`, the shipped policy):
+    a fine-tune is a candidate design like a PI's gains, kept only if the simulator it was
+    tuned on says it tracks better without stalling more, engaging fewer launches or
+    jerking more. Returns ``{"policy", "label", "chosen", "candidates": [{"label",
+    "policy", "mean_tracking_rmse_rad_s", "mean_jerk_rms_m_s3", "launches_engaged",
+    "stalls", "feasible"}]}``."""
+    from tqdm import tqdm
+
+    from clutch_gym.training.agent import PPOAgent
+
+    rows = []
+    for label, policy in tqdm(list(candidates.items()),
+                              desc=f"sim2real: PPO choice {stage}".rstrip(),
+                              unit="policy", disable=not progress, leave=False):
+        agent = PPOAgent.load(policy, name="ppo")
+        sims = [sim_drive(agent, params, cm, cs) for cm, cs in temperatures]
+        rows.append({"label": label, "policy": str(policy), **_sim_scores(sims)})
+    chosen = choose_design(rows, 0)
+    return {"policy": rows[chosen]["policy"], "label": rows[chosen]["label"],
+            "chosen": chosen, "candidates": rows}
 
 
 def _design_summary(design: dict) -> dict:
@@ -256,7 +301,10 @@ def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: 
         "env_id": cfg["env_id"], "seed": seed, "n_envs": n_envs,
         "n_timesteps": int(steps), "init_from": str(shipped), "policy": cfg["policy"],
         "normalize": cfg["normalize"], "env_kwargs": env_kwargs, "hyperparams": hyper,
-        "eval": {"freq": 0}, "checkpoint_freq": 10 ** 12, "torch_threads": 1,
+        # evaluated (on the corrected simulator, the env's two eval pairs) six times over
+        # the run; the best by mean return is kept in best/, a candidate of design_ppo
+        "eval": {"freq": max(int(steps) // FINETUNE_EVALUATIONS, 1)},
+        "checkpoint_freq": 10 ** 12, "torch_threads": 1,
     }
     out.mkdir(parents=True, exist_ok=True)
     path = out / "finetune.yaml"
@@ -268,6 +316,22 @@ def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: 
 # --------------------------------------------------------------------------------------
 # The nominal simulator's drive (for the sim-vs-real comparison)
 # --------------------------------------------------------------------------------------
+
+
+def ppo_candidates(run_dir: Path | None) -> dict:
+    """design_ppo's candidates: the shipped policy (the reference), then a fine-tune run's
+    best evaluation (``best/``, where it is not the final policy) and its final policy."""
+    cands = {"shipped": SHIPPED_PPO}
+    if run_dir is None:
+        return cands
+    run_dir = Path(run_dir)
+    best = run_dir / "best"
+    final_steps = json.loads((run_dir / "metadata.json").read_text())["timesteps"]
+    if (best / "evaluation.json").is_file() and json.loads(
+            (best / "evaluation.json").read_text())["timesteps"] != final_steps:
+        cands["fine-tuned, best evaluation"] = str(best)
+    cands["fine-tuned, final"] = str(run_dir / "policy")
+    return cands
 
 
 def _gains(designs: dict, stage: str) -> dict | None:
@@ -499,11 +563,15 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                     f"fidelity={FIDELITY}, params=diagnosis/fitted_params.toml, the shipped "
                     f"config's temperature and vehicle randomisation"}
         ppo_policy = SHIPPED_PPO
+        ppo_designs = {}
         if "ppo" in controllers and steps > 0:
             run_dir = finetune_ppo(fitted_toml, tmp / "ppo_finetune", steps, seed, progress)
-            ppo_policy = str(run_dir / "policy")
-            finetune["policy"] = "ppo_finetune/policy"
             shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+            ppo_designs["corrected"] = design_ppo(corrected, ppo_candidates(run_dir),
+                                                  temperatures, progress, "corrected")
+            ppo_policy = ppo_designs["corrected"]["policy"]
+            finetune["policy"] = "ppo_finetune/policy"
+            finetune["chosen"] = _relative(ppo_policy, tmp)
         finetune["note"] = ("quick mode: one short rollout, the plumbing only, not a useful "
                             "fine-tune" if quick else "full fine-tune")
         if steps == 0:
@@ -532,8 +600,10 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             if "ppo" in controllers and steps > 0:
                 run_dir = finetune_ppo(oracle_toml, tmp / "oracle" / "ppo_finetune", steps,
                                        seed, progress)
-                ppo_oracle = str(run_dir / "policy")
                 shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+                ppo_designs["oracle"] = design_ppo(oracle_params, ppo_candidates(run_dir),
+                                                   temperatures, progress, "oracle")
+                ppo_oracle = ppo_designs["oracle"]["policy"]
             if "pi" in controllers:
                 pi_designs["oracle"] = design_pi(oracle_params, temperatures, progress,
                                                  "oracle")
@@ -544,7 +614,8 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                                 oracle_params, progress)
             oracle_block = {"params": "oracle/vehicle.toml", "not_stated": not_stated,
                             "finetune": "oracle/ppo_finetune/policy"
-                            if ppo_oracle != SHIPPED_PPO else None,
+                            if "oracle" in ppo_designs else None,
+                            "ppo_policy": _relative(ppo_oracle, tmp),
                             "runs": rows_ora}
             timings["oracle_s"] = time.perf_counter() - t0
             t0 = time.perf_counter()
@@ -594,6 +665,20 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             "oracle": oracle_block,
             "effect_costs": costs,
             "pi_design": pi_block,
+            "ppo_design": {
+                "procedure": "design_ppo: the shipped policy, the fine-tune's best "
+                             "evaluation and its final policy, each driving the launch + "
+                             "upshift at every temperature pair on the stage's simulator; "
+                             "the rule of design_pi (choose_design) with the shipped policy "
+                             "as the reference",
+                "stages": {st: {"chosen": d["label"],
+                                "policy": _relative(d["policy"], tmp),
+                                "candidates": [{**{k: v for k, v in c.items()
+                                                   if k != "policy"},
+                                                "policy": _relative(c["policy"], tmp)}
+                                               for c in d["candidates"]]}
+                           for st, d in ppo_designs.items()},
+            } if ppo_designs else None,
             "finetune": finetune,
             "quick": bool(quick),
             "seed": int(seed),
@@ -622,6 +707,14 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return data
+
+
+def _relative(policy: str, tmp: Path) -> str:
+    """A policy as sim2real.json names it: relative to the output folder, or shipped:NAME."""
+    try:
+        return Path(policy).resolve().relative_to(Path(tmp).resolve()).as_posix()
+    except ValueError:
+        return str(policy)
 
 
 # --------------------------------------------------------------------------------------
@@ -844,7 +937,8 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
     lines += discussion(data)
     ft = data["finetune"]
     lines += ["", f"PPO fine-tune: {ft['steps']} steps from {ft['from']} on {ft['env']} "
-              f"({ft['note']})."]
+              f"({ft['note']})" + (f"; the corrected design drives with {ft['chosen']} "
+                                   f"(design_ppo)" if ft.get("chosen") else "") + "."]
     if plots:
         lines += ["", "## Figures", ""]
         for c in data["comparison"]:
@@ -921,6 +1015,16 @@ def discussion(data: dict) -> list[str]:
                        "improves but the car's does not, the fine-tune fitted a simulator that "
                        "still differs from the car (the effects not named), and a fine-tune's "
                        "own spread (another seed, another budget) is of the same size.")
+            ppd = (data.get("ppo_design") or {}).get("stages", {}).get("corrected")
+            if ppd:
+                cands = "; ".join(
+                    f"{r['label']} {r['mean_tracking_rmse_rad_s']:.2f} rad/s, "
+                    f"{r['launches_engaged']} launches, jerk {r['mean_jerk_rms_m_s3']:.2f}"
+                    + ("" if r["feasible"] else " (refused)") for r in ppd["candidates"])
+                out.append(f"  The fine-tune is a candidate design, kept only if the corrected "
+                           f"simulator says it tracks better without stalling more, engaging "
+                           f"fewer launches or jerking more than the shipped policy "
+                           f"(design_ppo): {cands}; chosen: {ppd['chosen']}.")
         if same and c != "ppo":
             out.append("  The drives are identical: the accepted modules change nothing this "
                        "design reads, so the re-designed controller is the nominal one.")
