@@ -365,6 +365,16 @@ def test_quick_ppo_is_chosen_on_the_corrected_simulator(quick):
         assert chosen.startswith("shipped:") or (out / chosen / "manifest.json").is_file()
         final = st["candidates"][-1]["policy"]
         assert (out / final / "manifest.json").is_file()
+        # the check after the choice: every candidate drove the car as well
+        for c in st["candidates"]:
+            assert c["car"]["drives"] == 2 and 0 <= c["car"]["engagements"] <= 4
+            assert c["car"]["mean_tracking_rmse_rad_s"] > 0.0
+    # the chosen candidate's car figures are the corrected stage's drives
+    chosen = next(c for c in data["ppo_design"]["stages"]["corrected"]["candidates"]
+                  if c["policy"] == data["finetune"]["chosen"])
+    rows = [r for r in data["runs"] if r["controller"] == "ppo" and r["stage"] == "corrected"]
+    assert chosen["car"]["mean_tracking_rmse_rad_s"] == pytest.approx(
+        np.mean([r["tracking_rmse_rad_s"] for r in rows]))
     assert "design_ppo" in (out / "sim2real.md").read_text()
 
 

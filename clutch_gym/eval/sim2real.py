@@ -263,10 +263,7 @@ def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = Fals
     for row in tqdm(cands, desc="sim2real: PI candidates on the car", unit="candidate",
                     disable=not progress, leave=False):
         ctl = PISlipController(tcu_params, **row["gains"])
-        car_rmse.append(float(np.mean([
-            car.drive(ctl, r["theta_cm"], r["theta_cs"], r["mass_kg"], r["road_grade_rad"],
-                      tcu_params=tcu_params, seed=r["seed"], name="design_check").metrics[
-                "tracking_rmse_rad_s"] for r in plan])))
+        car_rmse.append(car_scores(car, plan, ctl, tcu_params)["mean_tracking_rmse_rad_s"])
     out = {"car_mean_tracking_rmse_rad_s": car_rmse, "pearson": {}, "spearman": {},
            "car_rank_of_chosen": {}}
     order = np.argsort(np.argsort(car_rmse))  # 0: the best candidate on the car
@@ -276,6 +273,21 @@ def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = Fals
         out["spearman"][st] = float(scipy.stats.spearmanr(sim, car_rmse)[0])
         out["car_rank_of_chosen"][st] = int(order[designs[st]["chosen"]]) + 1
     return out
+
+
+def car_scores(car, plan, controller, tcu_params) -> dict:
+    """One design's figures on the car over ``plan`` (a check after the design was made:
+    no design reads it): engagements (launches + upshifts), mean tracking RMSE, mean jerk
+    RMS, stalls."""
+    ms = [car.drive(controller, r["theta_cm"], r["theta_cs"], r["mass_kg"],
+                    r["road_grade_rad"], tcu_params=tcu_params, seed=r["seed"],
+                    name="design_check").metrics for r in plan]
+    return {"engagements": sum(bool(m["launch_engaged"]) + (m["upshift_time_s"] is not None)
+                               for m in ms),
+            "drives": len(ms),
+            "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"] for m in ms])),
+            "mean_jerk_rms_m_s3": float(np.mean([m["jerk_rms_m_s3"] for m in ms])),
+            "stalls": sum(bool(m["stalled"]) for m in ms)}
 
 
 def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: bool) -> Path:
@@ -621,6 +633,16 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             t0 = time.perf_counter()
             costs = effect_costs(ctl_nom, effects, plan, nominal, seed, progress)
             timings["effect_costs_s"] = time.perf_counter() - t0
+        if ppo_designs:  # every PPO candidate on the car too: was the choice right there?
+            t0 = time.perf_counter()
+            stage_params = {"corrected": corrected, "oracle": oracle_params if oracle
+                            else None}
+            for st, d in ppo_designs.items():
+                for c in d["candidates"]:
+                    c["car"] = car_scores(car, plan, build_controller("ppo", stage_params[st],
+                                                                      c["policy"]),
+                                          stage_params[st])
+            timings["ppo_design_check_s"] = time.perf_counter() - t0
         pi_block = None
         if pi_designs:
             t0 = time.perf_counter()
@@ -1021,10 +1043,17 @@ def discussion(data: dict) -> list[str]:
                     f"{r['label']} {r['mean_tracking_rmse_rad_s']:.2f} rad/s, "
                     f"{r['launches_engaged']} launches, jerk {r['mean_jerk_rms_m_s3']:.2f}"
                     + ("" if r["feasible"] else " (refused)") for r in ppd["candidates"])
+                car = "; ".join(
+                    f"{r['label']} {r['car']['mean_tracking_rmse_rad_s']:.2f} rad/s, "
+                    f"{r['car']['engagements']}/{2 * r['car']['drives']} engagements, jerk "
+                    f"{r['car']['mean_jerk_rms_m_s3']:.2f}"
+                    for r in ppd["candidates"] if "car" in r)
                 out.append(f"  The fine-tune is a candidate design, kept only if the corrected "
                            f"simulator says it tracks better without stalling more, engaging "
                            f"fewer launches or jerking more than the shipped policy "
-                           f"(design_ppo): {cands}; chosen: {ppd['chosen']}.")
+                           f"(design_ppo): {cands}; chosen: {ppd['chosen']}."
+                           + (f" The same candidates on the car (a check no design reads): "
+                              f"{car}." if car else ""))
         if same and c != "ppo":
             out.append("  The drives are identical: the accepted modules change nothing this "
                        "design reads, so the re-designed controller is the nominal one.")
