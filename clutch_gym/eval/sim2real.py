@@ -2,7 +2,7 @@
 "real car" they do not know, the diagnosis corrects the simulator from those drives, the
 controllers are re-designed on the corrected simulator and drive the car again.
 
-    clutch-gym sim2real --out DIR            # the full loop (~15-20 min on 2 cores)
+    clutch-gym sim2real --out DIR            # the full loop (~8 min on 2 cores)
     clutch-gym sim2real --out DIR --quick    # a small loop for the tests (~1 min)
 
 =============  ===============================================================================
@@ -1032,12 +1032,18 @@ def discussion(data: dict) -> list[str]:
             out.append("  (quick run: the PPO fine-tune is a token one; its change says "
                        "nothing about fine-tuning.)")
         else:
-            out.append("  PPO is the one design that learns the corrected simulator's "
-                       "dynamics (the drive shaft included); where its simulator score "
-                       "improves but the car's does not, the fine-tune fitted a simulator that "
-                       "still differs from the car (the effects not named), and a fine-tune's "
-                       "own spread (another seed, another budget) is of the same size.")
             ppd = (data.get("ppo_design") or {}).get("stages", {}).get("corrected")
+            if ppd and ppd["chosen"] == "shipped":
+                out.append("  The corrected simulator kept the shipped policy (below), so the "
+                           "corrected drives are the nominal ones: the fine-tune bought its "
+                           "tracking there with what the design rule does not let it trade.")
+            else:
+                out.append("  PPO is the one design that learns the corrected simulator's "
+                           "dynamics (the drive shaft included); where its simulator score "
+                           "improves but the car's does not, the fine-tune fitted a simulator "
+                           "that still differs from the car (the effects not named), and a "
+                           "fine-tune's own spread (another seed, another budget) is of the "
+                           "same size.")
             if ppd:
                 cands = "; ".join(
                     f"{r['label']} {r['mean_tracking_rmse_rad_s']:.2f} rad/s, "
