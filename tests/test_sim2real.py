@@ -163,6 +163,9 @@ def test_oracle_parameters_are_the_car_as_far_as_the_file_states_it():
              if v != dataclasses.asdict(getattr(nominal, sec))[k]}
     assert moved == {("friction", "fade_temperature_C"), ("actuator", "dead_time_s"),
                      ("engine", "delivered_torque_gain"),
+                     # the car's ECU has no transport delay or manifold lag
+                     ("engine", "torque_delay_s"), ("engine", "torque_lag_rise_s"),
+                     ("engine", "torque_lag_fall_s"),
                      ("compliance", "halfshaft_stiffness_Nm_rad"),
                      ("compliance", "halfshaft_damping_Nms_rad"),
                      ("compliance", "damper_stage1_angle_rad")}
@@ -181,6 +184,46 @@ def test_oracle_parameters_are_the_car_as_far_as_the_file_states_it():
         return float(np.sqrt(np.mean((sim[1:n, 1] - drive.trajectory[1:n, 1]) ** 2)))
 
     assert distance(oracle) < 0.5 * distance(nominal)
+
+
+class TorqueSteps(Constant):
+    """Clutch open, the engine torque request stepping between two levels every 0.3 s."""
+
+    def __init__(self):
+        super().__init__([0.0, -1.0])
+        self.k = 0
+
+    def reset(self, seed=None):
+        super().reset(seed)
+        self.k = 0
+
+    def act(self, observation, info):
+        self.k += 1
+        return np.array([0.2 if (self.k // 30) % 2 else -0.6, -1.0], dtype=np.float32)
+
+
+def test_the_oracle_engine_answers_a_torque_request_as_the_cars_does():
+    """The car's ECU delivers a torque request at once (rate limit only); the vehicle
+    simulator's engine has a transport delay and a manifold lag. The oracle's file states
+    the car's (no delay, no lag): with the clutch open and the request stepping, the
+    oracle simulator's engine speed follows the car's, the nominal one's falls behind."""
+    from clutch_gym.eval.sim2real import sim_drive
+
+    nominal = ClutchParams()
+    car = RC.RealCar()
+    oracle, _ = car.effects.oracle_params(nominal)
+    assert (oracle.engine.torque_delay_s, oracle.engine.torque_lag_rise_s,
+            oracle.engine.torque_lag_fall_s) == (0.0, 0.0, 0.0)
+    ctl = TorqueSteps()
+    drive = car.drive(ctl, 80.0, 80.0, mass_kg=nominal.vehicle.mass_kg, road_grade_rad=0.0,
+                      tcu_params=nominal, seed=3, max_steps=150)
+
+    def distance(params):
+        sim = sim_drive(ctl, params, 80.0, 80.0, seed=3)["trajectory"]
+        n = min(len(sim), len(drive.trajectory), 150)
+        return float(np.sqrt(np.mean((sim[1:n, 1] - drive.trajectory[1:n, 1]) ** 2)))
+
+    assert distance(oracle) < 1.0 < 10.0 < distance(nominal)
 
 
 # --------------------------------------------------------------------------------------
@@ -239,6 +282,7 @@ def test_quick_json_shape(quick):
         assert {"nominal", "corrected", "oracle"} <= set(per), c
         assert isinstance(per["oracle_lower_tracking_error"], bool)
     assert "oracle" in md and "cannot state" in md
+    assert data["undiagnosable"] and "Not in any diagnosis: the car's engine" in md
     # what each concealed effect costs the nominal designs: the same drives with it taken out
     costs = data["effect_costs"]
     names = [e["name"] for e in data["truth_effects"]]

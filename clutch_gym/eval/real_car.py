@@ -22,7 +22,9 @@ actuator           the bearing command reaches the actuator ``dead_time_s`` late
 engine             the proving ground's ECU (``driver._ecu``) with the pedal floored: the
                    controller's torque request is its torque intervention, floored by the
                    idle governor, inside the nominal envelope and rate limit; the crank gets
-                   ECU gain x delivered torque (the ECU bias)
+                   ECU gain x delivered torque (the ECU bias); no transport delay or
+                   manifold lag (the vehicle simulator has 30 ms and 100 / 30 ms; the
+                   oracle's file states 0)
 speeds             60-2 flywheel wheel and 30-tooth primary-shaft wheel
                    (``proving_ground.sensors``: edge averages over 10 ms, noise, 0.125 rad/s
                    quantum); vehicle speed from a 48-tooth wheel-speed (ABS) wheel, same chain
@@ -77,6 +79,16 @@ HIST = 256                      # 1 ms command history (dead times up to 0.25 s)
 MANOEUVRE = "launch_upshift"
 
 #: The concealed campaign of the sim-to-real loop: realistic sizes (issue 13).
+#: What every car here has and the vehicle simulator's defaults do not, which no diagnosis of
+#: its recordings can find (the oracle's file states it; the nominal and corrected do not)
+UNDIAGNOSABLE = (
+    "the car's engine answers a torque request at once (its ECU's rate limit only); the "
+    "vehicle simulator's has a 30 ms transport delay and a 100 / 30 ms manifold lag. The "
+    "recordings log the ECU's torque estimate, which comes after both, not the request, so "
+    "no diagnosis sees the difference; the oracle's file states the car's engine, the "
+    "corrected one keeps the simulator's",
+)
+
 DEFAULT_EFFECTS: tuple[dict, ...] = (
     {"name": "fade_onset_earlier", "family": "friction_fade",
      "form": "the nominal fade table 30 C earlier (friction.fade_temperature_C - 30 C)",
@@ -205,6 +217,12 @@ class CarEffects:
         (``fade_shift``, the input alignment's dead time, ``engine_torque_gain_offset``,
         ``drive_shaft``)."""
         friction, actuator, engine, compliance = {}, {}, {}, {}
+        # the car's engine is the proving ground's ECU (driver._ecu): the torque request
+        # reaches the crank inside its envelope and rate limit at once, with none of the
+        # vehicle simulator's transport delay and manifold lag; the file can say so. Not a
+        # concealed effect (every car here has it) and not one a diagnosis can find: the
+        # recordings log the ECU's torque estimate, not the request
+        engine.update(torque_delay_s=0.0, torque_lag_rise_s=0.0, torque_lag_fall_s=0.0)
         if self.fade_shift_C:
             friction["fade_temperature_C"] = shifted_fade_temperatures(
                 base.friction.fade_temperature_C, self.fade_shift_C)

@@ -669,6 +669,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
 
         data = {
             "truth_effects": car.effects.details(),
+            "undiagnosable": list(RC.UNDIAGNOSABLE),
             "diagnosis": {
                 "verdict": result["verdict"],
                 "accepted": [{"module": a["module"], "family": a["family"],
@@ -985,6 +986,8 @@ def discussion(data: dict) -> list[str]:
         out.append(f"- The diagnosis did not name {', '.join(missed)} (its reasons above); the "
                    f"corrected simulator lacks {'it' if len(missed) == 1 else 'them'}, so no "
                    f"re-design could compensate {'it' if len(missed) == 1 else 'them'}.")
+    for sentence in data.get("undiagnosable") or ():
+        out.append(f"- Not in any diagnosis: {sentence}.")
     runs = data["runs"]
     for c, per in data["comparison"].items():
         n, k = per["nominal"], per["corrected"]
