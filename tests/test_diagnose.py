@@ -1110,6 +1110,55 @@ def test_a_torque_correction_that_also_changes_the_ringing_is_no_judder_stand_in
     assert "judder_band" in ringing["stand_in"]
 
 
+def test_an_order_ripples_stand_in_must_take_its_gain_at_the_ripples_order():
+    """pipeline._order_share / _stand_ins: a module whose gain lies while slipping is a
+    clutch-order ripple's stand-in only when most of it (STAND_IN_SHARE) lies at the ripple's
+    order of its angle. A slow correction (a fade, a torque gain) is not; a fit that removes
+    the order-1 ripple of the disc's angle is (thresholds.py, twenty-eighth change)."""
+    from types import SimpleNamespace
+
+    from clutch_gym.diagnose import characterise as C
+    from clutch_gym.diagnose import pipeline as PL
+    from clutch_gym.diagnose.data import MODES
+
+    assert PL.T.ORDER_STAND_IN_HALF_WIDTH == pytest.approx(C.NEIGHBOURS[0] * C.ORDER_STEP)
+    t = np.arange(0.0, 3.0, 0.01)
+    mode = np.full(t.size, MODES.index("slipping"))
+    wc = 60.0 + 30.0 * t                       # the disc speeds up through the launch
+    we = np.full(t.size, 180.0)
+    theta_c = np.r_[0.0, np.cumsum(0.5 * (wc[1:] + wc[:-1]) * np.diff(t))]
+    d = SimpleNamespace(t=t, mode=mode, channels=[
+        SimpleNamespace(name="omega_e_rad_s", measured=we),
+        SimpleNamespace(name="omega_c_rad_s", measured=wc)])
+    rng = np.random.default_rng(2)
+    noise = rng.normal(0.0, 1.0, (2, t.size))
+    slow = np.vstack([np.zeros(t.size), 3.0 * np.sin(2 * np.pi * 0.7 * t)])
+    ripple = np.vstack([np.zeros(t.size), 2.0 * np.sin(theta_c + 0.4)])
+    ripple_candidate = {"kind": "clutch_order_ripple", "strong": True, "strength": 6.2,
+                        "evidence": {"channel": "omega_c_rad_s", "order": 1.0,
+                                     "angle": "clutch", "mode": "slipping"}}
+
+    def row(removed):
+        return {"module": "fade_shift", "family": "friction_fade",
+                "sse_by_mode": {"slipping": {"before": 100.0, "after": 10.0},
+                                "locked": {"before": 50.0, "after": 49.0}},
+                "before_eval": SimpleNamespace(residuals=[noise + removed]),
+                "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+
+    band, even = PL._order_share(row(slow), [d], ripple_candidate)
+    assert band < even < 0.2
+    assert PL._order_share(row(ripple), [d], ripple_candidate)[0] > 0.8
+    fade = row(slow)
+    assert PL._stand_ins([fade], [ripple_candidate], [d]) == []
+    assert "not a stand-in for the clutch_order_ripple at order 1" in \
+        fade["stand_in_checked"][0]
+    runout = row(ripple)
+    assert PL._stand_ins([runout], [ripple_candidate], [d]) == [runout]
+    assert "clutch_order_ripple" in runout["stand_in"]
+    # without the recordings only the mode-share rule is left: withheld, as before
+    assert PL._stand_ins([row(slow)], [ripple_candidate]) != []
+
+
 def test_fade_shift_writes_the_table_it_replayed():
     """The fitted_params.toml of a fade_shift is the shifted table the replay used."""
     from clutch_gym.params import pack

@@ -447,6 +447,51 @@ def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
 
 
+def _order_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
+    """Share of module ``a``'s gain (the power its fit took out of the training residuals:
+    the ripple's channel, the runs of its mode, in the order domain of its angle, from the
+    order of 0.5 Hz to that of the Nyquist frequency at the runs' median speed) that lies
+    within the ripple's order k x (1 +- ORDER_STAND_IN_HALF_WIDTH), and the share an even
+    spread would put there. (1, 0) when it cannot be measured: the mode-share rule alone
+    then decides."""
+    from .characterise import ORDER_STEP, _projections, _runs
+
+    ev = candidate["evidence"]
+    before, after = a.get("before_eval"), a["fit"].evaluation
+    channel, angle, mode = ev.get("channel"), ev.get("angle"), ev.get("mode")
+    k = float(ev.get("order", np.nan))
+    if before is None or channel is None or mode not in MODES or not np.isfinite(k) or k <= 0:
+        return 1.0, 0.0
+    phases, runs0, runs1, speeds, nyquist = [], [], [], [], np.inf
+    for d, r0, r1 in zip(recs, before.residuals, after.residuals, strict=True):
+        names = [c.name for c in d.channels]
+        if channel not in names or not {"omega_e_rad_s", "omega_c_rad_s"} <= set(names):
+            continue
+        i = names.index(channel)
+        we = np.asarray(d.channels[names.index("omega_e_rad_s")].measured, float)
+        wc = np.asarray(d.channels[names.index("omega_c_rad_s")].measured, float)
+        # the angles characterise's order tests use: the disc's, the slip's, the engine's
+        speed = {"clutch": wc, "slip": we - wc}.get(angle, we)
+        theta = np.r_[0.0, np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(d.t))]
+        for lo, hi in _runs(d.mode == MODES.index(mode), 16):
+            phases.append(theta[lo:hi] - theta[lo])
+            runs0.append(r0[i, lo:hi])
+            runs1.append(r1[i, lo:hi])
+            speeds.append(float(np.median(np.abs(speed[lo:hi]))))
+        nyquist = min(nyquist, 0.5 / float(np.median(np.diff(d.t))))
+    w = float(np.median(speeds)) if speeds else 0.0
+    if not phases or w <= 0.0:
+        return 1.0, 0.0
+    lo, hi = 2 * np.pi * 0.5 / w, 2 * np.pi * nyquist / w
+    grid = np.arange(lo, hi, ORDER_STEP * k)
+    gain = ((np.abs(_projections(phases, runs0, grid)[0]) ** 2).sum(axis=0)
+            - (np.abs(_projections(phases, runs1, grid)[0]) ** 2).sum(axis=0))
+    band = np.abs(grid - k) <= T.ORDER_STAND_IN_HALF_WIDTH * k
+    total = float(np.maximum(gain, 0.0).sum())
+    share = float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
+    return share, 2.0 * T.ORDER_STAND_IN_HALF_WIDTH * k / (hi - lo)
+
+
 def _mode_gains(a: dict) -> tuple[dict, float]:
     """Module ``a``'s training gain per mode (SSE before minus after, ``_sse_by_mode``) and
     the sum of its positive gains."""
@@ -508,6 +553,22 @@ def _stand_ins(accepted: list[dict], candidates: list[dict], recs=None) -> list[
                         f"{T.JUDDER_STAND_IN_HALF_WIDTH_HZ:g} Hz of it (an even spread would "
                         f"put {100 * even:.1f} % there; a stand-in's lies mostly there, "
                         f">= {100 * T.STAND_IN_SHARE:.0f} %)")
+                    continue
+            if (share >= T.STAND_IN_SHARE and recs is not None
+                    and c["kind"] in ("clutch_order_ripple", "engine_order_ripple")):
+                # the same for a ripple in the order domain of its angle: a quasi-static
+                # correction (a fade, a torque gain, a drive shaft's ringing after lock-up)
+                # whose gain lies while slipping is not fitting a ripple at order k
+                # (thresholds.py, twenty-eighth change)
+                band, even = _order_share(a, recs, c)
+                if band < T.STAND_IN_SHARE:
+                    ev = c["evidence"]
+                    a.setdefault("stand_in_checked", []).append(
+                        f"not a stand-in for the {c['kind']} at order {ev['order']:g} of the "
+                        f"{ev['angle']} angle: {100 * band:.1f} % of its gain while "
+                        f"{ev['mode']} lies within +-{100 * T.ORDER_STAND_IN_HALF_WIDTH:.0f} % "
+                        f"of that order (an even spread would put {100 * even:.1f} % there; a "
+                        f"stand-in's lies mostly there, >= {100 * T.STAND_IN_SHARE:.0f} %)")
                     continue
             if (share >= T.STAND_IN_SHARE and c["kind"] == "engine_speed_torque_droop"
                     and recs is not None):

@@ -389,6 +389,19 @@ accepted beside the "unexplained" verdict (a stand-in for the shafts' joint fric
 the ringing). In the stored outputs of both suites, replicas 12 and 13 and the third-party
 suites no other module was withheld for a judder, so nothing else can change.
 
+Twenty-eighth change, 2026-12-24 (session 35), one value's reach, the twenty-seventh's rule
+for the order ripples: a module is a clutch- or engine-order ripple's stand-in only when
+STAND_IN_SHARE of its gain, in the order domain of the ripple's angle over the runs of its
+mode, lies within ORDER_STAND_IN_HALF_WIDTH (12 %, the order test's resolution) of the
+ripple's order (was: most of its gain while slipping, wherever in the spectrum). Read from the
+sim-to-real car with campaign seed 1 (no ripple concealed; a clutch-order-1 candidate of
+strength 6.2 on the clutch speed, 12-21 Hz, beside its 8 Hz half-shaft ringing): the drive
+shaft (9.3 kN m/rad, true 8.19), the fade shift (26 K earlier, true 30) and the ECU gain
+(+2.2 %, true +2 %) were all withheld as its stand-ins, each with 76-97 % of its gain while
+slipping, and the car's diagnosis named nothing. In the stored outputs of both suites, the
+replicas and the third-party suites (1052 diagnoses) no module was withheld for an order
+ripple, so nothing there can change.
+
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
 the later-round modules, and the withheld drag stand-in itself, on top of the generic drag
@@ -549,3 +562,8 @@ STAND_IN_SHARE = 0.6
 #: lowers the residual below the judder's frequency, or changes how the modelled driveline
 #: rings, is not fitting the ringing (seventh and twenty-seventh changes, module docstring)
 JUDDER_STAND_IN_HALF_WIDTH_HZ = 1.5
+#: ... and, for an order ripple (clutch or engine order k of an angle), only a module that
+#: took at least STAND_IN_SHARE of its gain out of the orders k (1 +- this): the order test's
+#: own resolution, its nearest neighbours lying 12 % away (``characterise.NEIGHBOURS`` x
+#: ``ORDER_STEP``) (twenty-eighth change, module docstring)
+ORDER_STAND_IN_HALF_WIDTH = 0.12
