@@ -1069,6 +1069,18 @@ def test_a_judders_stand_in_must_take_its_gain_at_the_judders_frequency():
     assert share(ring)[0] > 0.8
 
 
+def _slipping_fit_row(noise, removed):
+    """An accepted fade_shift whose gain lies almost all while slipping, its fit having
+    removed ``removed`` (channels x samples) from the training residuals ``noise + removed``."""
+    from types import SimpleNamespace
+
+    return {"module": "fade_shift", "family": "friction_fade",
+            "sse_by_mode": {"slipping": {"before": 100.0, "after": 10.0},
+                            "locked": {"before": 50.0, "after": 49.0}},
+            "before_eval": SimpleNamespace(residuals=[noise + removed]),
+            "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+
+
 def test_a_torque_correction_that_also_changes_the_ringing_is_no_judder_stand_in():
     """pipeline._stand_ins: a module whose gain lies while slipping is a judder's stand-in only
     when most of it (STAND_IN_SHARE) lies at the judder's frequency. A fade or an ECU gain
@@ -1094,11 +1106,7 @@ def test_a_torque_correction_that_also_changes_the_ringing_is_no_judder_stand_in
               "evidence": {"channel": "omega_c_rad_s", "frequency_hz": 8.0}}
 
     def row(removed):
-        return {"module": "fade_shift", "family": "friction_fade",
-                "sse_by_mode": {"slipping": {"before": 100.0, "after": 10.0},
-                                "locked": {"before": 50.0, "after": 49.0}},
-                "before_eval": SimpleNamespace(residuals=[noise + removed]),
-                "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+        return _slipping_fit_row(noise, removed)
 
     mixed = row(slow + ring)
     band, even = PL._band_share(mixed, [d], judder)
@@ -1139,11 +1147,7 @@ def test_an_order_ripples_stand_in_must_take_its_gain_at_the_ripples_order():
                                      "angle": "clutch", "mode": "slipping"}}
 
     def row(removed):
-        return {"module": "fade_shift", "family": "friction_fade",
-                "sse_by_mode": {"slipping": {"before": 100.0, "after": 10.0},
-                                "locked": {"before": 50.0, "after": 49.0}},
-                "before_eval": SimpleNamespace(residuals=[noise + removed]),
-                "fit": SimpleNamespace(evaluation=SimpleNamespace(residuals=[noise]))}
+        return _slipping_fit_row(noise, removed)
 
     band, even = PL._order_share(row(slow), [d], ripple_candidate)
     assert band < even < 0.2
