@@ -73,6 +73,8 @@ slower than it could be).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from clutch_gym import layout as L
@@ -82,7 +84,7 @@ from clutch_gym.baselines.estimation import (
     engine_side_clutch_torque,
     load_disturbance_model,
 )
-from clutch_gym.baselines.mpc import _I, PAPER_TUNING, CondensedMPC, MPCTuning, SwitchedMPC
+from clutch_gym.baselines.mpc import _I, PAPER_TUNING, CondensedMPC, SwitchedMPC
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.driveline import (
     clutch_side_inertia,
@@ -105,10 +107,12 @@ ENGAGED_CONTROL_HORIZON = 2
 #: Tables I-III with MPC2's engine-torque rate weight and 1 s horizon (module docstring)
 OFFSET_FREE_TUNING = {
     **PAPER_TUNING,
-    "MPC2": MPCTuning(PAPER_TUNING["MPC2"].input_weight,
-                      (ENGAGED_TORQUE_RATE_WEIGHT, PAPER_TUNING["MPC2"].input_rate_weight[1]),
-                      PAPER_TUNING["MPC2"].output_weight, ENGAGED_PREDICTION_HORIZON,
-                      ENGAGED_CONTROL_HORIZON, PAPER_TUNING["MPC2"].slack_weight),
+    "MPC2": dataclasses.replace(
+        PAPER_TUNING["MPC2"],
+        input_rate_weight=(ENGAGED_TORQUE_RATE_WEIGHT,
+                           PAPER_TUNING["MPC2"].input_rate_weight[1]),
+        prediction_horizon=ENGAGED_PREDICTION_HORIZON,
+        control_horizon=ENGAGED_CONTROL_HORIZON),
 }
 
 

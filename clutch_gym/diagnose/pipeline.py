@@ -418,7 +418,7 @@ def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     the judder's channel, slipping runs, 0.5 Hz .. Nyquist) that lies within the judder's
     frequency +- JUDDER_STAND_IN_HALF_WIDTH_HZ, and the share an even spread would put there.
     (1, 0) when it cannot be measured: the mode-share rule alone then decides."""
-    from .characterise import _projections, _runs
+    from .characterise import _runs
 
     before, after = a.get("before_eval"), a["fit"].evaluation
     channel = candidate["evidence"].get("channel")
@@ -439,12 +439,21 @@ def _band_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     if not phases:
         return 1.0, 0.0
     grid = np.arange(0.5, nyquist, 0.25)
+    share = _spectral_gain_share(phases, runs0, runs1, grid,
+                                 np.abs(grid - f0) <= T.JUDDER_STAND_IN_HALF_WIDTH_HZ)
+    return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
+
+
+def _spectral_gain_share(phases, runs0, runs1, grid, band) -> float:
+    """Share of the positive power a fit took out of the runs (residuals ``runs0`` before,
+    ``runs1`` after, projected on exp(-i grid phase)) that lies in the ``band`` of ``grid``:
+    a frequency (phase 2 pi t) or an order (phase an angle)."""
+    from .characterise import _projections
+
     gain = ((np.abs(_projections(phases, runs0, grid)[0]) ** 2).sum(axis=0)
             - (np.abs(_projections(phases, runs1, grid)[0]) ** 2).sum(axis=0))
-    band = np.abs(grid - f0) <= T.JUDDER_STAND_IN_HALF_WIDTH_HZ
     total = float(np.maximum(gain, 0.0).sum())
-    share = float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
-    return share, 2.0 * T.JUDDER_STAND_IN_HALF_WIDTH_HZ / (nyquist - 0.5)
+    return float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
 
 
 def _order_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
@@ -454,7 +463,7 @@ def _order_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
     within the ripple's order k x (1 +- ORDER_STAND_IN_HALF_WIDTH), and the share an even
     spread would put there. (1, 0) when it cannot be measured: the mode-share rule alone
     then decides."""
-    from .characterise import ORDER_STEP, _projections, _runs
+    from .characterise import ORDER_STEP, _runs
 
     ev = candidate["evidence"]
     before, after = a.get("before_eval"), a["fit"].evaluation
@@ -484,11 +493,8 @@ def _order_share(a: dict, recs, candidate: dict) -> tuple[float, float]:
         return 1.0, 0.0
     lo, hi = 2 * np.pi * 0.5 / w, 2 * np.pi * nyquist / w
     grid = np.arange(lo, hi, ORDER_STEP * k)
-    gain = ((np.abs(_projections(phases, runs0, grid)[0]) ** 2).sum(axis=0)
-            - (np.abs(_projections(phases, runs1, grid)[0]) ** 2).sum(axis=0))
-    band = np.abs(grid - k) <= T.ORDER_STAND_IN_HALF_WIDTH * k
-    total = float(np.maximum(gain, 0.0).sum())
-    share = float(max(gain[band].sum(), 0.0) / total) if total > 0 else 0.0
+    share = _spectral_gain_share(phases, runs0, runs1, grid,
+                                 np.abs(grid - k) <= T.ORDER_STAND_IN_HALF_WIDTH * k)
     return share, 2.0 * T.ORDER_STAND_IN_HALF_WIDTH * k / (hi - lo)
 
 

@@ -78,17 +78,19 @@ WHEEL_TEETH = 48                # wheel-speed (ABS) sensor
 HIST = 256                      # 1 ms command history (dead times up to 0.25 s)
 MANOEUVRE = "launch_upshift"
 
-#: The concealed campaign of the sim-to-real loop: realistic sizes (issue 13).
+_ENGINE = ClutchParams().engine
 #: What every car here has and the vehicle simulator's defaults do not, which no diagnosis of
 #: its recordings can find (the oracle's file states it; the nominal and corrected do not)
 UNDIAGNOSABLE = (
-    "the car's engine answers a torque request at once (its ECU's rate limit only); the "
-    "vehicle simulator's has a 30 ms transport delay and a 100 / 30 ms manifold lag. The "
-    "recordings log the ECU's torque estimate, which comes after both, not the request, so "
-    "no diagnosis sees the difference; the oracle's file states the car's engine, the "
-    "corrected one keeps the simulator's",
+    f"the car's engine answers a torque request at once (its ECU's rate limit only); the "
+    f"vehicle simulator's has a {1e3 * _ENGINE.torque_delay_s:.0f} ms transport delay and a "
+    f"{1e3 * _ENGINE.torque_lag_rise_s:.0f} / {1e3 * _ENGINE.torque_lag_fall_s:.0f} ms "
+    f"manifold lag. The recordings log the ECU's torque estimate, which comes after both, "
+    f"not the request, so no diagnosis sees the difference; the oracle's file states the "
+    f"car's engine, the corrected one keeps the simulator's",
 )
 
+#: The concealed campaign of the sim-to-real loop: realistic sizes (issue 13).
 DEFAULT_EFFECTS: tuple[dict, ...] = (
     {"name": "fade_onset_earlier", "family": "friction_fade",
      "form": "the nominal fade table 30 C earlier (friction.fade_temperature_C - 30 C)",

@@ -275,17 +275,19 @@ def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = Fals
     return out
 
 
-def car_scores(car, plan, controller, tcu_params) -> dict:
-    """One design's figures on the car over ``plan`` (a check after the design was made:
-    no design reads it): engagements (launches + upshifts), mean tracking RMSE, mean jerk
-    RMS, stalls."""
+def car_scores(car, plan, controller, tcu_params, name: str = "design_check") -> dict:
+    """One design's figures on the car over ``plan`` (the design checks and the effect
+    costs: no design reads them): engagements (launches + upshifts), mean tracking RMSE
+    (whole drive and outside the gear change), mean jerk RMS, stalls."""
     ms = [car.drive(controller, r["theta_cm"], r["theta_cs"], r["mass_kg"],
                     r["road_grade_rad"], tcu_params=tcu_params, seed=r["seed"],
-                    name="design_check").metrics for r in plan]
+                    name=name).metrics for r in plan]
     return {"engagements": sum(bool(m["launch_engaged"]) + (m["upshift_time_s"] is not None)
                                for m in ms),
             "drives": len(ms),
             "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"] for m in ms])),
+            "mean_tracking_rmse_outside_gear_change_rad_s": float(np.mean(
+                [m["tracking_rmse_outside_gear_change_rad_s"] for m in ms])),
             "mean_jerk_rms_m_s3": float(np.mean([m["jerk_rms_m_s3"] for m in ms])),
             "stalls": sum(bool(m["stalled"]) for m in ms)}
 
@@ -330,12 +332,10 @@ def finetune_ppo(fitted_toml: Path, out: Path, steps: int, seed: int, progress: 
 # --------------------------------------------------------------------------------------
 
 
-def ppo_candidates(run_dir: Path | None) -> dict:
+def ppo_candidates(run_dir: Path) -> dict:
     """design_ppo's candidates: the shipped policy (the reference), then a fine-tune run's
     best evaluation (``best/``, where it is not the final policy) and its final policy."""
     cands = {"shipped": SHIPPED_PPO}
-    if run_dir is None:
-        return cands
     run_dir = Path(run_dir)
     best = run_dir / "best"
     final_steps = json.loads((run_dir / "metadata.json").read_text())["timesteps"]
@@ -485,25 +485,15 @@ def effect_costs(controllers: dict, effects, plan, params, seed: int,
     out: dict = {}
     bar = tqdm(total=len(variants) * len(controllers) * len(plan), unit="drive",
                desc="sim2real: effect costs", disable=not progress, leave=False)
+    keys = ("engagements", "drives", "mean_tracking_rmse_rad_s",
+            "mean_tracking_rmse_outside_gear_change_rad_s")
     for label, (kept, removed) in variants.items():
         car = RC.RealCar(kept, seed=seed)
         for name, ctl in controllers.items():
-            ms = []
-            for run in plan:
-                ms.append(car.drive(ctl, run["theta_cm"], run["theta_cs"], run["mass_kg"],
-                                    run["road_grade_rad"], tcu_params=params,
-                                    seed=run["seed"], name="effect_cost").metrics)
-                bar.update()
-            out.setdefault(name, {})[label] = {
-                "removed": removed,
-                "engagements": sum(bool(m["launch_engaged"]) + (m["upshift_time_s"] is not None)
-                                   for m in ms),
-                "drives": len(ms),
-                "mean_tracking_rmse_rad_s": float(np.mean([m["tracking_rmse_rad_s"]
-                                                           for m in ms])),
-                "mean_tracking_rmse_outside_gear_change_rad_s": float(np.mean(
-                    [m["tracking_rmse_outside_gear_change_rad_s"] for m in ms])),
-            }
+            scores = car_scores(car, plan, ctl, params, name="effect_cost")
+            bar.update(len(plan))
+            out.setdefault(name, {})[label] = {"removed": removed,
+                                               **{k: scores[k] for k in keys}}
     bar.close()
     return out
 
