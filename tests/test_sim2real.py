@@ -296,32 +296,72 @@ def test_quick_json_shape(quick):
     assert "What each concealed effect costs" in md
 
 
-def test_quick_pi_is_designed_on_each_simulator_and_checked_on_the_car(quick):
-    """The PI's gains are chosen on each stage's simulator (design_pi) and the PI that drives
-    the car in that stage has them; every candidate was also driven on the car, and each
-    simulator's agreement with it is reported."""
+def test_quick_tuned_controllers_are_designed_on_each_simulator_and_checked_on_the_car(
+        quick):
+    """The PI's gains and the offset-free MPC's weights are chosen on each stage's simulator
+    (design_tuning) and the controller that drives the car in that stage has them; every
+    candidate was also driven on the car, and each simulator's agreement with it is
+    reported."""
     out, data = quick
-    pid = data["pi_design"]
-    assert set(pid["stages"]) == {"nominal", "corrected", "oracle"}
-    n_cand = len(S.pi_candidates())
-    assert len(pid["candidates"]) == n_cand == 27
-    for st, d in pid["stages"].items():
-        sims = [c["simulator"][st] for c in pid["candidates"]]
-        # the choice is the best the simulator saw among the feasible ones: no better
-        # candidate that also engages as often (the hand-set one, index 13, is feasible)
-        assert d["sim_mean_tracking_rmse_rad_s"] == pytest.approx(sims[d["chosen"]])
-        assert d["sim_mean_tracking_rmse_rad_s"] <= sims[n_cand // 2] + 1e-12
-        assert pid["candidates"][d["chosen"]]["gains"] == d["gains"]
-        ag = pid["agreement"]
-        assert -1.0 <= ag["pearson"][st] <= 1.0 and -1.0 <= ag["spearman"][st] <= 1.0
-        assert 1 <= ag["car_rank_of_chosen"][st] <= n_cand
-    assert all(c["car_mean_tracking_rmse_rad_s"] > 0 for c in pid["candidates"])
-    for st, d in pid["stages"].items():
-        # the hand-set candidate is always feasible; the chosen one is feasible
-        assert pid["candidates"][n_cand // 2]["feasible"][st]
-        assert pid["candidates"][d["chosen"]]["feasible"][st]
-        assert 0 <= d["better_and_feasible"] <= d["better_than_hand_set"] < n_cand
-    assert "The PI's design on each simulator" in (out / "sim2real.md").read_text()
+    md = (out / "sim2real.md").read_text()
+    assert set(data["tuning_design"]) == {"pi", "mpc_offset_free"}
+    for name, block in data["tuning_design"].items():
+        assert set(block["stages"]) == {"nominal", "corrected", "oracle"}
+        n_cand = len(S.tuning_candidates(name))
+        assert len(block["candidates"]) == n_cand == 27
+        for st, d in block["stages"].items():
+            sims = [c["simulator"][st] for c in block["candidates"]]
+            # the choice is the best the simulator saw among the feasible ones: no better
+            # candidate that also engages as often (the hand-set one, index 13, is feasible)
+            assert d["sim_mean_tracking_rmse_rad_s"] == pytest.approx(sims[d["chosen"]])
+            assert d["sim_mean_tracking_rmse_rad_s"] <= sims[n_cand // 2] + 1e-12
+            assert block["candidates"][d["chosen"]]["tuning"] == d["tuning"]
+            ag = block["agreement"]
+            assert -1.0 <= ag["pearson"][st] <= 1.0 and -1.0 <= ag["spearman"][st] <= 1.0
+            assert 1 <= ag["car_rank_of_chosen"][st] <= n_cand
+            # the hand-set candidate is always feasible; the chosen one is feasible
+            assert block["candidates"][n_cand // 2]["feasible"][st]
+            assert block["candidates"][d["chosen"]]["feasible"][st]
+            assert 0 <= d["better_and_feasible"] <= d["better_than_hand_set"] < n_cand
+        assert all(c["car_mean_tracking_rmse_rad_s"] > 0 for c in block["candidates"])
+        # the stage's drives are the chosen design's: its simulated drives, rerun in the
+        # stage's simulator beside each car drive, average to the design search's figure
+        for st in ("nominal", "corrected"):
+            sim = [r["simulator"]["tracking_rmse_rad_s"] for r in data["runs"]
+                   if r["controller"] == name and r["stage"] == st]
+            assert np.mean(sim) == pytest.approx(
+                block["stages"][st]["sim_mean_tracking_rmse_rad_s"], rel=1e-9)
+        assert f"## The {name} design on each simulator" in md
+
+
+def test_an_mpc_tuning_scales_the_slipping_controllers_weights_and_nothing_else():
+    """design_tuning's MPC candidates scale MPC1's and MPC3's input and input-rate weights
+    and set the references' overshoot; MPC2 (engaged) and the output weights keep the
+    controller's own tuning, and the hand-set candidate is the registry's controller."""
+    from clutch_gym.baselines.mpc import PAPER_TUNING
+    from clutch_gym.baselines.mpc_offset_free import OFFSET_FREE_TUNING
+
+    for name, base in (("mpc_offset_free", OFFSET_FREE_TUNING), ("mpc_thermal", PAPER_TUNING)):
+        cands = S.tuning_candidates(name)
+        hand = S.build_tuned(name, None, cands[len(cands) // 2])
+        ref = S.build_controller(name, None)
+        assert type(hand) is type(ref) and hand.name == ref.name == name
+        for mpc in ("mpc1", "mpc3"):
+            assert getattr(hand, mpc).tuning == getattr(ref, mpc).tuning
+        assert hand.overshoot == ref.overshoot
+        tuned = S.build_tuned(name, None, {"mpc1_weight_factor": 2.0,
+                                           "mpc3_weight_factor": 0.5,
+                                           "overshoot_rad_s": 7.5})
+        for mpc, key, f in (("mpc1", "MPC1", 2.0), ("mpc3", "MPC3", 0.5)):
+            t = getattr(tuned, mpc).tuning
+            assert t.input_weight == pytest.approx([f * w for w in base[key].input_weight])
+            assert t.input_rate_weight == pytest.approx(
+                [f * w for w in base[key].input_rate_weight])
+            assert t.output_weight == base[key].output_weight
+            assert t.prediction_horizon == base[key].prediction_horizon
+        assert tuned.mpc2[1].tuning == base["MPC2"] and tuned.overshoot == 7.5
+    with pytest.raises(ValueError, match="no design search"):
+        S.tuning_candidates("ppo")
 
 
 def test_quick_discussion_says_each_controllers_own_reason_once(quick):
@@ -337,13 +377,14 @@ def test_quick_discussion_says_each_controllers_own_reason_once(quick):
     for c in ("mpc_offset_free", "pi"):
         assert "rigid 2-state model" in bullets[c] and "PPO" not in bullets[c], c
     assert "Its gains are its design" in bullets["pi"]
+    assert "Its weights and overshoot are its design" in bullets["mpc_offset_free"]
 
 
 def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
-    """design_pi takes the lowest simulated tracking error only among candidates that stall
+    """design_tuning takes the lowest simulated tracking error only among candidates that stall
     no more often, engage as many launches and jerk no more than the hand-set gains: a lower
     error bought by not engaging, by a stall or with comfort does not win."""
-    cands = S.pi_candidates()
+    cands = S.tuning_candidates("pi")
     hand = len(cands) // 2
     assert cands[hand] == pytest.approx(DEFAULT_GAINS)
 
@@ -356,11 +397,11 @@ def test_pi_design_refuses_a_candidate_that_engages_fewer_launches(monkeypatch):
                 "stalled": hot or (i == 25), "jerk_rms_m_s3": 9.0 if i == 24 else 5.0}
 
     monkeypatch.setattr(S, "sim_drive", fake_drive)
-    d = S.design_pi(None, [(80.0, 80.0), (350.0, 250.0)])
+    d = S.design_tuning("pi", None, [(80.0, 80.0), (350.0, 250.0)])
     # 26 engages fewer, 25 stalls once more, 24 jerks more than the hand-set gains: all
     # three track better, all three are refused; the stall every candidate shares is not
     assert d["chosen"] == 23
-    assert d["gains"] == cands[23]
+    assert d["tuning"] == cands[23]
     assert d["candidates"][hand]["stalls"] == 1 and d["candidates"][hand]["feasible"]
 
 

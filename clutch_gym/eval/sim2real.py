@@ -14,8 +14,10 @@ real car       :class:`clutch_gym.eval.real_car.RealCar`: the proving ground's t
                +2 % ECU torque, softer half-shafts with joint friction), its sensor chain and
                a per-run mass (+-2 %) and grade (+-0.003 rad) a real campaign has
 nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC and the PI
-               controller, built for the nominal parameters (``ClutchParams()``; the PI's
-               gains chosen on the nominal simulator by :func:`design_pi`), drive the
+               controller (in the full run also ``mpc_thermal``), built for the nominal
+               parameters (``ClutchParams()``; the PI's gains and the MPCs' weights and
+               reference overshoot chosen on the nominal simulator by
+               :func:`design_tuning`), drive the
                launch + upshift (the env's ``launch_upshift`` set-points) at each facing /
                cushion temperature pair; each drive is also run in the nominal simulator
                (vehicle fidelity) for comparison; the drives are written as recordings
@@ -25,13 +27,13 @@ nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC
                says nothing about friction there; with the default table, to 600 C, none)
 diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on ``recordings/nominal``
                (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
-re-design      the MPC and the PI rebuilt from ``fitted_params.toml`` (their models and the
-               TCU's torque map, i.e. the TCU recalibrated), the PI's gains chosen again
-               by :func:`design_pi` on the corrected simulator; PPO fine-tuned from the shipped
+re-design      the MPCs and the PI rebuilt from ``fitted_params.toml`` (their models and the
+               TCU's torque map, i.e. the TCU recalibrated), their tunings chosen again by
+               :func:`design_tuning` on the corrected simulator; PPO fine-tuned from the shipped
                weights on the corrected simulator (vehicle fidelity, the shipped config's
                temperature and vehicle randomisation; ``ppo_finetune/``), then the shipped,
                the fine-tune's best-evaluated and its final policy compared there by
-               :func:`design_ppo` (the PI's rule, :func:`choose_design`): a fine-tune that
+               :func:`design_ppo` (the same rule, :func:`choose_design`): a fine-tune that
                does not beat the shipped policy on its own simulator is not used
 corrected      the re-designed controllers drive the same runs (same mass, grade, noise
                seed); recordings in ``recordings/corrected``
@@ -41,7 +43,7 @@ oracle         the same re-design on the car's true parameters, as far as the pa
                runs (``recordings/oracle``): the most a perfect diagnosis could give each
                design, so that a corrected design that does not help can be told from a design
                that no diagnosis could help (``--no-oracle`` skips it)
-design check   every candidate of the PI's design search drives the car
+design check   every candidate of each tuning search drives the car
                (:func:`design_agreement`): how well the nominal, the corrected and the
                oracle simulator rank the designs as the car does (Pearson, Spearman), and
                where each simulator's choice ranks on the car; a check of the simulators,
@@ -52,8 +54,9 @@ effect costs   the nominal designs on the car with each concealed effect taken o
                gain it tells an effect that hurts from a model error that hurts (skipped with
                the oracle)
 report         ``sim2real.json`` (the oracle stage under ``oracle``, apart from ``runs``,
-               whose stages stay "nominal" and "corrected"; the PI's design search and its
-               check under ``pi_design``, the PPO choice under ``ppo_design``),
+               whose stages stay "nominal" and "corrected"; each tuned controller's design
+               search and its check under ``tuning_design[<controller>]``, the PPO choice
+               under ``ppo_design``),
                ``sim2real.md`` (tables,
                diagnosis vs truth, discussion),
                ``speeds_<controller>.png`` (real car, nominal vs corrected design),
@@ -119,36 +122,87 @@ class Sim2RealError(ValueError):
 
 
 def build_controller(name: str, params, ppo_policy: str = SHIPPED_PPO,
-                     pi_gains: dict | None = None):
-    """The controller ``name`` for the parameter set ``params`` (PPO: the policy folder; PI:
-    its gains, from :func:`design_pi`, None for the hand-set ones)."""
+                     tuning: dict | None = None):
+    """The controller ``name`` for the parameter set ``params`` (PPO: the policy folder; a
+    tuned controller of :data:`TUNED_CONTROLLERS`: its ``tuning``, from
+    :func:`design_tuning`, None for the hand-set one)."""
     if name == "ppo":
         from clutch_gym.training.agent import PPOAgent
 
         agent = PPOAgent.load(ppo_policy, name="ppo")
         return agent
-    if name == "pi" and pi_gains is not None:
-        from clutch_gym.baselines.pi import PISlipController
-
-        return PISlipController(params, **pi_gains)
+    if tuning is not None:
+        return build_tuned(name, params, tuning)
     from clutch_gym.baselines.registry import make
 
     return make(name, params)
 
 
-#: the PI's design search: each of (engine loop, slip loop, integral over proportional) at
-#: these multiples of the hand-set gains (``baselines.pi.DEFAULT_GAINS``), 27 candidates
-PI_GAIN_FACTORS = (0.5, 1.0, 2.0)
+#: the controllers whose design is a few tuning numbers, chosen on each stage's simulator by
+#: :func:`design_tuning` (PPO's design is its weights: :func:`design_ppo`)
+TUNED_CONTROLLERS = ("pi", "mpc_offset_free", "mpc_thermal")
+
+#: each design search's numbers at these multiples of the hand-set ones, 27 candidates:
+#: the PI's (engine loop, slip loop, integral over proportional), the MPCs' (MPC1's and
+#: MPC3's input and input-rate weights, the slipping references' overshoot)
+DESIGN_FACTORS = (0.5, 1.0, 2.0)
+#: the hand-set overshoot of the MPCs' slipping references [rad/s] (``SwitchedMPC``'s)
+MPC_OVERSHOOT_RAD_S = 15.0
+
+#: sim2real.json / sim2real.md: what each design search varies
+SEARCH_SPACE = {
+    "pi": "27 gain sets (engine loop, slip loop, integral/proportional at 0.5, 1, 2 x the "
+          "hand-set gains)",
+    "mpc": "27 tunings (the input and input-rate weights of MPC1, 1st gear slipping, and of "
+           "MPC3, 2nd gear slipping, and the slipping references' overshoot, each at 0.5, 1, "
+           "2 x the hand-set ones: Tables I and III, 15 rad/s)",
+}
 
 
-def pi_candidates() -> list[dict]:
-    """The gain sets :func:`design_pi` chooses from; index 13 is the hand-set one."""
-    from clutch_gym.baselines.pi import DEFAULT_GAINS as G
+def tuning_candidates(name: str) -> list[dict]:
+    """The tunings :func:`design_tuning` chooses from for controller ``name``; the middle one
+    (index 13) is the hand-set one."""
+    if name == "pi":
+        from clutch_gym.baselines.pi import DEFAULT_GAINS as G
 
-    return [{"engine_gain": G["engine_gain"] * fe,
-             "engine_integral": G["engine_integral"] * fe * fi,
-             "slip_gain": G["slip_gain"] * fs, "slip_integral": G["slip_integral"] * fs * fi}
-            for fe in PI_GAIN_FACTORS for fs in PI_GAIN_FACTORS for fi in PI_GAIN_FACTORS]
+        return [{"engine_gain": G["engine_gain"] * fe,
+                 "engine_integral": G["engine_integral"] * fe * fi,
+                 "slip_gain": G["slip_gain"] * fs, "slip_integral": G["slip_integral"] * fs * fi}
+                for fe in DESIGN_FACTORS for fs in DESIGN_FACTORS for fi in DESIGN_FACTORS]
+    if name in ("mpc_offset_free", "mpc_thermal"):
+        return [{"mpc1_weight_factor": f1, "mpc3_weight_factor": f3,
+                 "overshoot_rad_s": MPC_OVERSHOOT_RAD_S * fo}
+                for f1 in DESIGN_FACTORS for f3 in DESIGN_FACTORS for fo in DESIGN_FACTORS]
+    raise ValueError(f"{name!r} has no design search; tuned: {', '.join(TUNED_CONTROLLERS)}")
+
+
+def build_tuned(name: str, params, tuning: dict):
+    """Controller ``name`` of :data:`TUNED_CONTROLLERS` for ``params`` with one of
+    :func:`tuning_candidates` (the MPCs keep their own hand-set tuning, MPC2 included, and
+    scale MPC1's and MPC3's input and input-rate weights)."""
+    if name == "pi":
+        from clutch_gym.baselines.pi import PISlipController
+
+        return PISlipController(params, **tuning)
+    import dataclasses
+
+    from clutch_gym.baselines.mpc import PAPER_TUNING, SwitchedMPC
+    from clutch_gym.baselines.mpc_offset_free import OFFSET_FREE_TUNING, OffsetFreeMPC
+
+    if name not in ("mpc_offset_free", "mpc_thermal"):
+        raise ValueError(f"{name!r} has no design search; tuned: "
+                         f"{', '.join(TUNED_CONTROLLERS)}")
+    base = OFFSET_FREE_TUNING if name == "mpc_offset_free" else PAPER_TUNING
+    mpcs = {}
+    for key, f in (("MPC1", tuning["mpc1_weight_factor"]),
+                   ("MPC3", tuning["mpc3_weight_factor"])):
+        mpcs[key] = dataclasses.replace(
+            base[key], input_weight=tuple(f * w for w in base[key].input_weight),
+            input_rate_weight=tuple(f * w for w in base[key].input_rate_weight))
+    if name == "mpc_offset_free":
+        return OffsetFreeMPC(params, overshoot=tuning["overshoot_rad_s"], tuning=mpcs)
+    return SwitchedMPC(params, thermal_tcu=True, overshoot=tuning["overshoot_rad_s"],
+                       tuning=mpcs)
 
 
 def _sim_scores(sims: list[dict]) -> dict:
@@ -178,34 +232,33 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     return min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], key(i)))
 
 
-def design_pi(params, temperatures, progress: bool = False, stage: str = "") -> dict:
-    """The PI designed on the simulator with ``params``: what a calibration engineer does with
-    a PI, whose design is its gains. Every candidate of :func:`pi_candidates` drives the
-    launch + upshift at each temperature pair in the simulator (:func:`sim_drive`); the
-    hand-set gains are the reference of :func:`choose_design` (ties: the candidate nearest
-    them). Returns ``{"gains", "chosen", "candidates": [{"gains",
-    "mean_tracking_rmse_rad_s", "mean_jerk_rms_m_s3", "launches_engaged", "stalls",
-    "feasible"}]}``. Nothing of the car enters: the simulator, its nominal mass and grade
-    and the env's temperature pairs."""
+def design_tuning(name: str, params, temperatures, progress: bool = False,
+                  stage: str = "") -> dict:
+    """Controller ``name``'s tuning designed on the simulator with ``params``: what a
+    calibration engineer does with a PI or an MPC, whose design is its gains or weights.
+    Every candidate of :func:`tuning_candidates` drives the launch + upshift at each
+    temperature pair in the simulator (:func:`sim_drive`); the hand-set tuning is the
+    reference of :func:`choose_design` (ties: the candidate nearest it). Returns
+    ``{"tuning", "chosen", "candidates": [{"tuning", "mean_tracking_rmse_rad_s",
+    "mean_jerk_rms_m_s3", "launches_engaged", "stalls", "feasible"}]}``. Nothing of the car
+    enters: the simulator, its nominal mass and grade and the env's temperature pairs."""
     from tqdm import tqdm
 
-    from clutch_gym.baselines.pi import PISlipController
-
     rows = []
-    cands = pi_candidates()
-    for gains in tqdm(cands, desc=f"sim2real: PI design {stage}".rstrip(), unit="candidate",
-                      disable=not progress, leave=False):
-        sims = [sim_drive(PISlipController(params, **gains), params, cm, cs)
+    cands = tuning_candidates(name)
+    for tuning in tqdm(cands, desc=f"sim2real: {name} design {stage}".rstrip(),
+                       unit="candidate", disable=not progress, leave=False):
+        sims = [sim_drive(build_tuned(name, params, tuning), params, cm, cs)
                 for cm, cs in temperatures]
-        rows.append({"gains": gains, **_sim_scores(sims)})
+        rows.append({"tuning": tuning, **_sim_scores(sims)})
     hand = len(cands) // 2  # factors (1, 1, 1)
 
-    def distance(i):  # log-factor distance from the hand-set gains
-        return sum(abs(math.log(rows[i]["gains"][k] / rows[hand]["gains"][k]))
-                   for k in rows[i]["gains"])
+    def distance(i):  # log-factor distance from the hand-set tuning
+        return sum(abs(math.log(rows[i]["tuning"][k] / rows[hand]["tuning"][k]))
+                   for k in rows[i]["tuning"])
 
     chosen = choose_design(rows, hand, distance)
-    return {"gains": dict(rows[chosen]["gains"]), "chosen": chosen, "candidates": rows}
+    return {"tuning": dict(rows[chosen]["tuning"]), "chosen": chosen, "candidates": rows}
 
 
 def design_ppo(params, candidates: dict, temperatures, progress: bool = False,
@@ -234,35 +287,34 @@ def design_ppo(params, candidates: dict, temperatures, progress: bool = False,
 
 
 def _design_summary(design: dict) -> dict:
-    """sim2real.json's line for one :func:`design_pi` result: the gains chosen, their
-    simulated error, and how many candidates tracked better than the hand-set gains and how
+    """sim2real.json's line for one :func:`design_tuning` result: the tuning chosen, its
+    simulated error, and how many candidates tracked better than the hand-set tuning and how
     many of those the design could take."""
     rows = design["candidates"]
     hand = rows[len(rows) // 2]["mean_tracking_rmse_rad_s"]
     better = [r for r in rows if r["mean_tracking_rmse_rad_s"] < hand]
-    return {"gains": design["gains"], "chosen": design["chosen"],
+    return {"tuning": design["tuning"], "chosen": design["chosen"],
             "sim_mean_tracking_rmse_rad_s": rows[design["chosen"]]["mean_tracking_rmse_rad_s"],
             "better_than_hand_set": len(better),
             "better_and_feasible": sum(r["feasible"] for r in better)}
 
 
-def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = False) -> dict:
-    """How well each simulator ranks the PI's candidate designs as the car does: every
-    candidate drives the car over ``plan``; Pearson and Spearman correlation between the
-    car's mean tracking RMSE and each design simulator's (``designs``: stage ->
-    :func:`design_pi`'s result). A check of the simulators, after the designs were made;
+def design_agreement(name: str, car, plan, designs: dict, tcu_params,
+                     progress: bool = False) -> dict:
+    """How well each simulator ranks controller ``name``'s candidate designs as the car
+    does: every candidate drives the car over ``plan``; Pearson and Spearman correlation
+    between the car's mean tracking RMSE and each design simulator's (``designs``: stage ->
+    :func:`design_tuning`'s result). A check of the simulators, after the designs were made;
     no design reads it."""
     import scipy.stats
     from tqdm import tqdm
 
-    from clutch_gym.baselines.pi import PISlipController
-
     stages = list(designs)
     cands = designs[stages[0]]["candidates"]
     car_rmse = []
-    for row in tqdm(cands, desc="sim2real: PI candidates on the car", unit="candidate",
+    for row in tqdm(cands, desc=f"sim2real: {name} candidates on the car", unit="candidate",
                     disable=not progress, leave=False):
-        ctl = PISlipController(tcu_params, **row["gains"])
+        ctl = build_tuned(name, tcu_params, row["tuning"])
         car_rmse.append(car_scores(car, plan, ctl, tcu_params)["mean_tracking_rmse_rad_s"])
     out = {"car_mean_tracking_rmse_rad_s": car_rmse, "pearson": {}, "spearman": {},
            "car_rank_of_chosen": {}}
@@ -273,6 +325,30 @@ def design_agreement(car, plan, designs: dict, tcu_params, progress: bool = Fals
         out["spearman"][st] = float(scipy.stats.spearmanr(sim, car_rmse)[0])
         out["car_rank_of_chosen"][st] = int(order[designs[st]["chosen"]]) + 1
     return out
+
+
+def tuning_block(name: str, designs: dict, car, plan, tcu_params,
+                 progress: bool = False) -> dict:
+    """sim2real.json's ``tuning_design[name]``: the search, each stage's choice
+    (:func:`_design_summary`), every candidate's figures on each simulator and on the car,
+    and the simulators' agreement with the car (:func:`design_agreement`)."""
+    space = SEARCH_SPACE["pi" if name == "pi" else "mpc"]
+    block = {"procedure": f"design_tuning: {space}, lowest mean simulated tracking RMSE "
+                          f"among those that stall no more often, engage as many launches "
+                          f"and jerk no more than the hand-set tuning",
+             "stages": {st: _design_summary(d) for st, d in designs.items()},
+             "candidates": [{"tuning": c["tuning"], **{
+                 key: {st: d["candidates"][i][field] for st, d in designs.items()}
+                 for key, field in (("simulator", "mean_tracking_rmse_rad_s"),
+                                    ("simulator_jerk_rms_m_s3", "mean_jerk_rms_m_s3"),
+                                    ("feasible", "feasible"))}}
+                 for i, c in enumerate(next(iter(designs.values()))["candidates"])]}
+    agree = design_agreement(name, car, plan, designs, tcu_params, progress)
+    for c, v in zip(block["candidates"], agree.pop("car_mean_tracking_rmse_rad_s"),
+                    strict=True):
+        c["car_mean_tracking_rmse_rad_s"] = v
+    block["agreement"] = agree
+    return block
 
 
 def car_scores(car, plan, controller, tcu_params, name: str = "design_check") -> dict:
@@ -346,8 +422,9 @@ def ppo_candidates(run_dir: Path) -> dict:
     return cands
 
 
-def _gains(designs: dict, stage: str) -> dict | None:
-    return designs[stage]["gains"] if stage in designs else None
+def _tuning(designs: dict, name: str, stage: str) -> dict | None:
+    """The tuning ``name`` drives with in ``stage`` (None: not a tuned controller)."""
+    return designs[name][stage]["tuning"] if stage in designs.get(name, {}) else None
 
 
 def sim_drive(controller, params, theta_cm: float, theta_cs: float, seed: int = 0) -> dict:
@@ -537,10 +614,14 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
 
         # ---- 1. nominal designs on the real car
         t0 = time.perf_counter()
-        pi_designs = {}
-        if "pi" in controllers:
-            pi_designs["nominal"] = design_pi(nominal, temperatures, progress, "nominal")
-        ctl_nom = {c: build_controller(c, nominal, pi_gains=_gains(pi_designs, "nominal"))
+        tuned = {c: {} for c in controllers if c in TUNED_CONTROLLERS}
+
+        def design_stage(stage, params):  # each tuned controller's design on this simulator
+            for c in tuned:
+                tuned[c][stage] = design_tuning(c, params, temperatures, progress, stage)
+
+        design_stage("nominal", nominal)
+        ctl_nom = {c: build_controller(c, nominal, tuning=_tuning(tuned, c, "nominal"))
                    for c in controllers}
         rows_nom, drives_nom = _drive_stage(car, "nominal", ctl_nom, nominal, plan, rec_nom,
                                             rec_nom / "vehicle.toml", nominal, progress,
@@ -578,10 +659,9 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                             "fine-tune" if quick else "full fine-tune")
         if steps == 0:
             finetune["note"] = "skipped (--finetune-steps 0): the corrected PPO is the shipped one"
-        if "pi" in controllers:
-            pi_designs["corrected"] = design_pi(corrected, temperatures, progress, "corrected")
+        design_stage("corrected", corrected)
         ctl_cor = {c: build_controller(c, corrected, ppo_policy,
-                                       _gains(pi_designs, "corrected")) for c in controllers}
+                                       _tuning(tuned, c, "corrected")) for c in controllers}
         timings["redesign_s"] = time.perf_counter() - t0
 
         # ---- 4. re-designed controllers on the real car
@@ -606,11 +686,9 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                 ppo_designs["oracle"] = design_ppo(oracle_params, ppo_candidates(run_dir),
                                                    temperatures, progress, "oracle")
                 ppo_oracle = ppo_designs["oracle"]["policy"]
-            if "pi" in controllers:
-                pi_designs["oracle"] = design_pi(oracle_params, temperatures, progress,
-                                                 "oracle")
+            design_stage("oracle", oracle_params)
             ctl_ora = {c: build_controller(c, oracle_params, ppo_oracle,
-                                           _gains(pi_designs, "oracle")) for c in controllers}
+                                           _tuning(tuned, c, "oracle")) for c in controllers}
             rows_ora, drives_ora = _drive_stage(car, "oracle", ctl_ora, oracle_params, plan,
                                                 rec_ora, rec_ora / "vehicle.toml",
                                                 oracle_params, progress)
@@ -633,29 +711,12 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
                                                                       c["policy"]),
                                           stage_params[st])
             timings["ppo_design_check_s"] = time.perf_counter() - t0
-        pi_block = None
-        if pi_designs:
+        tuning_design = {}
+        if tuned:  # every candidate of each design search on the car too
             t0 = time.perf_counter()
-            pi_block = {"procedure": "design_pi: 27 gain sets (engine loop, slip loop, "
-                                     "integral/proportional at 0.5, 1, 2 x the hand-set "
-                                     "gains), lowest mean simulated tracking RMSE among those "
-                                     "that stall no more often, engage as many launches and "
-                                     "jerk no more than the hand-set gains",
-                        "stages": {st: _design_summary(d) for st, d in pi_designs.items()},
-                        "candidates": [{"gains": c["gains"], **{
-                            key: {st: d["candidates"][i][field]
-                                  for st, d in pi_designs.items()}
-                            for key, field in (("simulator", "mean_tracking_rmse_rad_s"),
-                                               ("simulator_jerk_rms_m_s3",
-                                                "mean_jerk_rms_m_s3"),
-                                               ("feasible", "feasible"))}}
-                            for i, c in enumerate(pi_designs["nominal"]["candidates"])]}
-            agree = design_agreement(car, plan, pi_designs, corrected, progress)
-            for c, v in zip(pi_block["candidates"], agree.pop("car_mean_tracking_rmse_rad_s"),
-                            strict=True):
-                c["car_mean_tracking_rmse_rad_s"] = v
-            pi_block["agreement"] = agree
-            timings["pi_design_check_s"] = time.perf_counter() - t0
+            tuning_design = {c: tuning_block(c, d, car, plan, corrected, progress)
+                             for c, d in tuned.items()}
+            timings["tuning_design_check_s"] = time.perf_counter() - t0
 
         data = {
             "truth_effects": car.effects.details(),
@@ -677,13 +738,13 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
             "runs": rows_nom + rows_cor,
             "oracle": oracle_block,
             "effect_costs": costs,
-            "pi_design": pi_block,
+            "tuning_design": tuning_design,
             "ppo_design": {
                 "procedure": "design_ppo: the shipped policy, the fine-tune's best "
                              "evaluation and its final policy, each driving the launch + "
                              "upshift at every temperature pair on the stage's simulator; "
-                             "the rule of design_pi (choose_design) with the shipped policy "
-                             "as the reference",
+                             "the rule of design_tuning (choose_design) with the shipped "
+                             "policy as the reference",
                 "stages": {st: {"chosen": d["label"],
                                 "policy": _relative(d["policy"], tmp),
                                 "candidates": [{**{k: v for k, v in c.items()
@@ -899,27 +960,23 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
         lines += ["", "The oracle's parameter file ([oracle/vehicle.toml](oracle/vehicle.toml)) "
                   "is the nominal one with the concealed campaign written into the fields the "
                   "diagnosis writes; it cannot state: " + "; ".join(ora["not_stated"]) + "."]
-    pid = data.get("pi_design")
-    if pid:
-        lines += ["", "## The PI's design on each simulator, and on the car", "",
-                  f"Procedure: {pid['procedure']}.", "",
-                  "| stage | engine gain | engine integral | slip gain | slip integral | "
-                  "simulator's mean rmse | rank of this design on the car (of "
-                  f"{len(pid['candidates'])}) | simulator vs car over all candidates: "
-                  "Pearson | Spearman |", "|---|---|---|---|---|---|---|---|---|"]
-        ag = pid["agreement"]
-        for st, d in pid["stages"].items():
-            g = d["gains"]
-            lines.append(f"| {st} | {g['engine_gain']:.2f} | {g['engine_integral']:.2f} | "
-                         f"{g['slip_gain']:.2f} | {g['slip_integral']:.2f} | "
-                         f"{d['sim_mean_tracking_rmse_rad_s']:.2f} | "
+    for c, block in (data.get("tuning_design") or {}).items():
+        lines += ["", f"## The {c} design on each simulator, and on the car", "",
+                  f"Procedure: {block['procedure']}.", "",
+                  "| stage | tuning | simulator's mean rmse | rank of this design on the car "
+                  f"(of {len(block['candidates'])}) | simulator vs car over all candidates: "
+                  "Pearson | Spearman |", "|---|---|---|---|---|---|"]
+        ag = block["agreement"]
+        for st, d in block["stages"].items():
+            tuning = ", ".join(f"{k} {v:.3g}" for k, v in d["tuning"].items())
+            lines.append(f"| {st} | {tuning} | {d['sim_mean_tracking_rmse_rad_s']:.2f} | "
                          f"{ag['car_rank_of_chosen'][st]} | {ag['pearson'][st]:.2f} | "
                          f"{ag['spearman'][st]:.2f} |")
-        lines += ["", "Candidates that track better than the hand-set gains on each "
+        lines += ["", "Candidates that track better than the hand-set tuning on each "
                   "simulator, and of those how many the design may take (no more stalls, as "
-                  "many launches, no more jerk than the hand-set gains): " + "; ".join(
+                  "many launches, no more jerk than the hand-set tuning): " + "; ".join(
                       f"{st} {d['better_than_hand_set']}, {d['better_and_feasible']}"
-                      for st, d in pid["stages"].items()) + "."]
+                      for st, d in block["stages"].items()) + "."]
     costs = data.get("effect_costs")
     if costs:
         names = list(costs)
@@ -1002,21 +1059,6 @@ def discussion(data: dict) -> list[str]:
                        f"(kiss point, cushion); fade, dead time and shaft compliance are not in "
                        f"that model (its disturbance estimate or integral action absorbs "
                        f"them).")
-            pid = data.get("pi_design")
-            if c == "pi" and pid:
-                ag, st = pid["agreement"], pid["stages"]
-                out.append(f"  Its gains are its design, chosen on each simulator "
-                           f"(design_pi); of the {len(pid['candidates'])} candidates the nominal "
-                           f"simulator's choice ranks {ag['car_rank_of_chosen']['nominal']} on the "
-                           f"car, the corrected one's {ag['car_rank_of_chosen']['corrected']}. "
-                           f"Over all candidates the corrected simulator's tracking error "
-                           f"correlates with the car's at Pearson "
-                           f"{ag['pearson']['corrected']:.2f} (Spearman "
-                           f"{ag['spearman']['corrected']:.2f}), the nominal one's at "
-                           f"{ag['pearson']['nominal']:.2f} ({ag['spearman']['nominal']:.2f})"
-                           + (f", the oracle's at {ag['pearson']['oracle']:.2f} "
-                              f"({ag['spearman']['oracle']:.2f})" if "oracle" in st else "")
-                           + ": how far each simulator can be trusted to choose a design.")
         elif c == "mpc_thermal":
             out.append("  mpc_thermal inverts the temperature-aware torque map at the TCU's "
                        "temperature estimate: a fitted fade or cushion change reaches its "
@@ -1053,6 +1095,21 @@ def discussion(data: dict) -> list[str]:
                            f"(design_ppo): {cands}; chosen: {ppd['chosen']}."
                            + (f" The same candidates on the car (a check no design reads): "
                               f"{car}." if car else ""))
+        block = (data.get("tuning_design") or {}).get(c)
+        if block:
+            ag, st = block["agreement"], block["stages"]
+            out.append(f"  Its {'gains are' if c == 'pi' else 'weights and overshoot are'} its "
+                       f"design, chosen on each simulator (design_tuning); of the "
+                       f"{len(block['candidates'])} candidates the nominal simulator's choice "
+                       f"ranks {ag['car_rank_of_chosen']['nominal']} on the car, the corrected "
+                       f"one's {ag['car_rank_of_chosen']['corrected']}. Over all candidates the "
+                       f"corrected simulator's tracking error correlates with the car's at "
+                       f"Pearson {ag['pearson']['corrected']:.2f} (Spearman "
+                       f"{ag['spearman']['corrected']:.2f}), the nominal one's at "
+                       f"{ag['pearson']['nominal']:.2f} ({ag['spearman']['nominal']:.2f})"
+                       + (f", the oracle's at {ag['pearson']['oracle']:.2f} "
+                          f"({ag['spearman']['oracle']:.2f})" if "oracle" in st else "")
+                       + ": how far each simulator can be trusted to choose a design.")
         if same and c != "ppo":
             out.append("  The drives are identical: the accepted modules change nothing this "
                        "design reads, so the re-designed controller is the nominal one.")
