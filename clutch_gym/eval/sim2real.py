@@ -2,8 +2,8 @@
 "real car" they do not know, the diagnosis corrects the simulator from those drives, the
 controllers are re-designed on the corrected simulator and drive the car again.
 
-    clutch-gym sim2real --out DIR            # the full loop (~8 min on 2 cores)
-    clutch-gym sim2real --out DIR --quick    # a small loop for the tests (~1 min)
+    clutch-gym sim2real --out DIR            # the full loop (~11 min on 2 cores)
+    clutch-gym sim2real --out DIR --quick    # a small loop for the tests (~2 min)
 
 =============  ===============================================================================
 step           what it does
@@ -1122,6 +1122,11 @@ def discussion(data: dict) -> list[str]:
                        "design's shortfall is the diagnosis' (what it did not name or sized "
                        "wrong)" if not per["lower_tracking_error"] else
                        "against the nominal design the oracle lowers it too")
+            elif per["lower_tracking_error"]:
+                gap = ("against the nominal design the oracle does not lower it: its "
+                       "simulator, the car's parameters as far as the file states them, chose "
+                       "otherwise than the corrected one, and its choice does not track better "
+                       "on the car")
             else:
                 gap = ("against the nominal design the oracle does not lower it either: a "
                        "better diagnosis alone would not lower this design's tracking error "
