@@ -1557,6 +1557,9 @@ def test_a_campaign_mass_is_also_judged_on_the_held_out_runs_run_free(tmp_path, 
     row = candidate()
     assert row["signature"]["campaign_shift"]
     assert row["passed"], row["reasons"]
+    # every candidate carries the evaluation it was fitted on top of: the stand-in checks
+    # locate its gain against it (a nested variant in a stand-in's place included)
+    assert row["before_eval"] is e_train
     assert row["heldout_free_nrmse"] < PL._free_nrmse(held, [], e_held)
     free = PL._free_nrmse
 

@@ -860,7 +860,11 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                                                                                 after)
     reduction_own = (1.0 - own_after.sum() / own_before.sum() if own_before.sum() > 0
                      else 0.0)
+    # before_eval: the evaluation it was fitted on top of, against which the stand-in checks
+    # locate its gain -- for every candidate, so that a nested variant taken in a stand-in's
+    # place is measured too, not judged by its mode share alone
     row = {"family": module.family, "module": module.name, "score": dbic,
+           "before_eval": e_train,
            "sse_reduction": reduction, "sse_reduction_own_modes": reduction_own,
            "n_eff": n_eff,
            "signature_match": _signature_match(module, train, e_train, after),
@@ -1268,7 +1272,6 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             best["encompassing"] = compared
             encompassing.extend({**c, "round": round_no} for c in compared)
         best["accepted"] = not best["minor"]
-        best["before_eval"] = e_train
         if best["fit"].base:
             _take_refitted_base(best, accepted)
         accepted.append(best)
