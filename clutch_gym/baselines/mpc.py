@@ -231,6 +231,11 @@ class CondensedMPC:
         return u_prev + result.x[:self.n_u]
 
 
+#: how far the slipping controllers' references aim past the speeds' meeting point [rad/s]
+#: (module docstring: the W_u offset)
+REFERENCE_OVERSHOOT_RAD_S = 15.0
+
+
 class SwitchedMPC:
     """The paper's three switched MPCs as a controller (``reset(seed)``, ``act(obs, info)``).
 
@@ -241,7 +246,8 @@ class SwitchedMPC:
     """
 
     def __init__(self, params: ClutchParams | str | None = None, thermal_tcu: bool = False,
-                 overshoot: float = 15.0, tuning: dict | None = None, eps: float = 1e-5):
+                 overshoot: float = REFERENCE_OVERSHOOT_RAD_S, tuning: dict | None = None,
+                 eps: float = 1e-5):
         self.params = load_params(params)
         self.pv = pack(self.params)
         self.thermal_tcu = bool(thermal_tcu)

@@ -84,7 +84,13 @@ from clutch_gym.baselines.estimation import (
     engine_side_clutch_torque,
     load_disturbance_model,
 )
-from clutch_gym.baselines.mpc import _I, PAPER_TUNING, CondensedMPC, SwitchedMPC
+from clutch_gym.baselines.mpc import (
+    _I,
+    PAPER_TUNING,
+    REFERENCE_OVERSHOOT_RAD_S,
+    CondensedMPC,
+    SwitchedMPC,
+)
 from clutch_gym.params import ClutchParams, load_params, pack
 from clutch_gym.physics.driveline import (
     clutch_side_inertia,
@@ -130,7 +136,8 @@ class OffsetFreeMPC(SwitchedMPC):
     (and after a model switch).
     """
 
-    def __init__(self, params: ClutchParams | str | None = None, overshoot: float = 15.0,
+    def __init__(self, params: ClutchParams | str | None = None,
+                 overshoot: float = REFERENCE_OVERSHOOT_RAD_S,
                  tuning: dict | None = None, eps: float = 1e-5,
                  speed_noise_rad_s: float = BENCHMARK_SPEED_NOISE_RAD_S,
                  speed_process_rad_s: float = 0.02, neutral_speed_process_rad_s: float = 10.0,

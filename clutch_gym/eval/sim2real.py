@@ -146,16 +146,13 @@ TUNED_CONTROLLERS = ("pi", "mpc_offset_free", "mpc_thermal")
 #: the PI's (engine loop, slip loop, integral over proportional), the MPCs' (MPC1's and
 #: MPC3's input and input-rate weights, the slipping references' overshoot)
 DESIGN_FACTORS = (0.5, 1.0, 2.0)
-#: the hand-set overshoot of the MPCs' slipping references [rad/s] (``SwitchedMPC``'s)
-MPC_OVERSHOOT_RAD_S = 15.0
-
 #: sim2real.json / sim2real.md: what each design search varies
 SEARCH_SPACE = {
     "pi": "27 gain sets (engine loop, slip loop, integral/proportional at 0.5, 1, 2 x the "
           "hand-set gains)",
     "mpc": "27 tunings (the input and input-rate weights of MPC1, 1st gear slipping, and of "
            "MPC3, 2nd gear slipping, and the slipping references' overshoot, each at 0.5, 1, "
-           "2 x the hand-set ones: Tables I and III, 15 rad/s)",
+           "2 x the hand-set ones: Tables I and III, {overshoot:g} rad/s)",
 }
 
 
@@ -170,10 +167,16 @@ def tuning_candidates(name: str) -> list[dict]:
                  "slip_gain": G["slip_gain"] * fs, "slip_integral": G["slip_integral"] * fs * fi}
                 for fe in DESIGN_FACTORS for fs in DESIGN_FACTORS for fi in DESIGN_FACTORS]
     if name in ("mpc_offset_free", "mpc_thermal"):
+        from clutch_gym.baselines.mpc import REFERENCE_OVERSHOOT_RAD_S
+
         return [{"mpc1_weight_factor": f1, "mpc3_weight_factor": f3,
-                 "overshoot_rad_s": MPC_OVERSHOOT_RAD_S * fo}
+                 "overshoot_rad_s": REFERENCE_OVERSHOOT_RAD_S * fo}
                 for f1 in DESIGN_FACTORS for f3 in DESIGN_FACTORS for fo in DESIGN_FACTORS]
-    raise ValueError(f"{name!r} has no design search; tuned: {', '.join(TUNED_CONTROLLERS)}")
+    raise _not_tuned(name)
+
+
+def _not_tuned(name: str) -> ValueError:
+    return ValueError(f"{name!r} has no design search; tuned: {', '.join(TUNED_CONTROLLERS)}")
 
 
 def build_tuned(name: str, params, tuning: dict):
@@ -190,8 +193,7 @@ def build_tuned(name: str, params, tuning: dict):
     from clutch_gym.baselines.mpc_offset_free import OFFSET_FREE_TUNING, OffsetFreeMPC
 
     if name not in ("mpc_offset_free", "mpc_thermal"):
-        raise ValueError(f"{name!r} has no design search; tuned: "
-                         f"{', '.join(TUNED_CONTROLLERS)}")
+        raise _not_tuned(name)
     base = OFFSET_FREE_TUNING if name == "mpc_offset_free" else PAPER_TUNING
     mpcs = {}
     for key, f in (("MPC1", tuning["mpc1_weight_factor"]),
@@ -332,7 +334,10 @@ def tuning_block(name: str, designs: dict, car, plan, tcu_params,
     """sim2real.json's ``tuning_design[name]``: the search, each stage's choice
     (:func:`_design_summary`), every candidate's figures on each simulator and on the car,
     and the simulators' agreement with the car (:func:`design_agreement`)."""
-    space = SEARCH_SPACE["pi" if name == "pi" else "mpc"]
+    from clutch_gym.baselines.mpc import REFERENCE_OVERSHOOT_RAD_S
+
+    space = SEARCH_SPACE["pi" if name == "pi" else "mpc"].format(
+        overshoot=REFERENCE_OVERSHOOT_RAD_S)
     block = {"procedure": f"design_tuning: {space}, lowest mean simulated tracking RMSE "
                           f"among those that stall no more often, engage as many launches "
                           f"and jerk no more than the hand-set tuning",
