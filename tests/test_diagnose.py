@@ -1116,6 +1116,11 @@ def test_a_torque_correction_that_also_changes_the_ringing_is_no_judder_stand_in
     ringing = row(2 * ring)
     assert PL._stand_ins([ringing], [judder], [d]) == [ringing]
     assert "judder_band" in ringing["stand_in"]
+    # the drive shaft's gain at the ringing is its own physics, the driveline's torsional
+    # mode (twenty-ninth change): the same fit is not withheld
+    shaft = {**row(2 * ring), "module": "drive_shaft", "family": "driveline_compliance"}
+    assert PL._stand_ins([shaft], [judder], [d]) == []
+    assert "stand_in" not in shaft
 
 
 def test_an_order_ripples_stand_in_must_take_its_gain_at_the_ripples_order():

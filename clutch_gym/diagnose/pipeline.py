@@ -362,8 +362,11 @@ OUT_OF_LIBRARY_MODES = {
 
 #: In-library modules whose physics an out-of-library kind extends: lash is a dead zone in the
 #: drive-shaft torque, so a drive shaft that passed its own signature is that physics with an
-#: approximate form (what remains at reversals is reported beside it), not a stand-in
-OUT_OF_LIBRARY_RELATIVES = {"torque_reversal_lash": ("drive_shaft",)}
+#: approximate form (what remains at reversals is reported beside it), not a stand-in; a
+#: ringing at a fixed frequency while slipping is the driveline's torsional mode, the drive
+#: shaft's own physics, so its gain there is its signature (thresholds.py, twenty-ninth change)
+OUT_OF_LIBRARY_RELATIVES = {"torque_reversal_lash": ("drive_shaft",),
+                            "judder_band": ("drive_shaft",)}
 
 
 def _final_model(recs, minor, accepted, e0_all):

@@ -402,6 +402,18 @@ slipping, and the car's diagnosis named nothing. In the stored outputs of both s
 replicas and the third-party suites (1052 diagnoses) no module was withheld for an order
 ripple, so nothing there can change.
 
+Twenty-ninth change, 2026-12-25 (session 36), no value moved: the drive shaft is not a
+judder's stand-in (``pipeline.OUT_OF_LIBRARY_RELATIVES``, as for lash). characterise's
+judder_band is a ringing at a fixed frequency while slipping; the driveline's torsional mode,
+which the drive-shaft module models, rings there, so a drive shaft's gain at that frequency
+is its own signature, not a neighbour's fit. Read from the sim-to-real car with campaign seed
+2: its softer half-shafts (8.19 kN m/rad, with the joint friction the proving ground gives
+them) ring at 8.2 Hz; the drive shaft (8.43 kN m/rad fitted) was withheld as that ringing's
+stand-in and the corrected simulator had no shaft. In the stored outputs of both suites (at
+this session's code), the replicas, the third-party suites and every sim2real run (1296
+diagnoses) no other drive shaft was withheld for a judder, so nothing there can change; a
+friction judder the library lacks is still reported beside an accepted shaft, as lash is.
+
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
 the later-round modules, and the withheld drag stand-in itself, on top of the generic drag
