@@ -141,6 +141,8 @@ def build_controller(name: str, params, ppo_policy: str = SHIPPED_PPO,
 #: the controllers whose design is a few tuning numbers, chosen on each stage's simulator by
 #: :func:`design_tuning` (PPO's design is its weights: :func:`design_ppo`)
 TUNED_CONTROLLERS = ("pi", "mpc_offset_free", "mpc_thermal")
+#: the tuned MPCs (their search: MPC1's and MPC3's weights and the overshoot)
+TUNED_MPCS = TUNED_CONTROLLERS[1:]
 
 #: each design search's numbers at these multiples of the hand-set ones, 27 candidates:
 #: the PI's (engine loop, slip loop, integral over proportional), the MPCs' (MPC1's and
@@ -166,7 +168,7 @@ def tuning_candidates(name: str) -> list[dict]:
                  "engine_integral": G["engine_integral"] * fe * fi,
                  "slip_gain": G["slip_gain"] * fs, "slip_integral": G["slip_integral"] * fs * fi}
                 for fe in DESIGN_FACTORS for fs in DESIGN_FACTORS for fi in DESIGN_FACTORS]
-    if name in ("mpc_offset_free", "mpc_thermal"):
+    if name in TUNED_MPCS:
         from clutch_gym.baselines.mpc import REFERENCE_OVERSHOOT_RAD_S
 
         return [{"mpc1_weight_factor": f1, "mpc3_weight_factor": f3,
@@ -192,7 +194,7 @@ def build_tuned(name: str, params, tuning: dict):
     from clutch_gym.baselines.mpc import PAPER_TUNING, SwitchedMPC
     from clutch_gym.baselines.mpc_offset_free import OFFSET_FREE_TUNING, OffsetFreeMPC
 
-    if name not in ("mpc_offset_free", "mpc_thermal"):
+    if name not in TUNED_MPCS:
         raise _not_tuned(name)
     base = OFFSET_FREE_TUNING if name == "mpc_offset_free" else PAPER_TUNING
     mpcs = {}
