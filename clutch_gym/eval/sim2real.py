@@ -222,10 +222,11 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     """The design rule every re-design here follows: among the candidates (``rows``, each
     :func:`_sim_scores` on one simulator) that stall no more often, engage as many launches
     and jerk no more (mean jerk RMS) than the ``reference`` design -- tracking is not bought
-    with a stall, an engagement or comfort; a stall the reference has too is left to every
-    candidate --, the lowest mean tracking RMSE wins; ties go to the smallest
-    ``distance(i)`` (default: the earlier candidate). Marks each row ``feasible``; the
-    reference always is."""
+    with a stall, an engagement or comfort --, the fewest stalls win, then the most launches
+    engaged, then the lowest mean tracking RMSE; ties go to the smallest ``distance(i)``
+    (default: the earlier candidate). The stalls and launches come first both ways: a
+    reference that stalls cannot keep its place by the tracking error of drives its stall
+    cut short. Marks each row ``feasible``; the reference always is."""
     ref = rows[reference]
     for r in rows:
         r["feasible"] = bool(r["stalls"] <= ref["stalls"]
@@ -233,7 +234,8 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
                              and r["mean_jerk_rms_m_s3"] <= ref["mean_jerk_rms_m_s3"])
     feasible = [i for i, r in enumerate(rows) if r["feasible"]]
     key = distance or (lambda i: i)
-    return min(feasible, key=lambda i: (rows[i]["mean_tracking_rmse_rad_s"], key(i)))
+    return min(feasible, key=lambda i: (rows[i]["stalls"], -rows[i]["launches_engaged"],
+                                        rows[i]["mean_tracking_rmse_rad_s"], key(i)))
 
 
 def design_tuning(name: str, params, temperatures, progress: bool = False,
@@ -340,9 +342,10 @@ def tuning_block(name: str, designs: dict, car, plan, tcu_params,
 
     space = SEARCH_SPACE["pi" if name == "pi" else "mpc"].format(
         overshoot=REFERENCE_OVERSHOOT_RAD_S)
-    block = {"procedure": f"design_tuning: {space}, lowest mean simulated tracking RMSE "
-                          f"among those that stall no more often, engage as many launches "
-                          f"and jerk no more than the hand-set tuning",
+    block = {"procedure": f"design_tuning: {space}; among those that stall no more often, "
+                          f"engage as many launches and jerk no more than the hand-set "
+                          f"tuning, the fewest stalls, then the most launches, then the "
+                          f"lowest mean simulated tracking RMSE",
              "stages": {st: _design_summary(d) for st, d in designs.items()},
              "candidates": [{"tuning": c["tuning"], **{
                  key: {st: d["candidates"][i][field] for st, d in designs.items()}
