@@ -437,10 +437,10 @@ def test_ppo_design_keeps_a_fine_tune_only_where_its_simulator_says_it_is_better
 
 
 def test_a_design_that_stalls_does_not_win_by_the_tracking_of_its_cut_short_drives():
-    """choose_design puts stalls, then launches, before tracking: a reference that stalls
-    (its stalled drives end early, their tracking error small) loses to a feasible candidate
-    that does not stall, however much better its own tracking figure; among equal stalls,
-    more launches win over tracking; among equal both, tracking decides."""
+    """choose_design puts stalls before tracking: a reference that stalls (its stalled
+    drives end early, their tracking error small) loses to a feasible candidate that does not
+    stall, however much better its own tracking figure; among equal stalls tracking decides,
+    launches being a constraint (no fewer than the reference's) and not a rank."""
     def row(rmse, stalls, launches, jerk=5.0):
         return {"mean_tracking_rmse_rad_s": rmse, "stalls": stalls,
                 "launches_engaged": launches, "mean_jerk_rms_m_s3": jerk}
@@ -448,9 +448,11 @@ def test_a_design_that_stalls_does_not_win_by_the_tracking_of_its_cut_short_driv
     rows = [row(40.0, 2, 3), row(52.0, 0, 4), row(44.0, 0, 4), row(30.0, 1, 3)]
     assert S.choose_design(rows, 0) == 2
     assert all(r["feasible"] for r in rows)
-    rows = [row(40.0, 0, 3), row(45.0, 0, 4), row(35.0, 0, 3), row(20.0, 0, 4, jerk=6.0)]
-    assert S.choose_design(rows, 0) == 1            # 3 jerks more than the reference
-    assert [r["feasible"] for r in rows] == [True, True, True, False]
+    rows = [row(40.0, 0, 3), row(45.0, 0, 4), row(35.0, 0, 3), row(20.0, 0, 4, jerk=6.0),
+            row(10.0, 0, 2)]
+    # 3 jerks more, 4 engages fewer than the reference; 2 tracks best of the rest
+    assert S.choose_design(rows, 0) == 2
+    assert [r["feasible"] for r in rows] == [True, True, True, False, False]
     rows = [row(40.0, 0, 4), row(38.0, 0, 4), row(35.0, 1, 4)]
     assert S.choose_design(rows, 0) == 1            # 2 stalls more than the reference
 

@@ -222,11 +222,12 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     """The design rule every re-design here follows: among the candidates (``rows``, each
     :func:`_sim_scores` on one simulator) that stall no more often, engage as many launches
     and jerk no more (mean jerk RMS) than the ``reference`` design -- tracking is not bought
-    with a stall, an engagement or comfort --, the fewest stalls win, then the most launches
-    engaged, then the lowest mean tracking RMSE; ties go to the smallest ``distance(i)``
-    (default: the earlier candidate). The stalls and launches come first both ways: a
-    reference that stalls cannot keep its place by the tracking error of drives its stall
-    cut short. Marks each row ``feasible``; the reference always is."""
+    with a stall, an engagement or comfort --, the fewest stalls win, then the lowest mean
+    tracking RMSE; ties go to the smallest ``distance(i)`` (default: the earlier candidate).
+    Stalls come first both ways because the tracking figure cannot see them: a stalled drive
+    ends at the stall, so a reference that stalls would otherwise keep its place by the
+    tracking error of the drives its stall cut short. A launch that does not engage needs no
+    such rank: its drive runs on, slipping, and its tracking error counts that."""
     ref = rows[reference]
     for r in rows:
         r["feasible"] = bool(r["stalls"] <= ref["stalls"]
@@ -234,7 +235,7 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
                              and r["mean_jerk_rms_m_s3"] <= ref["mean_jerk_rms_m_s3"])
     feasible = [i for i, r in enumerate(rows) if r["feasible"]]
     key = distance or (lambda i: i)
-    return min(feasible, key=lambda i: (rows[i]["stalls"], -rows[i]["launches_engaged"],
+    return min(feasible, key=lambda i: (rows[i]["stalls"],
                                         rows[i]["mean_tracking_rmse_rad_s"], key(i)))
 
 
@@ -344,8 +345,8 @@ def tuning_block(name: str, designs: dict, car, plan, tcu_params,
         overshoot=REFERENCE_OVERSHOOT_RAD_S)
     block = {"procedure": f"design_tuning: {space}; among those that stall no more often, "
                           f"engage as many launches and jerk no more than the hand-set "
-                          f"tuning, the fewest stalls, then the most launches, then the "
-                          f"lowest mean simulated tracking RMSE",
+                          f"tuning, the fewest stalls, then the lowest mean simulated "
+                          f"tracking RMSE",
              "stages": {st: _design_summary(d) for st, d in designs.items()},
              "candidates": [{"tuning": c["tuning"], **{
                  key: {st: d["candidates"][i][field] for st, d in designs.items()}
