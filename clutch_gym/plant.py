@@ -63,6 +63,8 @@ from clutch_gym.physics.engine import (
     delivered_torque,
     engine_torque,
     full_load_torque,
+    idle_governor,
+    manifold_lag,
     motoring_torque,
 )
 from clutch_gym.physics.friction import temperature_factor
@@ -426,21 +428,8 @@ def _engine_vehicle(s, pv, command, dt):
     transport delay, manifold lag and idle governor, then the rate limit and envelope of
     :func:`engine_torque`. Returns T_e."""
     delayed = _delayed(s, T_E_CMD_HIST, command, pv[L.ENGINE_TORQUE_DELAY_S], dt)
-    # idle governor: PI on the speed deficit below idle, never taking torque away
-    deficit = pv[L.ENGINE_IDLE_SPEED_RAD_S] - s[OMEGA_E]
-    k_i = pv[L.ENGINE_IDLE_GOVERNOR_INTEGRAL_NM_RAD]
-    gov_max = pv[L.ENGINE_IDLE_GOVERNOR_MAX_NM]
-    integral = s[GOVERNOR_INTEGRAL] + deficit * dt
-    integral = max(integral, 0.0)
-    if k_i > 0.0:
-        integral = min(integral, gov_max / k_i)      # anti-windup
-    s[GOVERNOR_INTEGRAL] = integral
-    governor = min(max(pv[L.ENGINE_IDLE_GOVERNOR_GAIN_NMS_RAD] * deficit + k_i * integral,
-                       0.0), gov_max)
-    target = delayed + governor
-    tau = (pv[L.ENGINE_TORQUE_LAG_RISE_S] if target > s[T_E_LAG]
-           else pv[L.ENGINE_TORQUE_LAG_FALL_S])
-    lag = target if tau <= 0.0 else target + (s[T_E_LAG] - target) * np.exp(-dt / tau)
+    governor, s[GOVERNOR_INTEGRAL] = idle_governor(s[OMEGA_E], s[GOVERNOR_INTEGRAL], dt, pv)
+    lag = manifold_lag(delayed + governor, s[T_E_LAG], dt, pv)
     s[T_E_LAG] = lag
     return engine_torque(lag, s[T_E], s[OMEGA_E], dt, pv)
 

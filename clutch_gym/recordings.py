@@ -20,6 +20,10 @@ column             unit    required        meaning
 ``theta_cs_C``     C       no              cushion-spring temperature
 ``theta_a_C``      C       no              ambient temperature
 ``T_fc_ref_Nm``    N m     no              clutch torque the controller asked for
+``T_e_req_Nm``     N m     no              engine torque the TCU requested (its torque
+                                           intervention, the engine's input: before the
+                                           engine's delay and lag, which ``T_e_Nm`` comes
+                                           after; the diagnosis identifies them from the pair)
 =================  ======  ==============  ==================================================
 
 Every cell of a present column must be a finite number; nothing is dropped, clipped or
@@ -118,6 +122,7 @@ COLUMNS: dict[str, str] = {
     "theta_cs_C": "C: cushion-spring temperature",
     "theta_a_C": "C: ambient temperature",
     "T_fc_ref_Nm": "N m: clutch torque the controller asked for",
+    "T_e_req_Nm": "N m: engine torque the TCU requested (before the engine's delay and lag)",
 }
 REQUIRED: tuple[str, ...] = ("t_s", "omega_e_rad_s", "omega_c_rad_s", "T_e_Nm", "gear")
 #: At least one of these must be present.
@@ -229,6 +234,7 @@ class Recording:
     theta_cs_C: np.ndarray | None = None
     theta_a_C: np.ndarray | None = None
     T_fc_ref_Nm: np.ndarray | None = None
+    T_e_req_Nm: np.ndarray | None = None
     sidecar: dict = field(default_factory=dict)
     params_path: Path | None = None
     # (params_path, ClutchParams) of the last params() call; keyed so a changed path reloads
@@ -405,7 +411,7 @@ class Recording:
         for col in ("omega_e_rad_s", "omega_c_rad_s"):
             at_max(col, cols[col], MAX_SPEED_RAD_S, "looks like rpm (max |value| {v!r}); "
                    "expected rad/s (convert with * pi / 30)")
-        for col in ("T_e_Nm", "T_fc_ref_Nm"):
+        for col in ("T_e_Nm", "T_fc_ref_Nm", "T_e_req_Nm"):
             if col in cols:
                 at_max(col, cols[col], MAX_TORQUE_NM, "{v!r} is implausible for a car; "
                        "unit? expected N m")

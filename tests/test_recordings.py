@@ -39,6 +39,7 @@ def base_columns(n: int = N) -> dict[str, np.ndarray]:
         "theta_cs_C": np.full(n, 120.0),
         "theta_a_C": np.full(n, 25.0),
         "T_fc_ref_Nm": np.full(n, 60.0),
+        "T_e_req_Nm": np.full(n, 82.0),
     }
 
 
@@ -158,7 +159,7 @@ def test_accessors():
         rec.initial("theta_cm")  # a typo must not silently give the default
     assert list(rec.columns()) == list(COLUMNS)
     part = make_rec(x_to_ref_mm=None, theta_cm_C=None, theta_cs_C=None, theta_a_C=None,
-                    T_fc_ref_Nm=None)
+                    T_fc_ref_Nm=None, T_e_req_Nm=None)
     assert list(part.columns()) == [*REQUIRED[:4], "x_to_mm", "gear"]
     assert "n=30" in repr(rec)
 
@@ -342,9 +343,9 @@ def test_blank_line_inside_data_is_an_error(tmp_path: Path):
 def test_row_with_missing_fields(tmp_path: Path):
     path = write_csv(tmp_path, cells())
     lines = path.read_text().splitlines()
-    lines[3] = ",".join(lines[3].split(",")[:-1])  # drops T_fc_ref_Nm of row 3
+    lines[3] = ",".join(lines[3].split(",")[:-1])  # drops the last column's cell of row 3
     path.write_text("\n".join(lines) + "\n")
-    with raises(r"run\.csv: column T_fc_ref_Nm, row 3 \(line 4\): nan: 1 value"):
+    with raises(r"run\.csv: column T_e_req_Nm, row 3 \(line 4\): nan: 1 value"):
         read_recording(path)
 
 
@@ -390,6 +391,7 @@ def _set(col: str, row: int, value: float, **more) -> Recording:
     ("omega_e_rad_s", 12, 6000.0, r"looks like rpm \(max \|value\| 6000\.0\); expected rad/s"),
     ("omega_c_rad_s", 5, -1300.0, r"looks like rpm"),
     ("T_e_Nm", 8, 6000.0, r"6000\.0 is implausible for a car; unit\? expected N m"),
+    ("T_e_req_Nm", 7, -7000.0, r"-7000\.0 is implausible for a car; unit\? expected N m"),
     ("x_to_mm", 9, 800.0, r"800\.0 looks like um or percent"),
     ("x_to_ref_mm", 2, -2.0, r"-2\.0 is below -1 mm"),
     ("theta_cm_C", 4, 900.0, r"900\.0 looks like Kelvin or Fahrenheit"),

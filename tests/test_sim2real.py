@@ -282,7 +282,17 @@ def test_quick_json_shape(quick):
         assert {"nominal", "corrected", "oracle"} <= set(per), c
         assert isinstance(per["oracle_lower_tracking_error"], bool)
     assert "oracle" in md and "cannot state" in md
-    assert data["undiagnosable"] and "Not in any diagnosis: the car's engine" in md
+    # the car's engine answers a request at once: the recordings log the request beside the
+    # ECU's torque, the diagnosis identifies that and the corrected file carries it
+    assert data["undiagnosable"] == []
+    engine = data["diagnosis"]["engine_response"]
+    assert engine["identified"] and engine["written"]
+    corrected_engine = ClutchParams.from_toml(out / "diagnosis" / "fitted_params.toml").engine
+    for name in ("torque_delay_s", "torque_lag_rise_s", "torque_lag_fall_s"):
+        assert getattr(corrected_engine, name) < 0.003, name
+        assert getattr(ClutchParams.from_toml(out / ora["params"]).engine, name) == 0.0
+    assert "the car's engine answers a torque request at once" in md
+    assert "the diagnosis found that the engine answers a torque request after 0 ms" in md
     # what each concealed effect costs the nominal designs: the same drives with it taken out
     costs = data["effect_costs"]
     names = [e["name"] for e in data["truth_effects"]]

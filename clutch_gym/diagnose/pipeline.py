@@ -4,7 +4,9 @@
 
 * ``diagnosis.json``: ``verdict``, ``located``, ``ranked``, ``accepted``, ``groups``,
   ``unexplained``, ``nrmse`` and the statistics behind them (``proposed``: generic corrections
-  fitted for strong out-of-library candidates, ``library.PROPOSED``, reported only). Verdicts:
+  fitted for strong out-of-library candidates, ``library.PROPOSED``, reported only;
+  ``engine_response``: the engine's delay and lags identified from a logged torque request,
+  :mod:`clutch_gym.diagnose.engine_response`, not part of the verdict). Verdicts:
 
   ==========================  ==============================================================
   ``no_significant_mismatch``  the nominal simulator explains the recordings to the noise (or
@@ -47,6 +49,7 @@ import numpy as np
 from clutch_gym.params import ParameterError
 from clutch_gym.recordings import RecordingError, list_folder, read_recording
 
+from . import engine_response as ER
 from . import fit as F
 from . import locate
 from . import nuisance as NU
@@ -1190,6 +1193,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     recs = [prepare(r) for r in tqdm(recordings, desc="diagnose: preparing", unit="recording",
                                      disable=not progress, leave=False)]
     alignment = align_inputs(recs)
+    engine_response = ER.identify(recordings, alignment, recordings[0].params())
     blind = [r.name for r in recordings
              if r.theta_cm_C is None and r.initial("theta_cm_C") is None]
     if blind:
@@ -1364,6 +1368,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
     base_params = recordings[0].params()
     params_out, notes = fitted_params(base_params, final)
     params_out, notes = _command_delay_to_params(params_out, notes, alignment, accepted)
+    params_out, notes = ER.to_params(params_out, notes, engine_response)
     header = ["# clutch-gym parameter file written by `clutch-gym diagnose`",
               f"# run_id: {out.run_id}",
               f"# from {len(recordings)} recordings in {Path(recordings_dir).resolve()}",
@@ -1422,6 +1427,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                      if d.nu_sigma.any()},
         "nrmse": _nrmse_block(train, held, e0_train, e0_held, e_train, e_held, taken),
         "input_alignment": alignment,
+        "engine_response": engine_response,
         "recordings": {"train": [d.name for d in train], "heldout": [d.name for d in held],
                        "split": split_rule, "ignored_files": [str(p.name) for p in others],
                        "long": long_info,

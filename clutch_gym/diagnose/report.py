@@ -205,6 +205,18 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
             lines += ["", f"The facing temperature is a state of the heat balance; "
                           f"{log['meaning']} (from {log['updates']} updates of "
                           f"{log['recordings']} recordings)."]
+    engine = result.get("engine_response") or {}
+    if engine.get("identified"):
+        lines += ["", "## Engine response (torque request -> ECU torque; not a speed residual)",
+                  "", f"From the logged torque request of {len(engine['recordings'])} "
+                      f"recordings ({engine['samples']} samples): {engine['statement']}; the "
+                      f"ECU torque predicted from the request to "
+                      f"{engine['rms_error_Nm']['fitted']:.2f} N m RMS (the file's timing: "
+                      f"{engine['rms_error_Nm']['file']:.2f}). "
+                  + ("Written into `fitted_params.toml` (" + ", ".join(
+                      engine["differs_from_file"]) + " off the file's by more than "
+                      f"{1e3 * engine['negligible_s']:.0f} ms)."
+                     if engine["written"] else "The file's timing stands.")]
     stale = (result.get("input_alignment") or {}).get("x_to_ref_mm_stale")
     if stale:
         lines += ["", f"Stale command samples ({sum(stale['samples'].values())} in "
@@ -223,7 +235,8 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
                      f"{'yes' if r.get('passed') else 'no'} | "
                      f"{'yes' if r['accepted'] else 'no'} | {'; '.join(r['reasons'])} |")
     if result["fitted_params_notes"]:
-        lines += ["", "Not representable in the environments' parameter file:", ""]
+        lines += ["", "Notes on the parameter file (how a finding is written into it, or why "
+                  "it cannot be):", ""]
         lines += [f"- {n}" for n in result["fitted_params_notes"]]
     lines += ["", "The corrected simulator: `gymnasium.make(\"clutch_gym:ClutchGym/"
                   "LaunchUpshift-v0\", params=\"fitted_params.toml\")`.", ""]

@@ -266,7 +266,7 @@ def event_recording(ev: Event, index: int, theta_cm0: float | None) -> Recording
                                                     ("t_s", "omega_e_rad_s", "omega_c_rad_s",
                                                      "T_e_Nm", "gear", "x_to_mm", "x_to_ref_mm",
                                                      "theta_cm_C", "theta_cs_C", "theta_a_C",
-                                                     "T_fc_ref_Nm")})
+                                                     "T_fc_ref_Nm", "T_e_req_Nm")})
     out._params_cache = rec._params_cache
     return out
 

@@ -44,7 +44,8 @@ metrics            from the truth (not the sensors), with the env's definitions:
                    set-points
 recording          ``proving_ground.campaign._recording_columns`` / ``_sidecar``: the logger's
                    stamps with jitter, delayed torque channel, resolutions; the documented
-                   format (``clutch_gym.recordings``)
+                   format (``clutch_gym.recordings``), with the TCU's torque request
+                   (``T_e_req_Nm``, logged as sent) beside the ECU's torque
 =================  ============================================================================
 """
 
@@ -79,16 +80,18 @@ HIST = 256                      # 1 ms command history (dead times up to 0.25 s)
 MANOEUVRE = "launch_upshift"
 
 _ENGINE = ClutchParams().engine
-#: What every car here has and the vehicle simulator's defaults do not, which no diagnosis of
-#: its recordings can find (the oracle's file states it; the nominal and corrected do not)
-UNDIAGNOSABLE = (
+#: What every car here has and the vehicle simulator's defaults do not (not a concealed
+#: effect: the oracle's file states it). The car's recordings log the TCU's torque request
+#: beside the ECU's torque, so the diagnosis identifies it
+#: (:mod:`clutch_gym.diagnose.engine_response`) and the corrected file carries what it found
+ENGINE_DIFFERENCE = (
     f"the car's engine answers a torque request at once (its ECU's rate limit only); the "
     f"vehicle simulator's has a {1e3 * _ENGINE.torque_delay_s:.0f} ms transport delay and a "
     f"{1e3 * _ENGINE.torque_lag_rise_s:.0f} / {1e3 * _ENGINE.torque_lag_fall_s:.0f} ms "
-    f"manifold lag. The recordings log the ECU's torque estimate, which comes after both, "
-    f"not the request, so no diagnosis sees the difference; the oracle's file states the "
-    f"car's engine, the corrected one keeps the simulator's",
-)
+    f"manifold lag")
+#: What no diagnosis of the car's recordings can find (sentences; none since the recordings
+#: log the torque request, which made the engine's timing identifiable)
+UNDIAGNOSABLE: tuple[str, ...] = ()
 
 #: The concealed campaign of the sim-to-real loop: realistic sizes (issue 13).
 DEFAULT_EFFECTS: tuple[dict, ...] = (
@@ -222,8 +225,8 @@ class CarEffects:
         # the car's engine is the proving ground's ECU (driver._ecu): the torque request
         # reaches the crank inside its envelope and rate limit at once, with none of the
         # vehicle simulator's transport delay and manifold lag; the file can say so. Not a
-        # concealed effect (every car here has it) and not one a diagnosis can find: the
-        # recordings log the ECU's torque estimate, not the request
+        # concealed effect (every car here has it); the diagnosis identifies it from the
+        # logged torque request (diagnose.engine_response)
         engine.update(torque_delay_s=0.0, torque_lag_rise_s=0.0, torque_lag_fall_s=0.0)
         if self.fade_shift_C:
             friction["fade_temperature_C"] = shifted_fade_temperatures(
@@ -441,7 +444,7 @@ class RealCar:
         next_update = float(rng.uniform(0.0, period_th))
 
         controller.reset(seed)
-        rows, traj, observations, actions = [], [], [], []
+        rows, traj, observations, actions, requests = [], [], [], [], []
         t_ecu_seen = t_ecu           # the ECU torque the TCU got over CAN (last task's)
         r_w = p.vehicle.wheel_radius_m
         stall = p.engine.stall_speed_rad_s
@@ -505,6 +508,7 @@ class RealCar:
             t_req, x_cmd, t_fc_ref = commands(a, pv_env, pv_tcu, position_mode)
             if math.isnan(t_fc_ref):
                 t_fc_ref = float(nominal_torque(x_cmd, pv_tcu))
+            requests.append(t_req)
             t_ecu = float(DR._ecu(ts, 1.0, we_m, t_req, pv_env))
             d[T.D_TTARGET] = ev[T.E_ECU_GAIN] * ev[T.E_ENG_GAIN] * float(
                 delivered_torque(t_ecu, pvw))
@@ -549,6 +553,9 @@ class RealCar:
         man = {"log_seed": [self.seed, 78, int(seed)], "t_ecu0": float(rows[0, LP.R_TECU]),
                "manoeuvre": MANOEUVRE, "theta_cm_estimate0_C": est0}
         columns = CP._recording_columns(man, rows, camp, dt, True, True)
+        # the TCU's torque request, logged as it is sent (the logger sits on the TCU's bus;
+        # the ECU's torque comes back torque_delay_samples later), at the CAN torque quantum
+        columns["T_e_req_Nm"] = S.resolution(np.array(requests), S.TORQUE_QUANTUM_NM)
         sidecar = CP._sidecar(man, camp, True)
         sidecar["known"] = {"mass_kg": p.vehicle.mass_kg, "road_grade_rad": 0.0}
         return Drive(name=name, metrics=metrics, trajectory=traj,

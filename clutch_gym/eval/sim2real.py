@@ -776,6 +776,7 @@ def run_loop(out, quick: bool = False, seed: int = 0, controllers=None,
         data["comparison"] = compare(data["runs"], oracle_block["runs"] if oracle_block
                                      else ())
         data["diagnosis"]["input_alignment"] = result.get("input_alignment") or {}
+        data["diagnosis"]["engine_response"] = result.get("engine_response") or {}
         data["diagnosis"]["fitted_params_notes"] = result.get("fitted_params_notes") or []
         data["families"] = family_match(data["truth_effects"], data["diagnosis"]["accepted"],
                                         result.get("ranked") or (),
@@ -1046,6 +1047,14 @@ def discussion(data: dict) -> list[str]:
                    f"re-design could compensate {'it' if len(missed) == 1 else 'them'}.")
     for sentence in data.get("undiagnosable") or ():
         out.append(f"- Not in any diagnosis: {sentence}.")
+    engine = data["diagnosis"].get("engine_response") or {}
+    if engine.get("identified"):
+        out.append(f"- Not a concealed effect, but a difference every car here has: "
+                   f"{RC.ENGINE_DIFFERENCE}. The recordings log the TCU's torque request "
+                   f"beside the ECU's torque, and the diagnosis found that {engine['statement']}"
+                   + ("; the corrected file carries it." if engine["written"] else
+                      "; within its intervals of the file's timing, which the corrected file "
+                      "keeps."))
     runs = data["runs"]
     for c, per in data["comparison"].items():
         n, k = per["nominal"], per["corrected"]

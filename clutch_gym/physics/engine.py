@@ -53,3 +53,30 @@ def delivered_torque(ecu_torque_Nm, pv):
     """
     return (pv[L.ENGINE_DELIVERED_TORQUE_GAIN] * ecu_torque_Nm
             + pv[L.ENGINE_DELIVERED_TORQUE_OFFSET_NM])
+
+
+@njit
+def idle_governor(omega_e, integral, dt, pv):
+    """The idle governor over one period: a PI on the speed deficit below idle that never
+    takes torque away, its integral held in [0, max / k_i] (anti-windup). Returns (torque
+    added to the request [N m], the new integral [rad])."""
+    deficit = pv[L.ENGINE_IDLE_SPEED_RAD_S] - omega_e
+    k_i = pv[L.ENGINE_IDLE_GOVERNOR_INTEGRAL_NM_RAD]
+    gov_max = pv[L.ENGINE_IDLE_GOVERNOR_MAX_NM]
+    integral = integral + deficit * dt
+    integral = max(integral, 0.0)
+    if k_i > 0.0:
+        integral = min(integral, gov_max / k_i)
+    governor = min(max(pv[L.ENGINE_IDLE_GOVERNOR_GAIN_NMS_RAD] * deficit + k_i * integral,
+                       0.0), gov_max)
+    return governor, integral
+
+
+@njit
+def manifold_lag(target_Nm, previous_Nm, dt, pv):
+    """The torque target through the manifold's first-order lag over one period [N m]: time
+    constant ``torque_lag_rise_s`` while the target lies above the lagged torque,
+    ``torque_lag_fall_s`` below (a throttle opens slower than it closes); 0 s = no lag."""
+    tau = pv[L.ENGINE_TORQUE_LAG_RISE_S] if target_Nm > previous_Nm else pv[
+        L.ENGINE_TORQUE_LAG_FALL_S]
+    return target_Nm if tau <= 0.0 else target_Nm + (previous_Nm - target_Nm) * np.exp(-dt / tau)
