@@ -175,7 +175,8 @@ def to_params(params, notes: list, block: dict):
     (all three constants, with a note); otherwise return them unchanged."""
     if not block.get("written"):
         return params, notes
-    values = {name: block["params"][name]["value"] for name in NAMES}
+    # to 0.1 ms, far below what a 10 ms log resolves: a fitted 1e-10 s is a zero
+    values = {name: round(block["params"][name]["value"], 4) for name in NAMES}
     note = (f"engine timing from the logged torque request: {block['statement']}; "
             f"ECU torque predicted from the request to {block['rms_error_Nm']['fitted']:.2f} "
             f"N m RMS (the file's timing: {block['rms_error_Nm']['file']:.2f})")

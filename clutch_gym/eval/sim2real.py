@@ -11,7 +11,7 @@ step           what it does
 real car       :class:`clutch_gym.eval.real_car.RealCar`: the proving ground's truth plant
                (the diagnosis tool's independent generator) with a concealed campaign
                (``real_car.DEFAULT_EFFECTS``: fade 30 C earlier, 25 ms actuator dead time,
-               +2 % ECU torque, softer half-shafts with joint friction), its sensor chain and
+               +2 % ECU torque, softer half-shafts), its sensor chain and
                a per-run mass (+-2 %) and grade (+-0.003 rad) a real campaign has
 nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC and the PI
                controller (in the full run also ``mpc_thermal``), built for the nominal
@@ -21,12 +21,14 @@ nominal        PPO (``shipped:ppo_launch_upshift_vehicle``), the offset-free MPC
                launch + upshift (the env's ``launch_upshift`` set-points) at each facing /
                cushion temperature pair; each drive is also run in the nominal simulator
                (vehicle fidelity) for comparison; the drives are written as recordings
-               (the documented format, the proving ground's logger): ``recordings/nominal``,
+               (the documented format, the proving ground's logger, with the TCU's torque
+               request beside the ECU's torque): ``recordings/nominal``,
                or ``recordings/nominal_outside_range`` for a drive whose logged facing
                temperature left the range the vehicle file's fade table describes (the file
                says nothing about friction there; with the default table, to 600 C, none)
 diagnosis      ``clutch_gym.diagnose.pipeline.diagnose`` on ``recordings/nominal``
-               (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml)
+               (``diagnosis/``: diagnosis.json, report.md, figures, fitted_params.toml;
+               the engine's delay and lags from the logged request, ``engine_response``)
 re-design      the MPCs and the PI rebuilt from ``fitted_params.toml`` (their models and the
                TCU's torque map, i.e. the TCU recalibrated), their tunings chosen again by
                :func:`design_tuning` on the corrected simulator; PPO fine-tuned from the shipped
