@@ -465,6 +465,12 @@ def test_a_design_that_stalls_does_not_win_by_the_tracking_of_its_cut_short_driv
     assert [r["feasible"] for r in rows] == [True, True, True, False, False]
     rows = [row(40.0, 0, 4), row(38.0, 0, 4), row(35.0, 1, 4)]
     assert S.choose_design(rows, 0) == 1            # 2 stalls more than the reference
+    # comfort is compared at the resolution the car's per-run mass spread gives jerk: 1 %
+    # more is no more, 3 % more is
+    assert S.JERK_RESOLUTION == S.MASS_TOL == 0.02
+    rows = [row(40.0, 0, 4), row(38.0, 0, 4, jerk=5.05), row(36.0, 0, 4, jerk=5.15)]
+    assert S.choose_design(rows, 0) == 1
+    assert [r["feasible"] for r in rows] == [True, True, False]
 
 
 def test_quick_ppo_is_chosen_on_the_corrected_simulator(quick):

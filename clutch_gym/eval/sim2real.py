@@ -108,6 +108,13 @@ FULL_FINETUNE_STEPS = 3_000_000
 FINETUNE_EVALUATIONS = 6
 QUICK_FINETUNE_STEPS = 2048
 MASS_TOL = 0.02
+#: The design rule's comfort resolution: a candidate may jerk this share more than the
+#: reference and still count as jerking no more. Each candidate is judged on one simulated
+#: drive per temperature at the nominal mass, while the car's runs differ in mass by
+#: MASS_TOL, and the vehicle's jerk (the change of its acceleration, T / (m R)) scales with
+#: 1 / m: a difference of jerk RMS inside that spread is not a comfort difference the design
+#: can stand on
+JERK_RESOLUTION = MASS_TOL
 GRADE_TOL = 0.003
 STAGES = ("nominal", "corrected", "oracle")
 RUN_KEYS = ("controller", "stage", "theta_cm", "launch_engaged", "launch_time_s",
@@ -223,8 +230,9 @@ def _sim_scores(sims: list[dict]) -> dict:
 def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     """The design rule every re-design here follows: among the candidates (``rows``, each
     :func:`_sim_scores` on one simulator) that stall no more often, engage as many launches
-    and jerk no more (mean jerk RMS) than the ``reference`` design -- tracking is not bought
-    with a stall, an engagement or comfort --, the fewest stalls win, then the lowest mean
+    and jerk no more (mean jerk RMS, to :data:`JERK_RESOLUTION`) than the ``reference``
+    design -- tracking is not bought with a stall, an engagement or comfort --, the fewest
+    stalls win, then the lowest mean
     tracking RMSE; ties go to the smallest ``distance(i)`` (default: the earlier candidate).
     Stalls come first both ways because the tracking figure cannot see them: a stalled drive
     ends at the stall, so a reference that stalls would otherwise keep its place by the
@@ -234,7 +242,8 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     for r in rows:
         r["feasible"] = bool(r["stalls"] <= ref["stalls"]
                              and r["launches_engaged"] >= ref["launches_engaged"]
-                             and r["mean_jerk_rms_m_s3"] <= ref["mean_jerk_rms_m_s3"])
+                             and r["mean_jerk_rms_m_s3"]
+                             <= ref["mean_jerk_rms_m_s3"] * (1.0 + JERK_RESOLUTION))
     feasible = [i for i, r in enumerate(rows) if r["feasible"]]
     key = distance or (lambda i: i)
     return min(feasible, key=lambda i: (rows[i]["stalls"],
@@ -346,9 +355,9 @@ def tuning_block(name: str, designs: dict, car, plan, tcu_params,
     space = SEARCH_SPACE["pi" if name == "pi" else "mpc"].format(
         overshoot=REFERENCE_OVERSHOOT_RAD_S)
     block = {"procedure": f"design_tuning: {space}; among those that stall no more often, "
-                          f"engage as many launches and jerk no more than the hand-set "
-                          f"tuning, the fewest stalls, then the lowest mean simulated "
-                          f"tracking RMSE",
+                          f"engage as many launches and jerk no more (to "
+                          f"{100 * JERK_RESOLUTION:.0f} %) than the hand-set tuning, the "
+                          f"fewest stalls, then the lowest mean simulated tracking RMSE",
              "stages": {st: _design_summary(d) for st, d in designs.items()},
              "candidates": [{"tuning": c["tuning"], **{
                  key: {st: d["candidates"][i][field] for st, d in designs.items()}
@@ -988,7 +997,8 @@ def report_md(data: dict, result: dict, plots: bool) -> str:
                          f"{ag['spearman'][st]:.2f} |")
         lines += ["", "Candidates that track better than the hand-set tuning on each "
                   "simulator, and of those how many the design may take (no more stalls, as "
-                  "many launches, no more jerk than the hand-set tuning): " + "; ".join(
+                  f"many launches, no more jerk, to {100 * JERK_RESOLUTION:.0f} %, than the "
+                  "hand-set tuning): " + "; ".join(
                       f"{st} {d['better_than_hand_set']}, {d['better_and_feasible']}"
                       for st, d in block["stages"].items()) + "."]
     costs = data.get("effect_costs")
