@@ -284,8 +284,8 @@ def design_ppo(params, candidates: dict, temperatures, progress: bool = False,
     """The PPO policy chosen on the simulator with ``params`` from ``candidates`` (label ->
     policy folder; the first is the reference of :func:`choose_design`, the shipped policy):
     a fine-tune is a candidate design like a PI's gains, kept only if the simulator it was
-    tuned on says it tracks better without stalling more, engaging fewer launches or
-    jerking more. Returns ``{"policy", "label", "chosen", "candidates": [{"label",
+    tuned on says it stalls less, or as often and tracks better, without engaging fewer
+    launches or jerking more. Returns ``{"policy", "label", "chosen", "candidates": [{"label",
     "policy", "mean_tracking_rmse_rad_s", "mean_jerk_rms_m_s3", "launches_engaged",
     "stalls", "feasible"}]}``."""
     from tqdm import tqdm
@@ -1114,7 +1114,8 @@ def discussion(data: dict) -> list[str]:
             if ppd:
                 cands = "; ".join(
                     f"{r['label']} {r['mean_tracking_rmse_rad_s']:.2f} rad/s, "
-                    f"{r['launches_engaged']} launches, jerk {r['mean_jerk_rms_m_s3']:.2f}"
+                    f"{r['launches_engaged']} launches, {r['stalls']} stalls, jerk "
+                    f"{r['mean_jerk_rms_m_s3']:.2f}"
                     + ("" if r["feasible"] else " (refused)") for r in ppd["candidates"])
                 car = "; ".join(
                     f"{r['label']} {r['car']['mean_tracking_rmse_rad_s']:.2f} rad/s, "
@@ -1122,8 +1123,9 @@ def discussion(data: dict) -> list[str]:
                     f"{r['car']['mean_jerk_rms_m_s3']:.2f}"
                     for r in ppd["candidates"] if "car" in r)
                 out.append(f"  The fine-tune is a candidate design, kept only if the corrected "
-                           f"simulator says it tracks better without stalling more, engaging "
-                           f"fewer launches or jerking more than the shipped policy "
+                           f"simulator says it stalls less, or as often and tracks better, "
+                           f"without engaging fewer launches or jerking more (to "
+                           f"{100 * JERK_RESOLUTION:.0f} %) than the shipped policy "
                            f"(design_ppo): {cands}; chosen: {ppd['chosen']}."
                            + (f" The same candidates on the car (a check no design reads): "
                               f"{car}." if car else ""))
