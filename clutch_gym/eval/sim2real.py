@@ -232,8 +232,8 @@ def choose_design(rows: list[dict], reference: int, distance=None) -> int:
     :func:`_sim_scores` on one simulator) that stall no more often, engage as many launches
     and jerk no more (mean jerk RMS, to :data:`JERK_RESOLUTION`) than the ``reference``
     design -- tracking is not bought with a stall, an engagement or comfort --, the fewest
-    stalls win, then the lowest mean
-    tracking RMSE; ties go to the smallest ``distance(i)`` (default: the earlier candidate).
+    stalls win, then the lowest mean tracking RMSE; ties go to the smallest ``distance(i)``
+    (default: the earlier candidate).
     Stalls come first both ways because the tracking figure cannot see them: a stalled drive
     ends at the stall, so a reference that stalls would otherwise keep its place by the
     tracking error of the drives its stall cut short. A launch that does not engage needs no
@@ -1065,8 +1065,8 @@ def discussion(data: dict) -> list[str]:
                    f"{RC.ENGINE_DIFFERENCE}. The recordings log the TCU's torque request "
                    f"beside the ECU's torque, and the diagnosis found that {engine['statement']}"
                    + ("; the corrected file carries it." if engine["written"] else
-                      "; within its intervals of the file's timing, which the corrected file "
-                      "keeps."))
+                      "; the file's timing lies within its intervals or 5 ms of it, so the "
+                      "corrected file keeps that."))
     runs = data["runs"]
     for c, per in data["comparison"].items():
         n, k = per["nominal"], per["corrected"]

@@ -12,6 +12,7 @@ arrays (batched over N vehicles from Python). Parameters come as the packed vect
 | clutch        | torque transmissibility T_fc = n mu R_m F               | eq. (4)      |
 | thermal       | cushion-spring temperature; facing heat balance         | eq. (1)-(3)  |
 | actuator      | throwout-bearing first-order lag                        | §VIII        |
-| engine        | torque envelope and rate limit                          | eq. (11),(13)|
+| engine        | torque envelope and rate limit; idle governor, manifold | eq. (11),(13)|
+|               | lag (vehicle fidelity; the diagnosis' engine response)  |              |
 | driveline     | 2-DOF inertias, road load, state-space and ZOH matrices | eq. (5)-(10) |
 """

@@ -2,7 +2,10 @@
 
 The paper treats T_e as an ideal input bounded by [-50, 250] N m (eq. 11). The plant adds
 what a real engine cannot do: more than its full-load curve at the current speed, or less
-than its closed-throttle drag (physics_params.md §2.2, assumptions).
+than its closed-throttle drag (physics_params.md §2.2, assumptions). At vehicle fidelity the
+plant also passes the command through an idle governor and a manifold lag
+(:func:`idle_governor`, :func:`manifold_lag`), the functions the diagnosis replays a logged
+torque request through (``clutch_gym.diagnose.engine_response``).
 """
 
 import numpy as np
