@@ -1065,8 +1065,9 @@ def discussion(data: dict) -> list[str]:
                    f"{RC.ENGINE_DIFFERENCE}. The recordings log the TCU's torque request "
                    f"beside the ECU's torque, and the diagnosis found that {engine['statement']}"
                    + ("; the corrected file carries it." if engine["written"] else
-                      "; the file's timing lies within its intervals or 5 ms of it, so the "
-                      "corrected file keeps that."))
+                      f"; the file's timing lies within its intervals or "
+                      f"{1e3 * engine['negligible_s']:.0f} ms of it, so the corrected file "
+                      f"keeps that."))
     runs = data["runs"]
     for c, per in data["comparison"].items():
         n, k = per["nominal"], per["corrected"]
