@@ -81,11 +81,13 @@ def replay(t, request, omega_e, te0, pv):
     return out, gov
 
 
-def _series(rec, shift: int):
-    """(t, request clipped to the engine's command range, omega_e, ECU torque moved
-    ``shift`` samples earlier (the alignment), the samples it covers) of one recording."""
+def _series(rec, shift: int, pv):
+    """(t, request held in [T_e^min, T_e^max] as the plant holds its command before the
+    delay, omega_e, ECU torque moved ``shift`` samples earlier (the alignment)) of one
+    recording, over the samples the shift leaves."""
     t = np.asarray(rec.t_s, float)
-    req = np.asarray(rec.T_e_req_Nm, float)
+    req = np.clip(np.asarray(rec.T_e_req_Nm, float), pv[L.ENGINE_TORQUE_MIN_NM],
+                  pv[L.ENGINE_TORQUE_MAX_NM])
     te = np.asarray(rec.T_e_Nm, float)
     we = np.asarray(rec.omega_e_rad_s, float)
     n = t.size - shift
@@ -108,7 +110,7 @@ def identify(recordings, alignment: dict, params) -> dict:
     shift = max(0, -int(alignment.get("T_e_Nm", {}).get("samples", 0)))
     pv0 = pack(params)
     file_values = np.array([pv0[i] for i in _LAYOUT])
-    series = [_series(r, shift) for r in with_req]
+    series = [_series(r, shift, pv0) for r in with_req]
 
     def residuals(theta):
         pv = pv0.copy()
@@ -120,7 +122,8 @@ def identify(recordings, alignment: dict, params) -> dict:
             parts.append((te - model)[gov == 0.0])
         return np.concatenate(parts)
 
-    n_fit = residuals(file_values).size
+    r_file = residuals(file_values)
+    n_fit = r_file.size
     if n_fit < MIN_SAMPLES:
         return {"identified": False,
                 "why": f"{n_fit} samples outside the idle governor's action < {MIN_SAMPLES}"}
@@ -141,12 +144,10 @@ def identify(recordings, alignment: dict, params) -> dict:
     rho = min(max(rho, 0.0), 0.95)
     inflate = (1.0 + rho) / (1.0 - rho)
     jac = best.jac
-    try:
-        cov = np.linalg.pinv(jac.T @ jac) * s2 * inflate
-        half = 1.96 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    except np.linalg.LinAlgError:
-        half = np.full(p, np.inf)
-    file_rms = float(np.sqrt(np.mean(residuals(file_values) ** 2)))
+    # pinv: a constant at its bound (a lag of 0) leaves a zero column, which it tolerates
+    cov = np.linalg.pinv(jac.T @ jac) * s2 * inflate
+    half = 1.96 * np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    file_rms = float(np.sqrt(np.mean(r_file ** 2)))
     fit_rms = float(np.sqrt(np.mean(r ** 2)))
     out_params = {}
     differs = []
