@@ -116,6 +116,47 @@ def test_clutch_order_ripple(case, angle):
     assert ev["torque_amplitude_Nm"] > 0.5 * ev["amplitude_rad_s"] * 0.2 * 2 * np.pi * 5
 
 
+def test_a_ripple_the_segment_means_cannot_see_matters_by_its_torque_amplitude(case):
+    """An order-1 slip-angle ripple (a runout) at 10-30 Hz averages out inside the 0.1 s
+    segments the structure test and the practical size judge: at 2 noise sigmas it leaves
+    neither a significant structure nor a practical one, while the order test finds it strong,
+    and its torque amplitude against the clutch torque transmitted while slipping makes it
+    matter (``practical.oscillation_matters``: a weak candidate, a small amplitude or a kind
+    that is not an oscillation does not; a locked ripple is held against the engine torque)."""
+    from clutch_gym.diagnose import practical as PR
+
+    recs, outs, _ = case
+    rng = np.random.default_rng(11)
+    res = _white(recs, rng)
+    for d, r in zip(recs, res, strict=True):
+        theta = _angle(d, d.channels[0].measured) - _angle(d, d.channels[1].measured)
+        r[0] += np.where(d.mode == SLIPPING, 2.0 * np.sin(theta + rng.uniform(0, 6.3)), 0.0)
+    res = _windowed(recs, res)
+    ev = dataclasses.replace(F.evaluate(recs, []), residuals=res)
+    structure = F.structure_test(recs, ev)
+    size = PR.size(recs, ev, structure)
+    assert not structure["significant"], structure["channels"]["omega_e_rad_s"]
+    assert PR.matters(size) == (False, [])
+    cands = characterise(recs, outs, res)
+    top = _first(cands, "clutch_order_ripple")
+    why = PR.oscillation_matters(size, cands)
+    ratio = top["evidence"]["torque_amplitude_Nm"] / size["clutch_torque_transmitted_rms_Nm"]
+    assert ratio > 0.05 and len(why) == 1 and "clutch_order_ripple" in why[0], (ratio, why)
+
+    def cand(kind, amplitude, mode="slipping", strong=True):
+        return {"kind": kind, "strong": strong,
+                "evidence": {"torque_amplitude_Nm": amplitude, "mode": mode}}
+
+    sz = {"clutch_torque_transmitted_rms_Nm": 100.0, "engine_torque_locked_rms_Nm": 50.0}
+    assert PR.oscillation_matters(sz, [cand("judder_band", 3.1)])
+    assert not PR.oscillation_matters(sz, [cand("judder_band", 2.9)])
+    assert not PR.oscillation_matters(sz, [cand("judder_band", 30.0, strong=False)])
+    assert not PR.oscillation_matters(sz, [cand("open_clutch_drag", 30.0)])
+    # 2 N m is 4 % of the engine torque while locked, 2 % of the clutch torque while slipping
+    assert PR.oscillation_matters(sz, [cand("engine_order_ripple", 2.0, mode="locked")])
+    assert not PR.oscillation_matters(sz, [cand("engine_order_ripple", 2.0)])
+
+
 def test_engine_order_ripple_while_locked(case):
     recs, outs, _ = case
     rng = np.random.default_rng(12)

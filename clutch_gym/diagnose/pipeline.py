@@ -1302,32 +1302,41 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         e_train = _refit(train, taken, e_train, e0_train)
         e_held = _refit(held, taken, e_held, e0_held)
     matters1, why1 = PR.matters(size1)
+    mismatch1 = bool(structure1["significant"]) and matters1
+    candidates: list[dict] = []
+    if not mismatch1:
+        # the structure test and PR.size judge 0.1 s segment means, inside which an
+        # oscillation faster than a segment (a judder, an order ripple) averages out:
+        # characterise's spectral tests, significant on their own, see it, and a strong one
+        # is judged by its torque amplitude (thresholds.py, thirtieth change)
+        from .characterise import characterise
+
+        candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
+        oscillation = PR.oscillation_matters(size1, candidates)
+        if oscillation:
+            mismatch1, matters1, why1 = True, True, oscillation
     size0 = PR.size(recs, e0_all, structure0)
     matters0, why0 = PR.matters(size0)
 
     practical_note = None
-    if not accepted:
-        if not structure0["significant"] and not minor:
-            verdict = "no_significant_mismatch"
-        elif not structure1["significant"] or not matters1:
-            verdict = "no_significant_mismatch"
+    if mismatch1:
+        verdict = "unexplained"
+    elif accepted:
+        verdict = "explained"
+    else:
+        verdict = "no_significant_mismatch"
+        if structure0["significant"] or minor:
             practical_note = (
                 "what remains is below practical significance ("
                 + PR.sentence(size1) + "); "
                 + ("small findings are listed under 'minor'" if minor else
                    "no module was needed"))
-        else:
-            verdict = "unexplained"
-    elif not structure1["significant"] or not matters1:
-        verdict = "explained"
-    else:
-        verdict = "unexplained"
-    candidates = []
     stand_ins: list[dict] = list(drag_stand_ins)
     if verdict == "unexplained":
         from .characterise import characterise
 
-        candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
+        if not candidates:
+            candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
         found = _stand_ins(accepted, candidates, train)
         stand_ins += found
         if found:
@@ -1339,6 +1348,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                                                                           e0_all)
             matters1, why1 = PR.matters(size1)
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
+            if not (structure1["significant"] and matters1):
+                why1 = why1 + PR.oscillation_matters(size1, candidates)
             # the nuisances were last fitted with the stand-ins in the model: from there the
             # optimiser can stay in a basin they made (tried: a withheld fade shift left the
             # per-run temperatures where the shift had put them, held-out NRMSE 0.036 ->

@@ -29,7 +29,18 @@ drive torque error         J_v d(r_c)/dt while locked in gear, J_v every inertia
                            clutch at the primary shaft: RMS beyond noise, N m and % of the
                            RMS engine torque while locked (reported only: the vehicle's
                            inertia turns sensor quantisation into apparent N m)
+oscillation                the torque amplitude of a strong ripple or judder that
+                           ``characterise`` finds (order or fixed-frequency peak against its
+                           neighbours), N m and % of the RMS torque transmitted in its mode
+                           (:func:`oscillation_matters`)
 =========================  ==============================================================
+
+The segment means cannot see an oscillation faster than a 0.1 s segment (a judder at 5-20 Hz,
+a clutch-order ripple at 10-30 Hz): it averages out inside each segment, and the implied
+clutch torque's derivative filter attenuates it. Its size is therefore the amplitude the
+spectral test estimates, judged against the same PRACTICAL_TORQUE_FRACTION as a torque error:
+the accuracy band of a torque model bounds the error at every instant, and a ripple leaves it
+when its amplitude does.
 """
 
 from __future__ import annotations
@@ -161,6 +172,31 @@ def size(recs: list[Prepared], evaluation, structure: dict) -> dict:
         "drive_torque_error_pct": pct(drive_err, lock_rms_tq),
         "engine_torque_locked_rms_Nm": lock_rms_tq,
     }
+
+
+#: ``characterise`` kinds that are oscillations faster than the 0.1 s segments
+OSCILLATION_KINDS = ("clutch_order_ripple", "engine_order_ripple", "judder_band")
+
+
+def oscillation_matters(sz: dict, candidates: list[dict]) -> list[str]:
+    """Sentences for each strong oscillation among ``characterise``'s ``candidates`` whose
+    torque amplitude is at least PRACTICAL_TORQUE_FRACTION of the RMS torque transmitted in
+    its mode (the engine torque while locked, the clutch torque while slipping); empty: none
+    matters."""
+    why = []
+    for c in candidates:
+        if c["kind"] not in OSCILLATION_KINDS or not c.get("strong"):
+            continue
+        ev = c["evidence"]
+        locked = ev.get("mode") == "locked"
+        ref = sz["engine_torque_locked_rms_Nm" if locked else "clutch_torque_transmitted_rms_Nm"]
+        amplitude = float(ev.get("torque_amplitude_Nm", 0.0))
+        if ref > 0 and amplitude >= T.PRACTICAL_TORQUE_FRACTION * ref:
+            why.append(f"{c['kind']} of {amplitude:.2f} N m amplitude = "
+                       f"{100 * amplitude / ref:.1f} % of the {'engine' if locked else 'clutch'}"
+                       f" torque transmitted ({ref:.0f} N m RMS) >= "
+                       f"{100 * T.PRACTICAL_TORQUE_FRACTION:.0f} %")
+    return why
 
 
 def matters(sz: dict) -> tuple[bool, list[str]]:

@@ -414,6 +414,23 @@ this session's code), the replicas, the third-party suites and every sim2real ru
 diagnoses) no other drive shaft was withheld for a judder, so nothing there can change; a
 friction judder the library lacks is still reported beside an accepted shaft, as lash is.
 
+Thirtieth change, 2026-12-25 (session 38), no value moved, of what the practical size sees:
+a strong oscillation that ``characterise`` finds (a clutch- or engine-order ripple, a judder
+band) matters when its torque amplitude is at least PRACTICAL_TORQUE_FRACTION of the RMS
+torque transmitted in its mode (``practical.oscillation_matters``). The practical size is
+built from 0.1 s segment means, inside which a ripple at 10-30 Hz averages out, so a runout
+that modulated the clamp load by 4 % was "no_significant_mismatch" with its residual 0.71
+noise sigmas and 0.248 rad/s (the floor 0.25 rad/s) and a strong order-1 slip-angle ripple
+of 4.76 N m (4.3 % of the 111 N m transmitted) beside it. Read from the third-party replica 4's
+c16 (not blind to it); characterise now also runs where the residual is significant but below
+the floor (23.7 s for that case). Every stored diagnosis of both suites and the replica whose
+verdict was not "unexplained" and whose final residual was significant (54) was diagnosed
+again at this code (107 diagnoses): only c16 changed, to "unexplained" with its ripple the
+strong candidate. Both null batteries, scored again at this code: synth 0/20, the proving
+ground 1/20 (x10: a fade reached 15 K earlier, accepted in round 1 where every torque-chain
+module made the held-out runs' free-run NRMSE worse; the same at the code before, so not
+this change's).
+
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
 the later-round modules, and the withheld drag stand-in itself, on top of the generic drag
