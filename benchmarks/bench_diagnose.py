@@ -137,7 +137,7 @@ def main(argv=None) -> None:
             times.append(time.perf_counter() - t0)
             replays.append(times[-1] / replay_s)
             # the out-of-library characterisation alone, on the nominal model's residuals
-            # (it runs once per "unexplained" verdict, twice when a stand-in is withdrawn)
+            # (it runs once per diagnosis, twice when a stand-in is withdrawn)
             outs = [d.run(d.pv, d.cv) for d in recs]
             res = [d.residuals(o) for d, o in zip(recs, outs, strict=True)]
             t0 = time.perf_counter()

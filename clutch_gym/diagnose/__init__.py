@@ -15,7 +15,8 @@ Pipeline (``clutch-gym diagnose RECORDINGS_DIR --out DIR``):
    residual where and how its physics acts; :mod:`.practical` -- the size of what remains in
    physical units; :mod:`.pipeline` runs the greedy selection and writes the results;
 6. :mod:`.characterise` -- what an unexplained residual looks like (orders, judder, lash,
-   droop, drag);
+   droop, drag); a strong ripple or judder, which the 0.1 s segment means of the practical
+   size average out, matters by its torque amplitude (``practical.oscillation_matters``);
 7. :mod:`.report` -- ``report.md`` and figures, written with the other results into a
    temporary folder that :mod:`.output` swaps in as a whole (one run's set, one ``run_id``).
 
