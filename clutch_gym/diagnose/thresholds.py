@@ -422,14 +422,26 @@ built from 0.1 s segment means, inside which a ripple at 10-30 Hz averages out, 
 that modulated the clamp load by 4 % was "no_significant_mismatch" with its residual 0.71
 noise sigmas and 0.248 rad/s (the floor 0.25 rad/s) and a strong order-1 slip-angle ripple
 of 4.76 N m (4.3 % of the 111 N m transmitted) beside it. Read from the third-party replica 4's
-c16 (not blind to it); characterise now also runs where the residual is significant but below
-the floor (23.7 s for that case). Every stored diagnosis of both suites and the replica whose
-verdict was not "unexplained" and whose final residual was significant (54) was diagnosed
-again at this code (107 diagnoses): only c16 changed, to "unexplained" with its ripple the
-strong candidate. Both null batteries, scored again at this code: synth 0/20, the proving
+c16 (not blind to it). characterise now runs wherever the final residual is not already a
+practical mismatch, significant or not (the structure test judges the same segment means;
+40.7 nominal replays of a 4795-replay proving-ground null diagnosis). A verdict is all it can
+change: every stored diagnosis of both suites and that replica whose verdict was not
+"unexplained" (107) was diagnosed again at this code, and only c16 changed, to "unexplained"
+with its ripple the strong candidate (its proposed order-ripple correction fits +-4.1 %, the
+generator's 4.01 %). Both null batteries, scored again at this code: synth 0/20, the proving
 ground 1/20 (x10: a fade reached 15 K earlier, accepted in round 1 where every torque-chain
 module made the held-out runs' free-run NRMSE worse; the same at the code before, so not
-this change's).
+this change's); the third-party nulls 0/12.
+
+Tried and not kept, 2026-12-25 (session 38), none committed: (1) a road-load module judged on
+its campaign shift alone (a z test on the sidecar's stated scale, the BIC penalty on the runs,
+dBIC, bootstrap and held-out gain waived): the proving ground's pg37 (a roof box, 9.6x noise)
+has grade and mass shifts of z 4.2 and 3.3 after the ECU gain, but the stored null campaigns'
+first-round mass shifts pass the t test already (pg03 t 5.3, pg04 4.9, pg06 6.4, synth 07
+5.4) and are refused by just those tests. (2) A lash's stand-in judged by the share of its gain
+from 0.2 s before to 0.3 s after the reversals: synth case 46's true engine lag has 0.3 % there
+and would be kept, but every real lash stand-in of the stored diagnoses (synth 39 and 40,
+pg42, synth replicas 13-15) has 0-24 %.
 
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
