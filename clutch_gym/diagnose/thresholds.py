@@ -440,8 +440,9 @@ has grade and mass shifts of z 4.2 and 3.3 after the ECU gain, but the stored nu
 first-round mass shifts pass the t test already (pg03 t 5.3, pg04 4.9, pg06 6.4, synth 07
 5.4) and are refused by just those tests. (2) A lash's stand-in judged by the share of its gain
 from 0.2 s before to 0.3 s after the reversals: synth case 46's true engine lag has 0.3 % there
-and would be kept, but every real lash stand-in of the stored diagnoses (synth 39 and 40,
-pg42, synth replicas 13-15) has 0-24 %.
+and would be kept (replica 13's case 26, a soft shaft, its withheld engine delay 24 %), but
+every real lash stand-in of the stored diagnoses (synth 39 and 40, pg42, synth replicas 13-15)
+has 0-13 % there.
 
 Tried and not kept, 2026-12-24 (session 33), none committed, read from the third-party
 suite's replica 1 and the proving ground's replica 13 (both scored blind first): (1) judging
