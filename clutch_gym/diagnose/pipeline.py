@@ -57,6 +57,7 @@ from . import practical as PR
 from . import replay as R
 from . import signature as SG
 from . import thresholds as T
+from .characterise import characterise
 from .data import MODES, WINDOW_S, Prepared, label_modes, prepare, stale_read_rate
 from .library import MODULES, Module, fitted_params
 from .output import OutputFolder
@@ -1303,18 +1304,16 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         e_held = _refit(held, taken, e_held, e0_held)
     matters1, why1 = PR.matters(size1)
     mismatch1 = bool(structure1["significant"]) and matters1
-    candidates: list[dict] = []
+    candidates = None      # characterise's, of the final model's residuals
     if not mismatch1:
         # the structure test and PR.size judge 0.1 s segment means, inside which an
         # oscillation faster than a segment (a judder, an order ripple) averages out:
         # characterise's spectral tests, significant on their own, see it, and a strong one
         # is judged by its torque amplitude (thresholds.py, thirtieth change)
-        from .characterise import characterise
-
         candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
         oscillation = PR.oscillation_matters(size1, candidates)
         if oscillation:
-            mismatch1, matters1, why1 = True, True, oscillation
+            mismatch1, why1 = True, oscillation
     size0 = PR.size(recs, e0_all, structure0)
     matters0, why0 = PR.matters(size0)
 
@@ -1333,9 +1332,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                    "no module was needed"))
     stand_ins: list[dict] = list(drag_stand_ins)
     if verdict == "unexplained":
-        from .characterise import characterise
-
-        if not candidates:
+        if candidates is None:
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
         found = _stand_ins(accepted, candidates, train)
         stand_ins += found
