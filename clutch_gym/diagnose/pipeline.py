@@ -944,6 +944,27 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     return row
 
 
+def _takes_below_practical(train, held, e_train, e_held, row: dict) -> str | None:
+    """Why ``row``'s finding is not minor although every parameter is negligible: on the
+    training and held-out recordings together the residual it was fitted on is a practical
+    mismatch (a significant structure that ``PR.matters``) and the residual it leaves is not.
+    None: it changes nothing the verdict would."""
+    recs = list(train) + list(held)
+
+    def mismatch(ev_train, ev_held):
+        ev = dataclasses.replace(ev_train, outputs=ev_train.outputs + ev_held.outputs,
+                                 residuals=ev_train.residuals + ev_held.residuals)
+        structure = F.structure_test(recs, ev)
+        matters, why = PR.matters(PR.size(recs, ev, structure))
+        return bool(structure["significant"]) and matters, why
+
+    before, why = mismatch(e_train, e_held)
+    if not before or mismatch(row["fit"].evaluation, row["heldout_eval"])[0]:
+        return None
+    return ("parameters within their negligible distances, but the residual it was fitted on "
+            "is a practical mismatch (" + "; ".join(why) + ") and the one it leaves is not")
+
+
 def _base_of(fr: F.FitResult, accepted: list[dict]) -> list:
     """(module, values) of the accepted modules as ``fr`` was fitted with them: refitted
     (``fr.base``) or as accepted."""
@@ -1126,7 +1147,7 @@ def _public(row: dict) -> dict:
             "signature_match", "n_eff", "sse_by_mode",
             "bootstrap_fraction", "heldout_gain", "heldout_nrmse", "heldout_free_nrmse",
             "passed", "accepted",
-            "reasons", "signature", "minor",
+            "reasons", "signature", "minor", "practical_size",
             "params", "correlation_with_best", "round", "encompassing", "in_place_of",
             "deferred")
     return {k: row[k] for k in keep if k in row}
@@ -1279,6 +1300,16 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         if compared:
             best["encompassing"] = compared
             encompassing.extend({**c, "round": round_no} for c in compared)
+        if best["minor"] and not any(not a.get("minor") for a in accepted):
+            # parameters inside their negligible distances, yet the residual it was fitted on
+            # mattered and what it leaves does not: by the verdict's own measure the finding
+            # is of practical size. Only before any module is taken: after one, a negligible
+            # finding that tips the rest under the threshold finishes that module's work
+            # (thresholds.py, thirty-first change)
+            why = _takes_below_practical(train, held, e_train, e_held, best)
+            if why:
+                best["minor"] = False
+                best["practical_size"] = why
         best["accepted"] = not best["minor"]
         if best["fit"].base:
             _take_refitted_base(best, accepted)

@@ -433,6 +433,27 @@ ground 1/20 (x10: a fade reached 15 K earlier, accepted in round 1 where every t
 module made the held-out runs' free-run NRMSE worse; the same at the code before, so not
 this change's); the third-party nulls 0/12.
 
+Thirty-first change, 2026-12-25 (session 39), no value moved, of what "minor" means: a best
+module whose every parameter lies inside its negligible distance is minor only if it leaves
+the verdict as it was. Where no module has been taken yet, the residual it was fitted on is a
+practical mismatch (a significant structure that ``practical.matters``, on the training and
+held-out recordings together) and the residual it leaves is not, it is what the mismatch was
+by the verdict's own measure, and it is accepted (``pipeline._takes_below_practical``; the
+ranked row says why under ``practical_size``). Read from synth replica 15's case 30 (not blind
+to it), a 0.75 % ECU gain, -0.3 N m and a 4 ms delay, 12x noise: the tool fitted 0.9915,
+-0.31 N m, 4.4 ms, called it minor and the verdict no_significant_mismatch, with the engine
+speed's structure 1.15 sigmas and 0.348 rad/s before it, 0.31 sigmas after, and the held-out
+drives run free 0.0220 -> 0.0067. After a module is taken the rule does not apply: there a
+negligible finding that tips what is left under the threshold finishes that module's work,
+and taken it uses up a slot (measured: pg14, pg20 and the third-party replica 4's c19 and c21
+took an extra engine delay or kiss offset, and synth replica 15's case 34 a gearbox damping
+in its road grade's place, the held-out drives run free 0.0287 -> 0.0350). Every stored
+diagnosis with a minor finding (78: both suites, both null batteries, synth and proving-ground
+replica 15, third-party replicas 4 and 5 and its 12 nulls) was diagnosed again at this code:
+two changed, case 30 (now "explained" by engine_torque_gain_offset) and the third-party null
+tpnull_08 (its ECU bias, +0.60 % against the true +0.58 %, now named rather than minor: the
+bias every campaign carries, not a false alarm). Both null batteries stay 0/20 and 1/20.
+
 Tried and not kept, 2026-12-25 (session 38), none committed: (1) a road-load module judged on
 its campaign shift alone (a z test on the sidecar's stated scale, the BIC penalty on the runs,
 dBIC, bootstrap and held-out gain waived): the proving ground's pg37 (a roof box, 9.6x noise)
