@@ -31,6 +31,8 @@ DEFAULTS = {
     "judder_a": 0.0, "judder_order": 1.0, "drag_T": 0.0, "drag_w": 20.0,
     "dmf_on": 0.0, "dmf_k": 400.0, "dmf_c": 1.5, "dmf_share": 0.4, "je_scale": 1.0,
     "sync_scale": 1.0, "sync_rise_extra": 0.0,
+    # out of library: friction falling with sliding speed at low slip (self-excited judder)
+    "fgj_a": 0.0, "fgj_v0": 1.0,
 }
 
 

@@ -82,6 +82,8 @@ class Nominal:
         rise = rise * (1.0 + E["ssqrt_g"] * np.sqrt(v))
         # out-of-library: sliding-acceleration dependence (Senatore et al. 2011)
         rise = rise * (1.0 - E["sacc_k"] * np.tanh(a_s / E["sacc_a0"]))
+        # out-of-library: Stribeck-like excess friction at low sliding speed (negative dmu/dv)
+        rise = rise * (1.0 + E["fgj_a"] * np.exp(-v / E["fgj_v0"]))
         return self.mu_scale * fade * asym * rise
 
     # ---- cushion spring ------------------------------------------------------------
