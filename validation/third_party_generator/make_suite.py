@@ -1,5 +1,6 @@
-"""Write the indep3 suite: 30 cases of 10 recordings each, answer keys, suite.json, and the
-sanity checks (sanity.json).
+"""Write the indep3 suite: 31 cases of 10 recordings each, answer keys, suite.json, and the
+sanity checks (sanity.json).  The original 30 cases are simulated as one batch, each case
+appended later in a batch of its own (``gen.cases.batch_of``).
 
     python make_suite.py [OUT_DIR] [--replica R]     (default ./suite, replica 0)
 
@@ -19,8 +20,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from gen.campaign import (PREROLL, draw_campaign, effect_to_noise, log_campaign,  # noqa: E402
-                          noise_description, simulate_campaigns, write_recordings)
-from gen.cases import CASES, case_id, case_seed, omit_temps, omit_x  # noqa: E402
+                          noise_description, simulate_batched, write_recordings)
+from gen.cases import CASES, batch_of, case_id, case_seed, omit_temps, omit_x  # noqa: E402
 from gen.effects import CATALOGUE  # noqa: E402
 from gen.nominal import Nominal  # noqa: E402
 from gen.sensors import PERIOD  # noqa: E402
@@ -68,15 +69,18 @@ def main(out_dir: Path, replica: int = 0):
     t_start = time.time()
     nom = Nominal()
     camps = [draw_campaign(case_seed(i, replica), nom) for i in range(len(CASES))]
-    jobs, where = [], []
+    jobs, where, batches = [], [], []
     for i, (name, kind, _tgt, size) in enumerate(CASES):
         effs = [] if name is None else [(CATALOGUE[name], size)]
         where.append(len(jobs))
         jobs.append((camps[i], effs))
+        batches.append(batch_of(i))
         if effs:
             jobs.append((camps[i], []))       # the same campaign without the effect
-    print(f"simulating {sum(c['n'] for c, _ in jobs)} runs ...", flush=True)
-    recs, _ = simulate_campaigns(nom, jobs)
+            batches.append(batch_of(i))
+    print(f"simulating {sum(c['n'] for c, _ in jobs)} runs in {len(set(batches))} batches ...",
+          flush=True)
+    recs = simulate_batched(nom, jobs, batches)
     print(f"  {time.time() - t_start:.0f} s", flush=True)
     logs = [log_campaign(c, r, *gains(c, e)) for (c, e), r in zip(jobs, recs)]
 

@@ -1,11 +1,16 @@
 """Size tuning (run once; the result is FROZEN into gen/cases.py).  Secant on log(e2n) vs
-log(size) per effect, every effect of the suite in one vectorised batch per iteration."""
+log(size) per effect, the effects grouped in batches by ``gen.cases.batch_of`` as in
+make_suite.py: a case appended later (c31) is simulated alone with its twin, exactly as in the
+suite, so its e2n here is the one the suite reports.  The original cases share batch 0 (as
+before without the null campaigns, or only the ``--only`` ones), so theirs can differ slightly.
+
+    python tune.py [ITERS] [--only N,N,...]     (N: 1-based case numbers; default all)"""
 import json, sys, time
 import numpy as np
 from gen.nominal import Nominal
 from gen.effects import CATALOGUE
-from gen.campaign import draw_campaign, simulate_campaigns, log_campaign, effect_to_noise
-from gen.cases import CASES, START, INVERSE, case_seed
+from gen.campaign import draw_campaign, simulate_batched, log_campaign, effect_to_noise
+from gen.cases import CASES, START, INVERSE, batch_of, case_seed
 
 
 def gains(c, effs):
@@ -17,21 +22,24 @@ def gains(c, effs):
 
 
 def e2n_all(nom, sizes, twins=None):
-    idx = [i for i, c in enumerate(CASES) if c[0] is not None]
+    idx = sorted(sizes)
     camps = {i: draw_campaign(case_seed(i), nom) for i in idx}
     jobs = [(camps[i], [(CATALOGUE[CASES[i][0]], sizes[i])]) for i in idx]
+    keys = [batch_of(i) for i in idx]
     if twins is None:
         jobs += [(camps[i], []) for i in idx]
-    recs, _ = simulate_campaigns(nom, jobs)
+        keys += keys
+    recs = simulate_batched(nom, jobs, keys)
     logs = [log_campaign(c, r, *gains(c, e)) for (c, e), r in zip(jobs, recs)]
     if twins is None:
         twins = dict(zip(idx, logs[len(idx):]))
     return {i: effect_to_noise(logs[k], twins[i])[0] for k, i in enumerate(idx)}, twins
 
 
-def main(iters=4):
+def main(iters=4, only=None):
     nom = Nominal()
-    sizes = {i: START[c[0]] for i, c in enumerate(CASES) if c[0] is not None}
+    sizes = {i: START[c[0]] for i, c in enumerate(CASES)
+             if c[0] is not None and (only is None or i + 1 in only)}
     hist = {i: [] for i in sizes}
     twins = None
     for it in range(iters):
@@ -63,4 +71,10 @@ def main(iters=4):
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 4)
+    args = sys.argv[1:]
+    only = None
+    if "--only" in args:
+        k = args.index("--only")
+        only = {int(x) for x in args[k + 1].split(",")}
+        del args[k:k + 2]
+    main(int(args[0]) if args else 4, only)

@@ -71,6 +71,19 @@ def simulate_campaigns(nom, jobs):
     return out, E
 
 
+def simulate_batched(nom, jobs, batch_keys):
+    """``simulate_campaigns`` once per batch: jobs with equal ``batch_keys`` are simulated
+    together (a batch's longest run sets every run's plant/TCU-noise length, so a batch's
+    results do not depend on jobs outside it).  Returns the recs in job order."""
+    recs = [None] * len(jobs)
+    for key in dict.fromkeys(batch_keys):
+        sel = [n for n, b in enumerate(batch_keys) if b == key]
+        out, _ = simulate_campaigns(nom, [jobs[n] for n in sel])
+        for n, r in zip(sel, out):
+            recs[n] = r
+    return recs
+
+
 def log_campaign(camp, rec, gains_e, gains_c):
     """Logger output of every run: list of (cols, clean, noise, truth)."""
     k0 = int(round(PREROLL / PERIOD))

@@ -1,5 +1,7 @@
-"""The suite: 30 cases, fixed seeds, FROZEN effect sizes (tuned once by tune.py to land the
-effect-to-noise ratio near ``target``; never re-tuned after freezing)."""
+"""The suite: 31 cases, fixed seeds, FROZEN effect sizes (tuned once by tune.py to land the
+effect-to-noise ratio near ``target``; never re-tuned after freezing).  Cases 1-30 are the
+original suite; case 31 (friction_gradient_judder) was appended later and is simulated in its
+own batch (``batch_of``) so that the first 30 stay bit-identical."""
 
 # (effect name or None, kind, target effect-to-noise used for tuning, FROZEN size)
 # sizes frozen after tune.py (see README); do not re-tune
@@ -34,7 +36,19 @@ CASES = [
     ("engine_speed_gain", "single", 8.0, -0.016),
     (None, "null", 0, 0.0),
     ("weak_synchroniser", "out_of_library", 5.0, 0.129),
+    # appended after the original 30 (own simulation batch, see batch_of)
+    ("friction_gradient_judder", "out_of_library", 8.0, 0.0132),
 ]
+
+#: cases 1..N_ORIGINAL form the original suite, simulated together in one batch
+N_ORIGINAL = 30
+
+
+def batch_of(i):
+    """Simulation batch of case i.  A batch's end time (its longest run) sets the length of
+    every run's TCU noise draw, so a case appended later gets a batch of its own: adding it
+    then changes nothing the original cases produce."""
+    return 0 if i < N_ORIGINAL else i
 
 # starting sizes for tuning, and whether the effect grows with 1/size (stiffness, rate)
 START = {
@@ -46,7 +60,7 @@ START = {
     "rolling_speed_dependent": 0.0037, "clutch_speed_gain": 0.01, "engine_speed_gain": -0.016,
     "gearbox_backlash": 0.04, "geometric_judder": 0.07, "open_clutch_drag": 3.0,
     "heavier_flywheel": 0.1, "sliding_acceleration_friction": 0.026,
-    "weak_synchroniser": 0.2,
+    "weak_synchroniser": 0.2, "friction_gradient_judder": 0.015,
 }
 INVERSE = {"shaft_linear", "shaft_two_stage"}
 

@@ -31,8 +31,8 @@ DEFAULTS = {
     "judder_a": 0.0, "judder_order": 1.0, "drag_T": 0.0, "drag_w": 20.0,
     "dmf_on": 0.0, "dmf_k": 400.0, "dmf_c": 1.5, "dmf_share": 0.4, "je_scale": 1.0,
     "sync_scale": 1.0, "sync_rise_extra": 0.0,
-    # out of library: friction falling with sliding speed at low slip (self-excited judder)
-    "fgj_a": 0.0, "fgj_v0": 1.0,
+    # out of library: friction peaking at v1 and falling above it (negative dmu/dv) -> judder
+    "fgj_k": 0.0, "fgj_v1": 5.5, "fgj_w": 0.5,
 }
 
 
@@ -160,6 +160,16 @@ CATALOGUE = {e.name: e for e in [
        "synchroniser cone torque scaled by (1 - s) and building 0.3 s * s slower (worn "
        "cone)", "s",
        lambda s: {"sync_scale": 1.0 - s, "sync_rise_extra": 0.3 * s}, "-"),
+    _E("friction_gradient_judder", "clutch_judder", False,
+       "friction-induced self-excited judder: mu *= 1 - k |v_s - 5.5 m/s|_smooth (mu peaks at "
+       "57 rad/s slip and falls by k per m/s of sliding speed on either side: a negative "
+       "dmu/dv above 57 rad/s), with a compliant half-shaft at the wheels (12000 N m/rad, "
+       "25 N m s/rad; slip-phase driveline mode 11.4 Hz in 1st, 19.4 Hz in 2nd): while the "
+       "launch slips above ~57 rad/s the negative gradient outweighs the damping and the mode "
+       "grows at its own frequency; it dies in the TCU-controlled closing and when locked",
+       "k",
+       lambda s: {"fgj_k": s, "fgj_v1": 5.5, "fgj_w": 0.5, "shaft_on": 1.0,
+                  "shaft_k1": 12000.0, "shaft_k2": 12000.0, "shaft_c": 25.0}, "s/m"),
 ]}
 
 

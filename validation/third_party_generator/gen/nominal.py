@@ -82,8 +82,11 @@ class Nominal:
         rise = rise * (1.0 + E["ssqrt_g"] * np.sqrt(v))
         # out-of-library: sliding-acceleration dependence (Senatore et al. 2011)
         rise = rise * (1.0 - E["sacc_k"] * np.tanh(a_s / E["sacc_a0"]))
-        # out-of-library: Stribeck-like excess friction at low sliding speed (negative dmu/dv)
-        rise = rise * (1.0 + E["fgj_a"] * np.exp(-v / E["fgj_v0"]))
+        # out-of-library: friction peaking at v1 and falling by k per m/s on either side
+        # (smooth |v - v1|); the negative dmu/dv above v1 self-excites a compliant driveline
+        x = v - E["fgj_v1"]
+        tent = np.abs(x) + 2.0 * E["fgj_w"] * np.log1p(np.exp(-np.abs(x) / E["fgj_w"]))
+        rise = rise * np.maximum(1.0 - E["fgj_k"] * tent, 0.3)
         return self.mu_scale * fade * asym * rise
 
     # ---- cushion spring ------------------------------------------------------------
