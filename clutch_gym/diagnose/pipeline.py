@@ -1440,7 +1440,9 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                       "experiment": a.get("experiment"),
                       **({"stand_in_checked": a["stand_in_checked"]}
                          if a.get("stand_in_checked") else {}),
-                      **({"in_place_of": a["in_place_of"]} if a.get("in_place_of") else {})}
+                      **({"in_place_of": a["in_place_of"]} if a.get("in_place_of") else {}),
+                      **({"practical_size": a["practical_size"]}
+                         if a.get("practical_size") else {})}
                      for a in accepted],
         "groups": groups,
         "encompassing": encompassing,

@@ -152,6 +152,8 @@ def write_report(out_dir: Path, result: dict, recs, e0, e1, mmap0, accepted,
             lines.append(f"- **{a['module']}** ({a['family']}): {a['statement']}; dBIC "
                          f"{a['score']:.0f}, bootstrap {100 * (a['bootstrap_fraction'] or 0):.0f}"
                          f" %, held-out gain {_fmt(a['heldout_gain'], 3)}")
+            if a.get("practical_size"):
+                lines.append(f"  - not minor: {a['practical_size']}")
             for name, p in a["params"].items():
                 lines.append(f"  - {name} = {_fmt(p['value'])} {p['unit']} (95 % CI "
                              f"{_fmt(p['ci95'][0])} .. {_fmt(p['ci95'][1])})")
