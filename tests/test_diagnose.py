@@ -228,6 +228,7 @@ def test_a_replica_is_the_suite_on_seeds_nothing_was_tuned_on(capsys, tmp_path):
         DEVELOPMENT_SEEDS,
         NULL_BATTERY_SEEDS,
         Case,
+        null_battery,
         run_case,
     )
 
@@ -248,9 +249,18 @@ def test_a_replica_is_the_suite_on_seeds_nothing_was_tuned_on(capsys, tmp_path):
     out = str(tmp_path / "r")
     assert cli_main(["evaluate-diagnosis", "--out", out, "--replica", "-1"]) == 2
     assert "--replica must be >= 0" in capsys.readouterr().err
-    assert cli_main(["evaluate-diagnosis", "--out", out, "--replica", "1", "--nulls", "3"]) == 2
-    assert "exclusive" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
+    # the null battery re-drawn the same way: the same cases on seeds nothing else uses
+    for g in ("synth", "proving_ground"):
+        base, rep = null_battery(20, g), null_battery(20, g, replica=1)
+        assert [(c.case_id, c.position_sensor, c.temperature_channels) for c in rep] == \
+            [(c.case_id, c.position_sensor, c.temperature_channels) for c in base]
+        assert [c.seed for c in rep] == [c.seed + 10_000 for c in base]
+        assert not used & {c.seed for c in rep}
+        assert not {c.seed for c in rep} & {c.seed for h in ("synth", "proving_ground")
+                                            for r in (1, 2) for c in suite(h, replica=r)}
+    with pytest.raises(ValueError, match="--replica must be >= 0"):
+        null_battery(3, "synth", replica=-1)
 
 
 def test_a_case_whose_diagnosis_raises_is_a_failure_not_the_suites_end(tmp_path, monkeypatch):

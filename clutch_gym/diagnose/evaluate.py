@@ -61,6 +61,7 @@ below 26 % (95 %), so the rate is also measured on more. ``--replica R`` scores 
 cases re-drawn on seeds + 10 000 R (:data:`REPLICA_SEED_STEP`): every threshold and rule was
 set while looking at the suites' own cases, so their scores are no longer blind; a replica's
 campaigns (noise, tolerances, ECU bias, temperatures) are ones nothing was tuned on.
+``--nulls N --replica R`` does the same for the null battery.
 
 ``--cases DIR`` scores a suite another generator wrote (:func:`external_suite`: a
 ``suite.json`` listing the cases, each a folder of recordings with the answer key beside them
@@ -188,10 +189,15 @@ def _proving_ground_suite(seeds: tuple[int, ...] = PROVING_GROUND_SEEDS) -> tupl
     return tuple(cases)
 
 
-def null_battery(n: int, generator: str = "synth") -> tuple[Case, ...]:
+def null_battery(n: int, generator: str = "synth", replica: int = 0) -> tuple[Case, ...]:
     """``n`` null campaigns of ``generator`` (seeds :data:`NULL_BATTERY_SEEDS`, the suites'
-    pattern of missing channels): a false-alarm rate from more than a suite's twelve."""
-    seeds = NULL_BATTERY_SEEDS[generator]
+    pattern of missing channels): a false-alarm rate from more than a suite's twelve.
+    ``replica`` R >= 1: the battery on its seeds + :data:`REPLICA_SEED_STEP` x R, campaigns
+    no change was read from (the battery's own seeds are no longer blind once a change has
+    been judged on them)."""
+    if replica < 0:
+        raise ValueError(f"--replica must be >= 0, got {replica}")
+    seeds = tuple(s + REPLICA_SEED_STEP * replica for s in NULL_BATTERY_SEEDS[generator])
     if not 1 <= n <= len(seeds):
         raise ValueError(f"--nulls must be 1..{len(seeds)}, got {n}")
     cases: list[Case] = []
@@ -635,7 +641,7 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                    cases_dir=None) -> dict:
     """Run and score a generator's suite (or its first ``limit`` cases; or, with ``nulls``,
     its null battery of that many cases, :func:`null_battery`; or, with ``replica``, the
-    suite re-drawn on unused seeds, :func:`suite`; or, with ``cases_dir``, the suite another
+    suite (or the battery) re-drawn on unused seeds, :func:`suite`; or, with ``cases_dir``, the suite another
     generator wrote there, :func:`external_suite`) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -643,9 +649,6 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
     from tqdm import tqdm
 
     root = Path(root)
-    if nulls is not None and replica:
-        raise ValueError("--nulls and --replica are exclusive: the null battery has its own "
-                         "seeds")
     if cases_dir is not None and (nulls is not None or replica):
         raise ValueError("--cases scores the suite in that folder: --nulls and --replica "
                          "are the internal generators' and do not combine with it")
@@ -653,7 +656,7 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
         cases = external_suite(cases_dir)
         generator = ",".join(sorted({c.generator for c in cases}))
     else:
-        cases = (null_battery(nulls, generator) if nulls is not None
+        cases = (null_battery(nulls, generator, replica) if nulls is not None
                  else suite(generator, replica))
     root.mkdir(parents=True, exist_ok=True)
     cases = cases[:limit] if limit else cases
@@ -691,9 +694,10 @@ def add_cli(subparsers) -> None:
                    help="instead of the suite, N null campaigns (tolerances and the ECU "
                         "bias only; seeds beyond the suite's): the false-alarm rate")
     p.add_argument("--replica", type=int, default=0, metavar="R",
-                   help="the suite's cases re-drawn on seeds + 10000 R, which no "
-                        "development or scoring run has used: how the scores hold on "
-                        "campaigns the method was never tuned on (default 0: the suite)")
+                   help="the suite's cases (with --nulls: the null battery) re-drawn on "
+                        "seeds + 10000 R, which no development or scoring run has used: how "
+                        "the scores hold on campaigns the method was never tuned on "
+                        "(default 0: the suite)")
     p.add_argument("--cases", type=Path, default=None, metavar="DIR",
                    help="instead of an internal generator's suite, the cases another "
                         "generator wrote in DIR (DIR/suite.json lists them; see "
