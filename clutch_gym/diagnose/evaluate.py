@@ -641,8 +641,8 @@ def evaluate_suite(root, workers: int = 2, limit: int | None = None,
                    cases_dir=None) -> dict:
     """Run and score a generator's suite (or its first ``limit`` cases; or, with ``nulls``,
     its null battery of that many cases, :func:`null_battery`; or, with ``replica``, the
-    suite (or the battery) re-drawn on unused seeds, :func:`suite`; or, with ``cases_dir``, the suite another
-    generator wrote there, :func:`external_suite`) into ``root``."""
+    suite (or the battery) re-drawn on unused seeds, :func:`suite`; or, with ``cases_dir``,
+    the suite another generator wrote there, :func:`external_suite`) into ``root``."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
