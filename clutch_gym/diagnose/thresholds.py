@@ -453,6 +453,9 @@ replica 15, third-party replicas 4 and 5 and its 12 nulls) was diagnosed again a
 two changed, case 30 (now "explained" by engine_torque_gain_offset) and the third-party null
 tpnull_08 (its ECU bias, +0.60 % against the true +0.58 %, now named rather than minor: the
 bias every campaign carries, not a false alarm). Both null batteries stay 0/20 and 1/20.
+Scored blind after the change, on seeds no change was read from (``--nulls 20 --replica 1``):
+synth 0/20, the proving ground 1/20 (x11: a slip curve, -1.3 % at speed, accepted in the first
+round on a residual under the practical floor; the rule did not act in either battery).
 
 Tried and not kept, 2026-12-25 (session 38), none committed: (1) a road-load module judged on
 its campaign shift alone (a z test on the sidecar's stated scale, the BIC penalty on the runs,
