@@ -944,6 +944,19 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     return row
 
 
+def _practical_mismatch(structure: dict, sz: dict,
+                        candidates: list[dict] | None = None) -> tuple[bool, list[str]]:
+    """Whether a residual is a practical mismatch, and why: a significant structure
+    (``F.structure_test``) of a size that ``PR.matters``, or, given characterise's
+    ``candidates``, a strong oscillation that matters by its amplitude
+    (``PR.oscillation_matters``). The sentences are PR.matters', then the oscillations'."""
+    matters, why = PR.matters(sz)
+    structural = bool(structure["significant"]) and matters
+    oscillation = ([] if structural or candidates is None
+                   else PR.oscillation_matters(sz, candidates))
+    return structural or bool(oscillation), why + oscillation
+
+
 def _takes_below_practical(train, held, e_train, e_held, row: dict) -> str | None:
     """Why ``row``'s finding is not minor although every parameter is negligible: on the
     training and held-out recordings together the residual it was fitted on is a practical
@@ -955,8 +968,7 @@ def _takes_below_practical(train, held, e_train, e_held, row: dict) -> str | Non
         ev = dataclasses.replace(ev_train, outputs=ev_train.outputs + ev_held.outputs,
                                  residuals=ev_train.residuals + ev_held.residuals)
         structure = F.structure_test(recs, ev)
-        matters, why = PR.matters(PR.size(recs, ev, structure))
-        return bool(structure["significant"]) and matters, why
+        return _practical_mismatch(structure, PR.size(recs, ev, structure))
 
     before, why = mismatch(e_train, e_held)
     if not before or mismatch(row["fit"].evaluation, row["heldout_eval"])[0]:
@@ -1333,8 +1345,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                                                                       e0_all)
         e_train = _refit(train, taken, e_train, e0_train)
         e_held = _refit(held, taken, e_held, e0_held)
-    matters1, why1 = PR.matters(size1)
-    mismatch1 = bool(structure1["significant"]) and matters1
+    mismatch1, why1 = _practical_mismatch(structure1, size1)
     candidates = None      # characterise's, of the final model's residuals
     if not mismatch1:
         # the structure test and PR.size judge 0.1 s segment means, inside which an
@@ -1342,9 +1353,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         # characterise's spectral tests, significant on their own, see it, and a strong one
         # is judged by its torque amplitude (thresholds.py, thirtieth change)
         candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
-        oscillation = PR.oscillation_matters(size1, candidates)
-        if oscillation:
-            mismatch1, why1 = True, oscillation
+        mismatch1, why1 = _practical_mismatch(structure1, size1, candidates)
     size0 = PR.size(recs, e0_all, structure0)
     matters0, why0 = PR.matters(size0)
 
@@ -1374,10 +1383,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             _withhold(found)   # the ranked row says why it is out after all
             taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                           e0_all)
-            matters1, why1 = PR.matters(size1)
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
-            if not (structure1["significant"] and matters1):
-                why1 = why1 + PR.oscillation_matters(size1, candidates)
+            why1 = _practical_mismatch(structure1, size1, candidates)[1]
             # the nuisances were last fitted with the stand-ins in the model: from there the
             # optimiser can stay in a basin they made (tried: a withheld fade shift left the
             # per-run temperatures where the shift had put them, held-out NRMSE 0.036 ->
