@@ -1467,6 +1467,23 @@ def test_a_mass_shift_that_a_torque_gain_takes_too_is_not_a_mass_error():
     assert not mass["passed"]
 
 
+def test_a_later_round_refits_what_the_first_supported_and_every_road_load_module():
+    """A later round refits only the modules the first round found evidence for, except the
+    road-load ones, judged on a campaign shift that the torque bias, not yet modelled, hides
+    in the first round."""
+    from clutch_gym.diagnose.pipeline import _later_round_candidates
+
+    scores = {"kiss_point_offset": 50.0, "fade_hinge": 5.0, "vehicle_mass": 5.0,
+              "road_grade": -8.0, "gearbox_damping": float("-inf")}
+    ranked = [{"module": name, "score": score} for name, score in scores.items()]
+    candidates = [Lib.BY_NAME[name] for name in scores]
+    assert [m.name for m in _later_round_candidates(candidates, ranked)] == [
+        "kiss_point_offset", "vehicle_mass", "road_grade"]
+    # only what the caller still offers: an exclusive group already taken stays out
+    assert [m.name for m in _later_round_candidates(candidates[1:3], ranked)] == [
+        "vehicle_mass"]
+
+
 def test_a_later_round_refits_the_modules_accepted_before_it(null_recordings):
     """A module taken first absorbs what it can of an effect found later (a campaign's ECU
     torque gain takes part of a fade at the hottest runs); a later round fits the accepted

@@ -840,6 +840,28 @@ def _shift_taken_by_torque_gain(rows: list[dict], train, e_train, gains=None) ->
                 f"absorbs while accelerating, explains it as well")
 
 
+def _later_round_candidates(candidates: list[Module], ranked: list[dict]) -> list[Module]:
+    """The modules a round after the first refits, of ``candidates``, given the first round's
+    rows (``ranked``).
+
+    Only what the first round found some evidence for (dBIC > MIN_DELTA_BIC): a module that
+    brought nothing on the nominal model is not what is left after the best one. A road-load
+    module is always refitted: its first round judged a campaign shift of the per-run masses
+    or grades with the campaign's torque bias not yet in the model, which every run's mass
+    absorbs while accelerating, so a weak first round is no evidence against it (third-party
+    c26 of replica 6, a speed-dependent rolling resistance: its grade scored 9.7 in the first
+    round and was never refitted; on top of the ECU gain it scores 38.6 with a campaign shift
+    of t 11.3; thresholds.py, thirty-second change)."""
+    supported = {r["module"] for r in ranked if r.get("score", -np.inf) > T.MIN_DELTA_BIC}
+    return [m for m in candidates if m.name in supported or _judged_on_shift(m)]
+
+
+def _judged_on_shift(module: Module) -> bool:
+    """Whether ``module`` is a campaign-wide quantity every recording also carries as a
+    per-run nuisance (a road-load module), judged on the common shift of those estimates."""
+    return any(domain == "nuisance_mean" for domain, _ in module.signature_tests)
+
+
 def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
                later_round: bool = False, cache: FitCache | None = None) -> dict:
     """Fit one module on top of the accepted ones (refitted with it, unless it is judged on
@@ -851,7 +873,7 @@ def _candidate(train, held, module, accepted, e_train, e_held, nrmse_held,
     replica 6, case 33: a 0.4 % grade's held-out gain 14.1 -> 9.0; proving-ground replica 6,
     pg38: a payload's 7.3); how much of its shift a torque gain takes is judged apart
     (``_shift_taken_by_torque_gain``)."""
-    campaign = any(domain == "nuisance_mean" for domain, _ in module.signature_tests)
+    campaign = _judged_on_shift(module)
     fr = (cache or FitCache()).fit(train, module, [(a["fit"].module, a["fit"].values)
                                                    for a in accepted], e_train.nuisance,
                                    refit_base=not campaign)
@@ -1262,10 +1284,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         used_groups = {a["fit"].module.exclusive for a in accepted}
         candidates = [m for m in MODULES if m.exclusive not in used_groups]
         if round_no > 0:
-            # later rounds refit only what the first found some evidence for: a module that
-            # brought nothing on the nominal model is not what is left after the best one
-            supported = {r["module"] for r in ranked if r.get("score", -np.inf) > T.MIN_DELTA_BIC}
-            candidates = [m for m in candidates if m.name in supported]
+            candidates = _later_round_candidates(candidates, ranked)
         if not candidates:
             break
         rows = []
