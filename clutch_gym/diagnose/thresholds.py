@@ -457,6 +457,43 @@ Scored blind after the change, on seeds no change was read from (``--nulls 20 --
 synth 0/20, the proving ground 1/20 (x11: a slip curve, -1.3 % at speed, accepted in the first
 round on a residual under the practical floor; the rule did not act in either battery).
 
+Thirty-second change, 2026-12-25 (session 40), no value moved, of which modules a later
+round refits: the road-load modules always (``pipeline._later_round_candidates``), not only
+when their first-round dBIC passed the support bar. Their first round judged the per-run
+masses' and grades' common shift with the campaign's ECU bias not yet in the model, which
+every run's mass absorbs while accelerating, so a weak first round is no evidence against
+them. Read from the third-party replica 6 (so it is no longer blind there): its c26, a
+speed-dependent rolling resistance at 10x noise, had a grade of dBIC 9.7 in round 1 (its
+campaign shift t 6.0 passed) and was never refitted; on top of the ECU gain it passes every
+test (dBIC 38.6, t 11.3, held-out gain 25.9) and is accepted. Session 27 had tried the
+retry only where the first-round estimates had shifted, and it took a lighter car beside a
+slip curve (pg16) and a heavier one beside a fade and an engine lag (pg50); at this code,
+with the campaign-shift t test, the held-out and free-run tests since added, every case of
+both suites was diagnosed again: none changed its verdict or its accepted modules, the
+scores are those of session 39. The third-party replica 6: detection 79.2 -> 83.3 %, family
+first 61.1 -> 66.7 %, top 3 77.8 -> 83.3 %; its c20 (an open-clutch drag, already
+mislabelled by a slip curve) also takes a -0.71 % grade (the drag's forward push on the car
+while open); its 12 nulls stay 0/12. Scored blind after the change: the null batteries on new
+seeds (``--nulls 20 --replica 2``) 0/20 on both generators, the third-party replica 7
+detection 76.0 %, no false alarm.
+
+Tried and not kept, 2026-12-25 (session 40), none committed: (1) the family order read from
+the last round's ranking (the candidates refitted on top of every accepted module) after the
+accepted ones, since the first round's scores of every other family are inflated by what
+each absorbs of the campaign's ECU bias: rescored on the stored diagnoses (no diagnosis
+changes) it helped the proving ground's suite (first 78.9 -> 84.2 %, top 3 84.2 -> 94.7 %:
+pg12, pg31) but over the ten stored suite replicas 12-16 it lost six more top-3 hits than it
+won (replica 13's synth 18 and 30, replica 15's pg33 and pg34: conditioned on the gain, the
+effect it had absorbed is gone from the ranking). (2) An accepted module's parameter as an
+open-clutch drag's stand-in (set to neutral, the rest kept) when at least STAND_IN_SHARE of
+what it gains lies while open and it takes most of the strong drag the model without it
+leaves: the third-party c20's ECU offset (-3.24 N m for a 3.58 N m drag; 79 % of its gain
+while open) turned the verdict to "unexplained" with the drag named (3.4 N m, strength 16.9),
+but its slip curve stayed accepted; the proving ground's gap drag (pg49, 53 %) and the synth
+drag (58 %) were not reached, while a true engine offset beside a delay (synth case 31,
+-1.17 N m) has 49 % of its gain while open, so the share depends on the campaign's idle time
+more than on the physics and no share separates a drag from an offset.
+
 Tried and not kept, 2026-12-25 (session 38), none committed: (1) a road-load module judged on
 its campaign shift alone (a z test on the sidecar's stated scale, the BIC penalty on the runs,
 dBIC, bootstrap and held-out gain waived): the proving ground's pg37 (a roof box, 9.6x noise)
