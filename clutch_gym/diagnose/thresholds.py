@@ -482,8 +482,8 @@ the last round's ranking (the candidates refitted on top of every accepted modul
 accepted ones, since the first round's scores of every other family are inflated by what
 each absorbs of the campaign's ECU bias: rescored on the stored diagnoses (no diagnosis
 changes) it helped the proving ground's suite (first 78.9 -> 84.2 %, top 3 84.2 -> 94.7 %:
-pg12, pg31) but over the ten stored suite replicas 12-16 it lost six more top-3 hits than it
-won (replica 13's synth 18 and 30, replica 15's pg33 and pg34: conditioned on the gain, the
+pg12, pg31) but over both suites and their stored replicas 13-16 it lost six more top-3 hits
+than it won (replica 13's synth 18 and 30, replica 15's pg33 and pg34: conditioned on the gain, the
 effect it had absorbed is gone from the ranking). (2) An accepted module's parameter as an
 open-clutch drag's stand-in (set to neutral, the rest kept) when at least STAND_IN_SHARE of
 what it gains lies while open and it takes most of the strong drag the model without it
