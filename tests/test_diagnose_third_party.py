@@ -106,9 +106,8 @@ def test_a_module_accepted_on_top_of_a_drag_stand_in_is_judged_again_without_it(
     assert result["verdict"] == "unexplained"
     assert result["unexplained"][0]["candidates"][0]["kind"] == "open_clutch_drag"
     assert [s["module"] for s in result["stand_ins"]] == ["engine_torque_delay"]
-    # what round 2 took on top of the engine delay fails without it (since the road-load
-    # modules are refitted in every later round, a grade: the drag's push on the car while
-    # open; before, a slip curve): nothing is mislabelled beside the drag
+    # what round 2 took on top of the engine delay (a grade: the drag's push on the car while
+    # open) fails without it: nothing is mislabelled beside the drag
     assert result["accepted"] == []
     rejudged = [r for r in result["later_rounds"]
                 if any("withheld as a stand-in" in why for why in r.get("reasons", []))]
