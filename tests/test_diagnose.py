@@ -1622,3 +1622,62 @@ def test_a_module_that_runs_the_held_out_drives_worse_is_refused(tmp_path):
                if any("run free" in why for why in r.get("reasons", []))]
     assert any(r["module"] == "actuator_linkage" for r in refused)
     assert "actuator_linkage" not in [a["module"] for a in result["accepted"]]
+
+
+def _taken_row(name, values, minor_when_taken, round_no):
+    module = Lib.BY_NAME[name]
+    values = np.asarray(values, float)
+    fit = F.FitResult(module, values, None, values.copy(), values.copy())
+    return {"module": name, "family": module.family, "fit": fit, "round": round_no,
+            "minor": minor_when_taken, "minor_when_taken": minor_when_taken,
+            "accepted": not minor_when_taken}
+
+
+def test_a_minor_finding_refitted_beyond_its_negligible_distance_is_no_longer_minor():
+    """Minor means every parameter within its negligible distance; a later module's joint
+    refit moves the minor finding's values, and the verdict is judged on the values the
+    model holds (synth case 18: an ECU gain minor in round 1, +1.28 % once refitted with a
+    kiss drift, was still listed as minor)."""
+    from clutch_gym.diagnose.pipeline import _judge_minor_on_values
+
+    moved = _taken_row("engine_torque_gain_offset", [1.0128, -0.03], True, 1)
+    still = _taken_row("kiss_point_offset", [0.004], True, 2)
+    taken = _taken_row("fade_hinge", [0.3, 200.0], False, 3)
+    _judge_minor_on_values([moved, still, taken], [])
+    assert not moved["minor"] and moved["accepted"]
+    assert "+1.3 %" in moved["practical_size"]
+    assert still["minor"] and not still["accepted"] and "practical_size" not in still
+    assert taken["accepted"] and not taken["minor"]
+    # moved back inside (a refit without a withheld stand-in), it is minor again
+    moved["fit"] = dataclasses.replace(moved["fit"], values=np.array([1.004, 0.0]))
+    _judge_minor_on_values([moved], [])
+    assert moved["minor"] and not moved["accepted"] and "practical_size" not in moved
+
+
+def test_the_modules_kept_when_a_stand_in_is_withheld_are_refitted_without_it(
+        null_recordings):
+    """Values refitted beside a stand-in compensate it; once it is withheld, the modules
+    kept are fitted again together, and a minor finding is judged again on the new values
+    (synth case 42: a kiss offset moved to -0.13 mm beside a -12 % slip curve, withheld,
+    left a model with twice the nominal training NRMSE)."""
+    from clutch_gym.diagnose.pipeline import _refit_kept
+
+    gain_module = Lib.BY_NAME["engine_torque_gain_offset"]
+    recs = _remade(null_recordings, [(gain_module, np.array([0.97, 0.0]))], seed=12)
+    alone = F.fit_module(recs, gain_module, [])
+    e0 = F.evaluate(recs, [])
+    # the values a stand-in's joint refit left them at
+    gain = _taken_row("engine_torque_gain_offset", [1.0, 0.5], False, 1)
+    kiss = _taken_row("kiss_point_offset", [-0.13], True, 2)
+    left = F.evaluate(recs, [(gain_module, gain["fit"].values),
+                             (kiss["fit"].module, kiss["fit"].values)], start=e0.nuisance)
+    minor, accepted = _refit_kept([gain, kiss], recs, left, e0, [d.pv for d in recs])
+    assert minor == [kiss] and accepted == [gain]
+    assert abs(gain["fit"].values[0] - alone.values[0]) < 0.003
+    assert abs(kiss["fit"].values[0]) < Lib.BY_NAME["kiss_point_offset"].parameters[0].negligible
+    refitted = F.evaluate(recs, [(gain_module, gain["fit"].values),
+                                 (kiss["fit"].module, kiss["fit"].values)],
+                          start=e0.nuisance)
+    assert refitted.total < 0.5 * left.total
+    assert refitted.total <= alone.evaluation.total * 1.01
+    assert gain["params"]["gain"]["value"] == gain["fit"].values[0]

@@ -301,6 +301,21 @@ def _refined_with_base(recs, module, base, start_nuisance, first) -> FitResult:
     return _split(joint, base, module)
 
 
+def refit_together(recs: list[Prepared], taken: list,
+                   start_nuisance: list | None = None) -> list[FitResult]:
+    """The ``taken`` (module, values) list refined together, with every recording's
+    nuisances, a few iterations from those values (``_refined_with_base``): one FitResult
+    per module, in order, each holding the joint evaluation. For a model from which a module
+    was removed after the others had been refitted with it."""
+    if not taken:
+        return []
+    *base, (last, values) = taken
+    first = [_to_z(p, v) for p, v in zip(last.parameters, np.asarray(values, float),
+                                         strict=True)]
+    joint = _refined_with_base(recs, last, base, start_nuisance, first)
+    return list(joint.base) + [replace(joint, base=[])]
+
+
 def fit_joint_fixed(recs, module, base, nuisance) -> np.ndarray:
     """Module parameters (scaled) fitted with every recording's nuisance held at ``nuisance``."""
     prob = _Problem(recs, module, base, fixed_nuisance=nuisance)

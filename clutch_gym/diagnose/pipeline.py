@@ -1017,6 +1017,61 @@ def _take_refitted_base(best: dict, accepted: list[dict]) -> None:
         a["params"] = _params_dict(a["fit"])
 
 
+def _in_order(taken: list[dict]) -> list[dict]:
+    """Modules in the order they were taken (one a round; a simpler variant put in a
+    stand-in's place keeps that round)."""
+    return sorted(taken, key=lambda a: a.get("round") or 1)
+
+
+def _judge_minor_on_values(taken: list[dict], pvs) -> None:
+    """Judge again, on the values the model now holds, whether the findings that were minor
+    when taken still are: a later module's joint refit (``_take_refitted_base``), or a refit
+    without a withheld stand-in, moves them, and a finding whose parameters are no longer
+    within their negligible distances is of practical size by the rule that made it minor
+    (it passed every acceptance test in its round). Synth suite case 18: an ECU gain minor
+    at < 1 % in round 1, refitted with a kiss drift to +1.28 % (the key's +1.38 %), was
+    still listed as minor "every parameter within its negligible distance"."""
+    for a in taken:
+        if not a.get("minor_when_taken"):
+            continue
+        negligible = a["fit"].module.negligible(a["fit"].values, pvs)
+        a["minor"] = bool(negligible)
+        a["accepted"] = not negligible
+        if negligible:
+            a.pop("practical_size", None)
+        else:
+            a["practical_size"] = (
+                "minor when taken; refitted with the modules taken with it ("
+                + a["fit"].module.statement(a["fit"].values)
+                + ") its parameters are no longer within their negligible distances")
+
+
+def _refit_kept(kept: list[dict], train, e_train: F.Evaluation, e0_train: F.Evaluation,
+                pvs) -> tuple[list[dict], list[dict]]:
+    """The modules kept once stand-ins are withheld (minor and accepted, in the order taken)
+    refitted together without them, from their values (the nuisances from the model's and
+    from the no-module fit's, the lower cost kept), then minor judged again on those values:
+    (minor, accepted). Each was last refitted with the stand-ins in the model, which its
+    values may have been compensating (synth case 42: a kiss offset refitted beside a -12 %
+    slip curve to -0.13 mm, then withheld as an open-clutch drag's stand-in; the model left
+    doubled the training NRMSE)."""
+    if kept:
+        taken = [(a["fit"].module, a["fit"].values) for a in kept]
+
+        def cost(fits):
+            e = fits[-1].evaluation
+            return e.total if e.prior is not None else float(e.sse.sum())
+
+        fits = min((F.refit_together(train, taken, e.nuisance) for e in (e_train, e0_train)),
+                   key=cost)
+        for a, fr in zip(kept, fits, strict=True):
+            a["fit"] = dataclasses.replace(a["fit"], values=fr.values, ci_low=fr.ci_low,
+                                           ci_high=fr.ci_high, at_bound=fr.at_bound)
+            a["params"] = _params_dict(a["fit"])
+        _judge_minor_on_values(kept, pvs)
+    return [a for a in kept if a["minor"]], [a for a in kept if not a["minor"]]
+
+
 def _heldout_reasons(gain: float, nrmse_after: float, nrmse_before: float,
                      campaign_shift: bool) -> list[str]:
     """Why a candidate fails on the held-out recordings (empty: it passes): its likelihood
@@ -1259,6 +1314,7 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             f"temperature-dependent effects cannot be told from friction or kiss-point "
             f"levels there")
     train, held, split_rule = split(recs)
+    pvs = [d.pv for d in train]     # the base rows a file-relative negligible reads
 
     e0_train = F.evaluate(train, [])
     e0_held = F.evaluate(held, [])
@@ -1342,8 +1398,10 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
                 best["minor"] = False
                 best["practical_size"] = why
         best["accepted"] = not best["minor"]
+        best["minor_when_taken"] = best["minor"]
         if best["fit"].base:
             _take_refitted_base(best, accepted)
+            _judge_minor_on_values(accepted, pvs)
         accepted.append(best)
         e_train = best["fit"].evaluation
         e_held = best["heldout_eval"]
@@ -1360,6 +1418,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
         on_top = _rejudged_on_top(drag_stand_ins, accepted, minor, train, held, e0_train,
                                   e0_held, cache)
         accepted = [a for a in accepted if a not in on_top]
+        minor, accepted = _refit_kept(_in_order(minor + accepted), train, e_train, e0_train,
+                                      pvs)
         taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                       e0_all)
         e_train = _refit(train, taken, e_train, e0_train)
@@ -1400,6 +1460,8 @@ def _diagnose(recordings_dir, out_dir, progress, plots, params_root, long_budget
             accepted = [simpler.get(id(a), a) for a in accepted
                         if a not in found or id(a) in simpler]
             _withhold(found)   # the ranked row says why it is out after all
+            minor, accepted = _refit_kept(_in_order(minor + accepted), train, e_train,
+                                          e0_train, pvs)
             taken, final, e1_all, structure1, mmap1, size1 = _final_model(recs, minor, accepted,
                                                                           e0_all)
             candidates = characterise(recs, e1_all.outputs, e1_all.residuals)
