@@ -477,6 +477,28 @@ while open); its 12 nulls stay 0/12. Scored blind after the change: the null bat
 seeds (``--nulls 20 --replica 2``) 0/20 on both generators, the third-party replica 7
 detection 76.0 %, no false alarm.
 
+Thirty-third change, 2026-12-25 (session 41), no value moved, of which values a finding is
+judged and reported on: (1) a finding minor when it was taken is judged minor again on the
+values the model holds whenever a later module's joint refit (sixteenth change) moves them
+(``pipeline._judge_minor_on_values``): past its negligible distances it is accepted (it passed
+every test in its round, and the rule that made it minor no longer holds); back inside them
+it is minor again. (2) When modules are withheld as stand-ins (an open-clutch drag's, or the
+unexplained path's), the modules kept are refitted together without them, a few iterations
+from their values, the nuisances from the model's and from the no-module fit's, the lower
+cost kept (``pipeline._refit_kept``, ``fit.refit_together``), and minor is judged again on
+the new values. Read from the synth suite (not blind to it): case 18's ECU gain, minor at
+under 1 % in round 1, was +1.28 % (the key's +1.38 %) once refitted with a kiss drift and was
+still listed as "every parameter within its negligible distance"; case 42's kiss offset,
+refitted to -0.133 mm beside a -12 % slip curve that was then withheld as the drag's stand-in,
+left a final model with twice the nominal training NRMSE (0.0083 -> 0.0167; now 0.0081).
+Every case of both suites, the third-party replica 7 and its 12 nulls was diagnosed again:
+no score moved; synth 18, the proving ground's null pg09 and the third-party c02 now name
+the campaign's ECU bias (+1.3 % against the key's +1.38 %, -1.1 % against -1.27 %, -1.5 %
+against -0.69 %, the last beside a fade it shares the slipping torque with) where it had
+been listed as minor; synth 42 and 46 change only their final model (training NRMSE
+0.0167 -> 0.0081, 0.0305 -> 0.0294). A module promoted so may take a campaign past
+MAX_MODULES modules (c02: four).
+
 Tried and not kept, 2026-12-25 (session 40), none committed: (1) the family order read from
 the last round's ranking (the candidates refitted on top of every accepted module) after the
 accepted ones, since the first round's scores of every other family are inflated by what
