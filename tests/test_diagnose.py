@@ -1681,3 +1681,15 @@ def test_the_modules_kept_when_a_stand_in_is_withheld_are_refitted_without_it(
     assert refitted.total < 0.5 * left.total
     assert refitted.total <= alone.evaluation.total * 1.01
     assert gain["params"]["gain"]["value"] == gain["fit"].values[0]
+
+
+
+def test_an_engine_delay_before_the_logged_report_is_stated_as_the_logs_timing():
+    """A crank torque acting before the ECU's logged report of it is the log's timing, not
+    engine physics (library.ENGINE_EARLY_NEGLIGIBLE_S): the statement says so rather than a
+    negative delay."""
+    delay = Lib.BY_NAME["engine_torque_delay"]
+    early = delay.statement(np.array([1.0058, -0.09, -0.0156]))
+    assert "16 ms before its logged report (the log's timing)" in early and "-" not in early[:40]
+    assert "arrives 30 ms after the ECU reports it" in delay.statement(
+        np.array([1.0, 0.0, 0.03]))

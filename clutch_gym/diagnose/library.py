@@ -376,6 +376,16 @@ def _engine_apply(pv, cv, v):
         cv[R.CV_ENGINE_DELAY] += v[2]   # on top of the recording's input alignment
 
 
+def _engine_delay_statement(v) -> str:
+    if v[2] < 0.0:
+        # earlier than its report: the log's timing (library.ENGINE_EARLY_NEGLIGIBLE_S)
+        timing = f"{-v[2] * 1e3:.0f} ms before its logged report (the log's timing)"
+    else:
+        timing = f"{v[2] * 1e3:.0f} ms after the ECU reports it"
+    return (f"the engine torque arrives {timing}, at {_pct(v[0] - 1)} gain and "
+            f"{v[1]:+.1f} N m offset")
+
+
 def _engine_to_params(changes, base, v):
     e = base.engine
     _set(changes, "engine", "delivered_torque_gain", e.delivered_torque_gain * float(v[0]))
@@ -635,8 +645,7 @@ MODULES: tuple[Module, ...] = (
                       negligible=ENGINE_TIMING_NEGLIGIBLE_S,
                       negligible_below=ENGINE_EARLY_NEGLIGIBLE_S)),
            _engine_apply, _engine_to_params,
-           lambda v: f"the engine torque arrives {v[2] * 1e3:.0f} ms after the ECU reports "
-                     f"it, at {_pct(v[0] - 1)} gain and {v[1]:+.1f} N m offset",
+           _engine_delay_statement,
            group="engine_torque"),
     Module("engine_torque_lag", "engine_torque_error",
            "the engine's torque follows the ECU's report through a first-order lag",

@@ -499,6 +499,23 @@ been listed as minor; synth 42 and 46 change only their final model (training NR
 0.0167 -> 0.0081, 0.0305 -> 0.0294). A module promoted so may take a campaign past
 MAX_MODULES modules (c02: four).
 
+Tried and not kept, 2026-12-25 (session 41), not committed: parsimony only where the data do
+not prefer the fuller variant (a nested variant takes a module's place when its extra
+parameters are negligible and bring no more than MIN_DELTA_BIC over it). Read from the
+third-party replica 8's null c01 (a false alarm, scored blind once before): an engine "delay"
+of -5.6 ms, the log's sub-sample timing and negligible as engine physics, with a gain of
++0.58 % (the key's +0.65 %) scored 2165; the gain alone, which parsimony took, 925, fitted
++2.3 %, the per-run masses and grades absorbed the excess while accelerating and a slip curve
+(+1.9 %) was accepted to give back its slipping share. The same swap, with the fuller variant
+better by more than 10, happens in most campaigns of every generator (nulls included). With
+the rule, c01 named only the engine timing and gain (no false alarm) and replica 7's top 3
+rose 72.2 -> 77.8 %; but the better-fitting engine module's offset then absorbed open-clutch
+drags (the proving ground's pg48, -0.8 N m beside an actuator linkage, "explained" where it
+had been "unexplained"; the third-party replica 8's c20 took a slip curve beside its drag):
+the proving ground's out-of-library rate 87.5 -> 75 %, replica 8's 42.9 -> 28.6 %, its
+false alarms 1/6 -> 0/6; the synth suite, replica 7's other scores and the third-party nulls
+unchanged. Kept from it: a negative engine delay is stated as the log's timing.
+
 Tried and not kept, 2026-12-25 (session 40), none committed: (1) the family order read from
 the last round's ranking (the candidates refitted on top of every accepted module) after the
 accepted ones, since the first round's scores of every other family are inflated by what
