@@ -387,7 +387,12 @@ def _final_model(recs, minor, accepted, e0_all):
 def _refit(recs, taken, *starts: F.Evaluation) -> F.Evaluation:
     """``taken`` on ``recs`` with the nuisances fitted from each start's; the lowest cost."""
     fits = [F.evaluate(recs, taken, start=e.nuisance) for e in starts]
-    return min(fits, key=lambda e: e.total if e.prior is not None else float(e.sse.sum()))
+    return min(fits, key=_cost)
+
+
+def _cost(e: F.Evaluation) -> float:
+    """The fit's objective: data SSE plus the nuisance terms where there are nuisances."""
+    return e.total if e.prior is not None else float(e.sse.sum())
 
 
 def _command_delay_to_params(params, notes: list, alignment: dict, accepted: list):
@@ -1012,9 +1017,15 @@ def _take_refitted_base(best: dict, accepted: list[dict]) -> None:
     the model goes on with the joint fit. Each keeps its own round's evaluation (what its
     tests and stand-in checks read); values, intervals and the reported params change."""
     for a, b in zip(accepted, best["fit"].base, strict=True):
-        a["fit"] = dataclasses.replace(a["fit"], values=b.values, ci_low=b.ci_low,
-                                       ci_high=b.ci_high, at_bound=b.at_bound)
-        a["params"] = _params_dict(a["fit"])
+        _take_values(a, b)
+
+
+def _take_values(a: dict, fr: F.FitResult) -> None:
+    """Module row ``a`` takes ``fr``'s values and intervals (a joint refit's); it keeps its
+    own round's evaluation, and its reported params follow the values."""
+    a["fit"] = dataclasses.replace(a["fit"], values=fr.values, ci_low=fr.ci_low,
+                                   ci_high=fr.ci_high, at_bound=fr.at_bound)
+    a["params"] = _params_dict(a["fit"])
 
 
 def _in_order(taken: list[dict]) -> list[dict]:
@@ -1057,17 +1068,10 @@ def _refit_kept(kept: list[dict], train, e_train: F.Evaluation, e0_train: F.Eval
     doubled the training NRMSE)."""
     if kept:
         taken = [(a["fit"].module, a["fit"].values) for a in kept]
-
-        def cost(fits):
-            e = fits[-1].evaluation
-            return e.total if e.prior is not None else float(e.sse.sum())
-
         fits = min((F.refit_together(train, taken, e.nuisance) for e in (e_train, e0_train)),
-                   key=cost)
+                   key=lambda fits: _cost(fits[-1].evaluation))
         for a, fr in zip(kept, fits, strict=True):
-            a["fit"] = dataclasses.replace(a["fit"], values=fr.values, ci_low=fr.ci_low,
-                                           ci_high=fr.ci_high, at_bound=fr.at_bound)
-            a["params"] = _params_dict(a["fit"])
+            _take_values(a, fr)
         _judge_minor_on_values(kept, pvs)
     return [a for a in kept if a["minor"]], [a for a in kept if not a["minor"]]
 
